@@ -1,0 +1,268 @@
+"""Rigid-body dynamics of a :class:`~ddid_jax.model.build.BodyModel`: pure JAX, MJX underneath.
+
+Everything here is a plain function of one frame; ``jax.vmap`` it over frames and ``jax.jit``
+at the outermost call (see :func:`inverse_dynamics_sequence`). Two levels are exposed:
+
+* the **MuJoCo level** (``qpos``, ``qvel``, ``qacc``, ``qfrc_*``) — what MJX computes, tested
+  against MuJoCo's C functions (``mj_fullM``, ``qfrc_bias``, ``mj_jac``, ``mj_inverse``);
+* the **coordinate level** (``q``, ``qd``, ``qdd`` of the model's independent coordinates,
+  OpenSim's generalized coordinates), obtained through the model's coordinate map
+  (``qpos = f(q)``): ``M_q = J^T M J``, ``bias_q = J^T (M Jdot qd + bias)``, and generalized forces
+  projected with ``J^T``.
+
+The equation of motion is the paper's Eq. 3,
+
+    M(q) qdd + C(q, qd) + G(q) = tau + J_F^T F + J_tz^T tau_z,
+
+where the contact wrench of each foot is the ground reaction force ``F`` applied at the centre
+of pressure ``cop`` (a point on the floor, world frame) on the foot body, plus the free moment
+``tau_z`` about the vertical axis. The first rows (the root coordinates, unactuated) give the
+6 residuals that a dynamically consistent motion makes zero.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+from mujoco import mjx
+from mujoco.mjx._src import smooth, support
+
+from ddid_jax.model.build import BodyModel
+
+
+class FootWrench(NamedTuple):
+    """Contact wrench of both feet, in the world (ground) frame; feet ordered ("r", "l").
+
+    force: (2, 3) force the ground applies on the foot [N]; cop: (2, 3) centre of pressure on
+    the floor [m]; free_moment: (2,) moment about the vertical axis at the COP [N m].
+    """
+
+    force: Float[Array, "2 3"]
+    cop: Float[Array, "2 3"]
+    free_moment: Float[Array, " 2"]
+
+
+class InverseDynamicsResult(NamedTuple):
+    """Generalized forces of one frame on the model's coordinates.
+
+    ``generalized`` holds every coordinate (root rows = residuals of Eq. 3);
+    ``root_residual`` = the 6 root rows; ``joint_torques`` = the actuated rows, in the order of
+    ``BodyModel.actuated_index``.
+    """
+
+    generalized: Float[Array, " nc"]
+    root_residual: Float[Array, " nr"]
+    joint_torques: Float[Array, " na"]
+
+
+# ------------------------------------------------------------------------------------------------
+# MuJoCo level
+# ------------------------------------------------------------------------------------------------
+def position_stage(m: mjx.Model, qpos: Float[Array, " nq"]) -> mjx.Data:
+    """Kinematics + composite-body quantities for ``qpos`` (MJX ``kinematics``, ``com_pos``)."""
+    d = mjx.make_data(m).replace(qpos=qpos)
+    d = smooth.kinematics(m, d)
+    d = smooth.com_pos(m, d)
+    return d
+
+
+def mass_matrix_mj(m: mjx.Model, qpos: Float[Array, " nq"]) -> Float[Array, "nv nv"]:
+    """Joint-space inertia matrix ``M`` (MuJoCo's ``mj_fullM``)."""
+    d = position_stage(m, qpos)
+    d = smooth.crb(m, d)
+    return support.full_m(m, d)
+
+
+def bias_force_mj(
+    m: mjx.Model, qpos: Float[Array, " nq"], qvel: Float[Array, " nv"]
+) -> Float[Array, " nv"]:
+    """Coriolis, centrifugal and gravitational forces ``C + G`` (MuJoCo's ``qfrc_bias``)."""
+    d = position_stage(m, qpos).replace(qvel=qvel)
+    d = smooth.com_vel(m, d)
+    d = smooth.rne(m, d, flg_acc=False)
+    return d.qfrc_bias
+
+
+def inverse_mj(
+    m: mjx.Model,
+    qpos: Float[Array, " nq"],
+    qvel: Float[Array, " nv"],
+    qacc: Float[Array, " nv"],
+) -> Float[Array, " nv"]:
+    """``M qacc + C + G`` by recursive Newton-Euler (MuJoCo's ``mj_inverse`` without contacts)."""
+    d = position_stage(m, qpos).replace(qvel=qvel, qacc=qacc)
+    d = smooth.com_vel(m, d)
+    d = smooth.rne(m, d, flg_acc=True)
+    return d.qfrc_bias
+
+
+def point_jacobian_mj(
+    m: mjx.Model, d: mjx.Data, point: Float[Array, " 3"], body_id: int
+) -> tuple[Float[Array, "nv 3"], Float[Array, "nv 3"]]:
+    """Translational and rotational Jacobians of a world point attached to a body (``mj_jac``).
+
+    ``d`` must have been through :func:`position_stage`. Returned as (nv, 3), MJX's layout.
+    """
+    return support.jac(m, d, point, body_id)
+
+
+def contact_qfrc_mj(model: BodyModel, d: mjx.Data, wrench: FootWrench) -> Float[Array, " nv"]:
+    """Generalized force on MuJoCo dofs of both feet's wrenches: ``sum J_F^T F + J_tz^T tau_z``."""
+    up = jnp.zeros(3).at[model.up_axis].set(1.0)
+    total = jnp.zeros(model.mj_model.nv)
+    for k, foot in enumerate(model.feet):
+        jacp, jacr = support.jac(model.mjx_model, d, wrench.cop[k], foot.body_id)
+        total = total + jacp @ wrench.force[k] + jacr @ (up * wrench.free_moment[k])
+    return total
+
+
+# ------------------------------------------------------------------------------------------------
+# Coordinate level
+# ------------------------------------------------------------------------------------------------
+def mass_matrix(model: BodyModel, q: Float[Array, " nc"]) -> Float[Array, "nc nc"]:
+    """Inertia matrix on the model's coordinates, ``J^T M J``."""
+    qpos = model.cmap.qpos(q)
+    jac = model.cmap.jacobian(q)
+    return jac.T @ mass_matrix_mj(model.mjx_model, qpos) @ jac
+
+
+def bias_force(
+    model: BodyModel, q: Float[Array, " nc"], qd: Float[Array, " nc"]
+) -> Float[Array, " nc"]:
+    """``C(q, qd) + G(q)`` on the model's coordinates (includes the ``M Jdot qd`` term)."""
+    return generalized_force(model, q, qd, jnp.zeros_like(q))
+
+
+def generalized_force(
+    model: BodyModel,
+    q: Float[Array, " nc"],
+    qd: Float[Array, " nc"],
+    qdd: Float[Array, " nc"],
+) -> Float[Array, " nc"]:
+    """``M(q) qdd + C(q, qd) + G(q)`` on the model's coordinates, no external force."""
+    qpos, qvel, qacc = model.cmap.lift(q, qd, qdd)
+    return model.cmap.project(q, inverse_mj(model.mjx_model, qpos, qvel, qacc))
+
+
+def wrench_jacobian(
+    model: BodyModel, q: Float[Array, " nc"], foot: int, cop: Float[Array, " 3"]
+) -> Float[Array, "nc 4"]:
+    """Generalized-force Jacobian of one foot's wrench, columns (F_x, F_y, F_z, tau_vertical).
+
+    ``tau_q = wrench_jacobian(...) @ [F, tau_z]`` for a force applied at the world point ``cop``
+    on the foot body plus a free moment about the vertical axis.
+    """
+    qpos = model.cmap.qpos(q)
+    d = position_stage(model.mjx_model, qpos)
+    jacp, jacr = support.jac(model.mjx_model, d, cop, model.feet[foot].body_id)
+    up = jnp.zeros(3).at[model.up_axis].set(1.0)
+    cols = jnp.concatenate([jacp, (jacr @ up)[:, None]], axis=1)  # (nv, 4)
+    return jax.vmap(lambda c: model.cmap.project(q, c), in_axes=1, out_axes=1)(cols)
+
+
+def contact_generalized_force(
+    model: BodyModel, q: Float[Array, " nc"], wrench: FootWrench
+) -> Float[Array, " nc"]:
+    """``J_F^T F + J_tz^T tau_z`` of both feet on the model's coordinates."""
+    qpos = model.cmap.qpos(q)
+    d = position_stage(model.mjx_model, qpos)
+    return model.cmap.project(q, contact_qfrc_mj(model, d, wrench))
+
+
+def inverse_dynamics(
+    model: BodyModel,
+    q: Float[Array, " nc"],
+    qd: Float[Array, " nc"],
+    qdd: Float[Array, " nc"],
+    wrench: FootWrench | None = None,
+) -> InverseDynamicsResult:
+    """Inverse dynamics of one frame (Eq. 3 solved for the generalized forces).
+
+    Returns ``M qdd + C + G - J_F^T F - J_tz^T tau_z`` on every coordinate: the actuated rows
+    are the joint torques ``tau``, the root rows the residual forces/moments that a consistent
+    motion would make zero.
+    """
+    qpos, qvel, qacc = model.cmap.lift(q, qd, qdd)
+    m = model.mjx_model
+    d = position_stage(m, qpos).replace(qvel=qvel, qacc=qacc)
+    d = smooth.com_vel(m, d)
+    d = smooth.rne(m, d, flg_acc=True)
+    qfrc = d.qfrc_bias
+    if wrench is not None:
+        qfrc = qfrc - contact_qfrc_mj(model, d, wrench)
+    tau = model.cmap.project(q, qfrc)
+    return InverseDynamicsResult(
+        generalized=tau,
+        root_residual=tau[jnp.asarray(model.root_index, dtype=int)],
+        joint_torques=tau[jnp.asarray(model.actuated_index, dtype=int)],
+    )
+
+
+@eqx.filter_jit
+def inverse_dynamics_sequence(
+    model: BodyModel,
+    q: Float[Array, "T nc"],
+    qd: Float[Array, "T nc"],
+    qdd: Float[Array, "T nc"],
+    wrench: FootWrench | None = None,
+) -> InverseDynamicsResult:
+    """:func:`inverse_dynamics` vmapped over frames and jitted (the entry point for a clip)."""
+    if wrench is None:
+        return jax.vmap(lambda a, b, c: inverse_dynamics(model, a, b, c))(q, qd, qdd)
+    return jax.vmap(lambda a, b, c, w: inverse_dynamics(model, a, b, c, w))(q, qd, qdd, wrench)
+
+
+def body_points(
+    model: BodyModel, q: Float[Array, " nc"], points: tuple[tuple[int, tuple[float, float, float]], ...]
+) -> Float[Array, "n 3"]:
+    """World positions of points given as (MuJoCo body id, position in that body's frame)."""
+    d = position_stage(model.mjx_model, model.cmap.qpos(q))
+    out = []
+    for bid, p in points:
+        out.append(d.xpos[bid] + d.xmat[bid] @ jnp.asarray(p))
+    return jnp.stack(out)
+
+
+def foot_segments(model: BodyModel, q: Float[Array, " nc"]) -> Float[Array, "2 2 3"]:
+    """Heel and toe points of each foot in the world frame: [foot (r, l), (heel, toe), xyz]."""
+    pts = []
+    for f in model.feet:
+        pts.extend([f.heel, f.toe])
+    return body_points(model, q, tuple(pts)).reshape(2, 2, 3)
+
+
+def center_of_mass(model: BodyModel, q: Float[Array, " nc"]) -> Float[Array, " 3"]:
+    """Whole-body centre of mass in the world frame."""
+    d = position_stage(model.mjx_model, model.cmap.qpos(q))
+    return _com(model, d)
+
+
+def _com(model: BodyModel, d: mjx.Data) -> Float[Array, " 3"]:
+    mass = model.mjx_model.body_mass
+    return (mass[:, None] * d.xipos).sum(0) / mass.sum()
+
+
+__all__ = [
+    "FootWrench",
+    "InverseDynamicsResult",
+    "bias_force",
+    "bias_force_mj",
+    "body_points",
+    "center_of_mass",
+    "contact_generalized_force",
+    "contact_qfrc_mj",
+    "foot_segments",
+    "generalized_force",
+    "inverse_dynamics",
+    "inverse_dynamics_sequence",
+    "inverse_mj",
+    "mass_matrix",
+    "mass_matrix_mj",
+    "point_jacobian_mj",
+    "position_stage",
+    "wrench_jacobian",
+]

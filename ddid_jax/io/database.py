@@ -59,6 +59,7 @@ Layout (version 1)
                                                model_source (.osim path or "skeleton44"),
                                                + extra scalar/string attrs
         model_mjcf                      scalar, variable-length UTF-8 string: MJCF XML
+        model_spec_json                 scalar UTF-8 string: the model spec (coordinate map), JSON
         coordinate_names    (C_s,)      UTF-8 strings: the model's independent coordinates
     /trials/<DATASET>/<SUBJECT>/<TRIAL>/
                                         attrs: name, subject, category, fps (Hz),
@@ -198,6 +199,8 @@ class SubjectRecord:
         model_source: path of the ``.osim`` the model was imported from, or ``"skeleton44"``.
         coordinate_names: the model's independent coordinates.
         attrs: extra scalars or strings, stored as HDF5 attributes.
+        model_spec: the model as :func:`ddid_jax.model.spec.spec_to_json` text (the coordinate
+            map cannot be recovered from MJCF alone); empty when not stored.
     """
 
     key: str
@@ -207,6 +210,16 @@ class SubjectRecord:
     model_source: str
     coordinate_names: tuple[str, ...]
     attrs: dict[str, AttrValue] = dataclasses.field(default_factory=dict)
+    model_spec: str = ""
+
+    def body_model(self):
+        """The subject's :class:`~ddid_jax.model.build.BodyModel`, rebuilt from ``model_spec``."""
+        from ddid_jax.model.build import build_model
+        from ddid_jax.model.spec import spec_from_json
+
+        if not self.model_spec:
+            raise InputError(f"subject '{self.key}' has no stored model spec; re-import it")
+        return build_model(spec_from_json(self.model_spec))
 
     @property
     def dataset(self) -> str:
@@ -585,6 +598,8 @@ def _write_subject(f: h5py.File, s: SubjectRecord) -> None:
     g.attrs["model_source"] = s.model_source
     _put_attrs(g, s.attrs)
     g.create_dataset("model_mjcf", data=s.model_mjcf, dtype=_STR)
+    if s.model_spec:
+        g.create_dataset("model_spec_json", data=s.model_spec, dtype=_STR)
     _put_strings(g, "coordinate_names", s.coordinate_names)
 
 
@@ -984,6 +999,7 @@ class MotionDatabase:
                 model_source=str(_attr_value(g.attrs["model_source"])),
                 coordinate_names=_strings(g["coordinate_names"]),
                 attrs=_extra_attrs(g, _SUBJECT_FIXED_ATTRS),
+                model_spec=str(g["model_spec_json"].asstr()[()]) if "model_spec_json" in g else "",
             )
         except KeyError as e:
             raise InputError(f"subject '{key}' is incomplete: {e}", self.path) from None

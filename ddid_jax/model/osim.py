@@ -52,6 +52,9 @@ _FUNCTION_TAGS = (
     "PiecewiseLinearFunction",
     "MultiplierFunction",
 )
+#: Toe tip beyond the MTP joint as a fraction of the heel-MTP distance (adult feet: toes are
+#: about a quarter to a third of the rear- and midfoot length).
+TOE_EXTENSION = 0.3
 _UNSUPPORTED_FUNCTIONS = ("GCVSpline", "PiecewiseConstantFunction", "StepFunction", "Sine", "MultivariatePolynomialFunction")
 _SIMPLE_JOINTS = {
     # joint type -> list of (kind, axis) elementary axes in coordinate order
@@ -400,7 +403,12 @@ def _offset_frame(fr: ET.Element, default_parent: str | None, path: str):
 
 
 def _osim_foot(side: str, bodies, order, by_child, path: str) -> FootSpec:
-    """The foot of one side: wrench on ``calcn_<side>`` (or ``foot_<side>``), heel to MTP segment."""
+    """The foot of one side: wrench on ``calcn_<side>`` (or ``foot_<side>``), heel to toe-tip segment.
+
+    OpenSim models carry no sole geometry that dynamics can use, so the foot is the calcaneus
+    origin (heel), the MTP joint centre and a toe tip ``TOE_EXTENSION`` of the heel-MTP length
+    beyond it.
+    """
     cands = [f"calcn_{side}", f"foot_{side}", f"calcaneus_{side}"]
     body = next((b for b in cands if b in bodies), None)
     if body is None:
@@ -413,13 +421,15 @@ def _osim_foot(side: str, bodies, order, by_child, path: str) -> FootSpec:
         mtp = (0.15, 0.0, 0.0)
     lateral = 1.0 if side == "r" else -1.0
     heel = (0.0, 0.0, 0.0)
+    # toe tip: the toes reach about 30 % of the heel-MTP length beyond the MTP joint
+    tip = tuple(float(m + TOE_EXTENSION * (m - h)) for m, h in zip(mtp, heel))
     contact = (
         ("heel", body, heel),
         ("mtp_medial", body, (mtp[0], mtp[1], mtp[2] - 0.03 * lateral)),
         ("mtp_lateral", body, (mtp[0], mtp[1], mtp[2] + 0.03 * lateral)),
-        ("toe", body, (mtp[0] + 0.05, mtp[1], mtp[2])),
+        ("toe", body, tip),
     )
-    return FootSpec(side=side, body=body, heel=(body, heel), toe=(body, mtp), contact_points=contact)  # type: ignore[arg-type]
+    return FootSpec(side=side, body=body, heel=(body, heel), toe=(body, tip), contact_points=contact)  # type: ignore[arg-type]
 
 
 def load_osim(path: str | Path) -> BodyModel:

@@ -302,3 +302,67 @@ class ModelSpec:
     @property
     def independent_coordinates(self) -> tuple[str, ...]:
         return tuple(c.name for c in self.coordinates if c.coupled_to is None)
+
+
+# ------------------------------------------------------------------------------------------------
+# JSON round trip (the motion database stores each subject's spec, so that a database is
+# self-contained: the coordinate map cannot be recovered from MJCF alone)
+# ------------------------------------------------------------------------------------------------
+def _to_jsonable(obj):
+    if isinstance(obj, np.ndarray):
+        return {"__nd__": obj.tolist()}
+    if dataclasses.is_dataclass(obj):
+        return {"__dc__": type(obj).__name__, **{f.name: _to_jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}}
+    if isinstance(obj, (list, tuple)):
+        return [_to_jsonable(v) for v in obj]
+    if isinstance(obj, (np.floating, np.integer)):
+        return obj.item()
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return {"__float__": repr(obj)}
+    return obj
+
+
+_CLASSES = {}
+
+
+def _from_jsonable(obj):
+    if isinstance(obj, dict):
+        if "__nd__" in obj:
+            return np.asarray(obj["__nd__"], dtype=float)
+        if "__float__" in obj:
+            return float(obj["__float__"])
+        cls = _CLASSES[obj["__dc__"]]
+        kwargs = {k: _from_jsonable(v) for k, v in obj.items() if k != "__dc__"}
+        for f in dataclasses.fields(cls):
+            if isinstance(kwargs.get(f.name), list):
+                kwargs[f.name] = _tuplify(kwargs[f.name])
+        return cls(**kwargs)
+    if isinstance(obj, list):
+        return [_from_jsonable(v) for v in obj]
+    return obj
+
+
+def _tuplify(v):
+    return tuple(_tuplify(x) if isinstance(x, list) else x for x in v)
+
+
+def spec_to_json(spec: ModelSpec) -> str:
+    """Serialise a :class:`ModelSpec` (exactly; floats keep all their digits)."""
+    import json
+
+    return json.dumps(_to_jsonable(spec))
+
+
+def spec_from_json(text: str) -> ModelSpec:
+    """Inverse of :func:`spec_to_json`."""
+    import json
+
+    spec = _from_jsonable(json.loads(text))
+    if not isinstance(spec, ModelSpec):
+        raise ValueError("JSON text does not describe a ModelSpec")
+    return spec
+
+
+_CLASSES.update(
+    {c.__name__: c for c in (Function1D, AxisSpec, CoordinateSpec, GeomSpec, BodySpec, FootSpec, ModelSpec)}
+)

@@ -1,0 +1,493 @@
+"""Import folders of trials (dataset/subject/files, like ``../shared/data``) into a motion database.
+
+A trial is a body model (``.osim``), kinematics (an IK ``.mot``/``.sto``), ground reaction
+forces (a GRF ``.mot``, per foot or per plate, with or without an ExternalLoads ``.xml``) and,
+optionally, OpenSim's own inverse-dynamics output. The folder's ``trials.csv`` manifest names
+them (columns ``trial, category, model, kinematics, grf, external_loads, reference_id,
+mass_kg, height_m``); without a manifest, files are paired by name inside each subject folder.
+
+Processing of one trial (every choice is a field of :class:`ImportOptions`):
+
+1. the model is imported (:func:`ddid_jax.model.osim.load_osim`), once per model file;
+2. kinematics are read in radians; coupled coordinates (``knee_angle_r_beta``) are dropped
+   (they follow their constraint), model coordinates missing from the file are held at their
+   default value (Rajagopal's ``mtp_angle``), columns the model lacks are an error;
+3. coordinates are low-pass filtered zero-lag the way OpenSim's ID tool does (cutoff from the
+   trial's ID setup file when one is shipped, else a per-category default), fitted with an
+   interpolating quintic spline and sampled at ``fps`` (100 Hz, the paper's rate) with their
+   first and second derivatives (``derivatives="spline"``) or the paper's finite differences;
+4. force groups are assigned to feet: by the ExternalLoads file when there is one, else each
+   loaded bout of each plate goes to the foot whose heel-MTP segment is nearest its COP
+   (forward kinematics of the model); plates of one foot are combined exactly;
+5. foot loads are resampled to the kinematic time base, interpolating force and moment (not
+   the COP), and frames outside the GRF recording are marked unmeasured.
+
+The unfiltered coordinates and the foot loads at the kinematics' own rate are kept under
+``derived/`` (``time_raw``, ``q_raw``, ``chi_raw``, ``contact_raw``) so that ``ddid compare-id``
+can reproduce OpenSim's own pipeline.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import xml.etree.ElementTree as ET
+from pathlib import Path
+from typing import Callable, Iterable, Literal
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ddid_jax import dynamics, kinematics
+from ddid_jax.errors import InputError, ModelError
+from ddid_jax.io import grf as grf_io
+from ddid_jax.io import tables
+from ddid_jax.io.database import ReferenceID, SubjectRecord, TrialRecord
+from ddid_jax.model.build import BodyModel
+from ddid_jax.model.osim import load_osim
+from ddid_jax.model.spec import spec_to_json
+
+#: Default low-pass cutoffs per category (Hz): about 6 Hz for walking, 8-12 Hz for running and
+#: jumps (the values biomechanics labs use; see ../shared/data/README.md).
+DEFAULT_CUTOFF_HZ = {"walk": 6.0, "run": 10.0, "sprint": 12.0, "jump": 10.0, "hop": 10.0}
+#: Vertical force below which a foot counts as unloaded in the raw-rate copy of the loads.
+RAW_LOAD_THRESHOLD_N = 1e-3
+CATEGORY_WORDS = {
+    "walk": "walk",
+    "gait": "walk",
+    "run": "run",
+    "sprint": "sprint",
+    "jump": "jump",
+    "dj": "jump",
+    "hop": "hop",
+    "turn": "walk",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class TrialFiles:
+    """The files of one trial (absolute paths; optional ones may be None)."""
+
+    name: str
+    folder: Path
+    category: str
+    model: Path
+    kinematics: Path
+    grf: Path
+    external_loads: Path | None = None
+    reference_id: Path | None = None
+    id_setup: Path | None = None
+    mass_kg: float | None = None
+    height_m: float | None = None
+
+    @property
+    def subject(self) -> str:
+        return "/".join(self.name.split("/")[:2])
+
+
+@dataclasses.dataclass(frozen=True)
+class ImportOptions:
+    """How kinematics and forces are processed on import (module docstring, steps 3-5)."""
+
+    fps: float = 100.0
+    cutoff_hz: float | None | Literal["auto"] = "auto"
+    derivatives: Literal["spline", "paper"] = "spline"
+    load_threshold_n: float = 20.0
+
+
+def category_from_name(name: str) -> str:
+    """Guess a motion category from a trial name (``walk1`` -> walk, ``DJ2`` -> jump)."""
+    low = name.lower()
+    for word, cat in CATEGORY_WORDS.items():
+        if word in low:
+            return cat
+    return "other"
+
+
+def _opt_float(text: str | None) -> float | None:
+    text = (text or "").strip()
+    return float(text) if text else None
+
+
+def discover_trials(root: str | Path) -> tuple[list[TrialFiles], list[tuple[str, str]]]:
+    """Trials under ``root`` (manifest ``trials.csv`` when present) and (name, reason) skipped."""
+    root = Path(root)
+    if not root.is_dir():
+        raise InputError("is not a folder", str(root))
+    manifest = root / "trials.csv"
+    found: list[TrialFiles] = []
+    skipped: list[tuple[str, str]] = []
+    if manifest.is_file():
+        with open(manifest, newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        need = {"trial", "model", "kinematics", "grf"}
+        if rows and not need <= set(rows[0]):
+            raise InputError(f"manifest lacks the column(s) {sorted(need - set(rows[0]))}", str(manifest))
+        for i, row in enumerate(rows, start=2):
+            name = (row.get("trial") or "").strip().strip("/")
+            if name.count("/") != 2:
+                skipped.append((name or f"row {i}", f"{manifest}: row {i}: trial must be DATASET/SUBJECT/TRIAL"))
+                continue
+            folder = root / "/".join(name.split("/")[:2])
+
+            def path_of(col: str, required: bool):
+                val = (row.get(col) or "").strip()
+                if not val:
+                    if required:
+                        raise InputError(f"row {i} ({name}): column {col!r} is empty", str(manifest))
+                    return None
+                return folder / val
+
+            try:
+                tf = TrialFiles(
+                    name=name,
+                    folder=folder,
+                    category=(row.get("category") or "").strip() or category_from_name(name),
+                    model=path_of("model", True),
+                    kinematics=path_of("kinematics", True),
+                    grf=path_of("grf", True),
+                    external_loads=path_of("external_loads", False),
+                    reference_id=path_of("reference_id", False),
+                    id_setup=_find_id_setup(folder),
+                    mass_kg=_opt_float(row.get("mass_kg")),
+                    height_m=_opt_float(row.get("height_m")),
+                )
+            except (InputError, ValueError) as exc:
+                skipped.append((name, str(exc)))
+                continue
+            missing = [str(p) for p in (tf.model, tf.kinematics, tf.grf, tf.external_loads, tf.reference_id) if p is not None and not p.is_file()]
+            if missing:
+                skipped.append((name, f"missing file(s): {', '.join(missing)}"))
+                continue
+            found.append(tf)
+        return found, skipped
+    for subject_dir in sorted(p for p in root.glob("*/*") if p.is_dir()):
+        found_here, skipped_here = _pair_by_name(root, subject_dir)
+        found += found_here
+        skipped += skipped_here
+    return found, skipped
+
+
+def _find_id_setup(folder: Path) -> Path | None:
+    for p in sorted(folder.glob("*.xml")):
+        try:
+            if "<InverseDynamicsTool" in p.read_text(errors="ignore")[:4000]:
+                return p
+        except OSError:
+            continue
+    return None
+
+
+def _pair_by_name(root: Path, folder: Path) -> tuple[list[TrialFiles], list[tuple[str, str]]]:
+    """Pair files without a manifest: ``X_ik.mot``/``X.mot`` with ``X_grf.mot``/``X_forces.mot``."""
+    rel = folder.relative_to(root).as_posix()
+    models = sorted(folder.glob("*.osim"))
+    motions = sorted(list(folder.glob("*.mot")) + list(folder.glob("*.sto")))
+    if not models:
+        return [], [(rel, "no .osim model in the folder")] if motions else []
+    if len(models) > 1:
+        return [], [(rel, f"several .osim models ({', '.join(m.name for m in models)}); write a trials.csv manifest")]
+    grf_words = ("grf", "force", "ground_reaction")
+    kin_words = ("_ik", "ik_", "coordinates", "kinematics")
+    grfs = [m for m in motions if any(w in m.stem.lower() for w in grf_words)]
+    kins = [m for m in motions if m not in grfs and "inverse_dynamics" not in m.stem.lower() and "_id" not in m.stem.lower()]
+    found, skipped = [], []
+    for k in kins:
+        stem = k.stem
+        for w in kin_words:
+            stem = stem.replace(w, "")
+        stem = stem.strip("_-")
+        cands = [g for g in grfs if g.stem.lower().startswith(stem.lower())] if stem else []
+        if len(cands) != 1 and len(grfs) == 1 and len(kins) == 1:
+            cands = grfs
+        name = f"{rel}/{stem or k.stem}"
+        if len(cands) != 1:
+            skipped.append((name, f"no unique GRF file pairs with {k.name}"))
+            continue
+        xmls = [x for x in folder.glob("*.xml") if x.stem.lower().startswith(cands[0].stem.lower()) or "load" in x.stem.lower()]
+        found.append(
+            TrialFiles(
+                name=name,
+                folder=folder,
+                category=category_from_name(stem or k.stem),
+                model=models[0],
+                kinematics=k,
+                grf=cands[0],
+                external_loads=xmls[0] if len(xmls) == 1 else None,
+                id_setup=_find_id_setup(folder),
+            )
+        )
+    return found, skipped
+
+
+def id_setup_cutoff(path: Path | None) -> float | None | Literal["absent"]:
+    """``lowpass_cutoff_frequency_for_coordinates`` of an OpenSim ID setup (None: no filter)."""
+    if path is None:
+        return "absent"
+    try:
+        el = ET.parse(path).getroot().find(".//lowpass_cutoff_frequency_for_coordinates")
+    except ET.ParseError as exc:
+        raise InputError(f"not a valid XML file ({exc})", str(path)) from None
+    if el is None or not (el.text or "").strip():
+        return None
+    v = float(el.text)
+    return v if v > 0 else None
+
+
+@dataclasses.dataclass(frozen=True)
+class RawKinematics:
+    """Coordinates of a trial at the file's own rate, radians/metres, model order."""
+
+    time: np.ndarray
+    q: np.ndarray
+    names: tuple[str, ...]
+    filled: tuple[str, ...]  # model coordinates missing from the file, held at their default
+    dropped: tuple[str, ...]  # coupled coordinates present in the file and ignored
+
+
+def read_trial_kinematics(path: Path, model: BodyModel) -> RawKinematics:
+    """Kinematics of ``model`` from an IK file (see module docstring, step 2)."""
+    rotational = [n for n, k in zip(model.coordinate_names, model.coordinate_kinds) if k == "rotational"]
+    rotational += list(model.dependent_names)
+    table = tables.read_kinematics(path, rotational)
+    cols = list(table.columns)
+    unknown = [c for c in cols if c not in model.coordinate_names and c not in model.dependent_names]
+    if unknown:
+        raise InputError(
+            f"has column(s) {unknown[:5]} that are not coordinates of the model {model.name!r}", str(path)
+        )
+    q = np.empty((table.n_frames, model.nc))
+    filled = []
+    for i, n in enumerate(model.coordinate_names):
+        if n in cols:
+            q[:, i] = table.column(n)
+        else:
+            q[:, i] = model.spec.coordinate(n).default
+            filled.append(n)
+    if len(filled) > max(2, model.nc // 4):
+        raise InputError(
+            f"lacks {len(filled)} of the model's {model.nc} coordinates ({filled[:5]}...); is it the right model?",
+            str(path),
+        )
+    dropped = tuple(c for c in cols if c in model.dependent_names)
+    return RawKinematics(table.time.copy(), q, model.coordinate_names, tuple(filled), dropped)
+
+
+def process_kinematics(
+    raw: RawKinematics, cutoff_hz: float | None, fps: float | None, method: str = "spline"
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Filter, resample and differentiate raw coordinates -> (time, q, qd, qdd).
+
+    ``fps=None`` keeps the file's own time base. With ``method="spline"`` q, qd and qdd come
+    from one interpolating quintic spline through the filtered samples (OpenSim's ID tool);
+    with ``"paper"`` q is resampled and differentiated by the paper's finite differences.
+    """
+    t = raw.time
+    q = raw.q
+    fs = 1.0 / kinematics.check_uniform(t, rtol=1e-2)
+    if cutoff_hz is not None:
+        q = kinematics.lowpass_filtfilt(q, fs, cutoff_hz)
+    if fps is None:
+        tn = t
+    else:
+        n = int(np.floor((t[-1] - t[0]) * fps + 1e-9)) + 1
+        tn = t[0] + np.arange(n) / fps
+    if method == "spline":
+        spl = kinematics._natural_quintic(t, q)
+        return tn, spl(tn), spl(tn, 1), spl(tn, 2)
+    if method == "paper":
+        if fps is not None:
+            _, q = kinematics.resample_uniform(t, q, fps)
+            q = q[: tn.size]
+        qd, qdd = kinematics.finite_differences(q, float(tn[1] - tn[0]))
+        return tn, q, qd, qdd
+    raise InputError(f"unknown derivative method {method!r}; use 'spline' or 'paper'")
+
+
+_FOOT_SEGMENTS_CACHE: dict[int, Callable] = {}
+
+
+def foot_segments_sequence(model: BodyModel, q: np.ndarray) -> np.ndarray:
+    """(T, 2, 2, 3) heel and MTP points of both feet for every frame (jitted, vmapped)."""
+    fn = _FOOT_SEGMENTS_CACHE.get(id(model))
+    if fn is None:
+        fn = jax.jit(jax.vmap(lambda qq: dynamics.foot_segments(model, qq)))
+        _FOOT_SEGMENTS_CACHE[id(model)] = fn
+    return np.asarray(fn(jnp.asarray(q)))
+
+
+def measured_foot_loads(
+    files: TrialFiles, model: BodyModel, raw: RawKinematics, threshold: float
+) -> grf_io.FootLoads:
+    """Foot loads at the GRF file's rate (steps 4 of the module docstring)."""
+    rec = grf_io.read_grf(files.grf, files.external_loads)
+    if files.external_loads is not None:
+        return grf_io.build_foot_loads(rec, None, threshold=threshold)
+    segs = foot_segments_sequence(model, raw.q)
+    # foot segments on the GRF time base (clamped at the ends of the kinematics)
+    tg = rec.time
+    flat = segs.reshape(segs.shape[0], -1)
+    seg_g = np.stack([np.interp(tg, raw.time, flat[:, k]) for k in range(flat.shape[1])], axis=1)
+    seg_g = seg_g.reshape(tg.size, 2, 2, 3)
+    assignment = grf_io.assign_plates_to_feet(rec.groups, tg, seg_g, threshold=threshold)
+    return grf_io.build_foot_loads(rec, assignment, threshold=threshold)
+
+
+def chi_from_loads(loads: grf_io.FootLoads) -> np.ndarray:
+    """(T, 2, 6) chi = (fx, fy, fz, cop_x, cop_z, tau_y) from foot loads."""
+    return np.concatenate(
+        [loads.force, loads.cop[..., [0, 2]], loads.free_moment[..., None]], axis=-1
+    )
+
+
+def import_trial(
+    files: TrialFiles, model: BodyModel, options: ImportOptions = ImportOptions()
+) -> tuple[TrialRecord, dict]:
+    """Build the database record of one trial; returns it and a report dict."""
+    raw = read_trial_kinematics(files.kinematics, model)
+    setup_cut = id_setup_cutoff(files.id_setup)
+    if options.cutoff_hz == "auto":
+        cutoff = DEFAULT_CUTOFF_HZ.get(files.category, 8.0)
+    else:
+        cutoff = options.cutoff_hz
+    time, q, qd, qdd = process_kinematics(raw, cutoff, options.fps, options.derivatives)
+    loads = measured_foot_loads(files, model, raw, options.load_threshold_n)
+    at_kin = grf_io.resample_loads(loads, time)
+    # The raw-rate copy keeps every newton (OpenSim applies the whole recorded wrench, also
+    # below the contact threshold), so compare-id sees exactly what OpenSim's ID tool sees.
+    exact = measured_foot_loads(files, model, raw, RAW_LOAD_THRESHOLD_N)
+    at_raw = grf_io.resample_loads(exact, raw.time)
+    chi = chi_from_loads(at_kin)
+    contact = at_kin.loaded.copy()
+    measured = np.repeat(at_kin.measured[:, None], 2, axis=1)
+    reference = None
+    if files.reference_id is not None:
+        ref = tables.read_table(files.reference_id)
+        reference = ReferenceID(ref.time.copy(), tuple(ref.columns), ref.data.copy())
+    sources = {"model": str(files.model), "kinematics": str(files.kinematics), "grf": str(files.grf)}
+    for key in ("external_loads", "reference_id", "id_setup"):
+        p = getattr(files, key)
+        if p is not None:
+            sources[key] = str(p)
+    trial = TrialRecord(
+        name=files.name,
+        subject=files.subject,
+        category=files.category,
+        time=time,
+        fps=float(options.fps) if options.fps else float(1.0 / np.median(np.diff(time))),
+        coordinate_names=model.coordinate_names,
+        q=q,
+        qd=qd,
+        qdd=qdd,
+        chi=chi,
+        cop_height=at_kin.plate_height.astype(float),
+        contact=contact,
+        measured=measured,
+        sources=sources,
+        reference_id=reference,
+        derived={
+            "time_raw": raw.time,
+            "q_raw": raw.q,
+            "chi_raw": chi_from_loads(at_raw),
+            "contact_raw": at_raw.loaded.copy(),
+            "measured_raw": at_raw.measured.copy(),
+        },
+        attrs={
+            "lowpass_cutoff_hz": float(cutoff) if cutoff is not None else -1.0,
+            "id_setup_cutoff_hz": (-2.0 if setup_cut == "absent" else (-1.0 if setup_cut is None else float(setup_cut))),
+            "derivatives": options.derivatives,
+            "raw_fps": float(1.0 / np.median(np.diff(raw.time))),
+            "filled_coordinates": ",".join(raw.filled),
+            "ignored_coupled_columns": ",".join(raw.dropped),
+        },
+    )
+    flagged = [a for a in loads.assignment if getattr(a, "flagged", False)]
+    report = {
+        "frames": int(time.size),
+        "fps": trial.fps,
+        "raw_fps": trial.attrs["raw_fps"],
+        "cutoff_hz": cutoff,
+        "filled": list(raw.filled),
+        "plate_assignment": [
+            {"plate": a.plate, "foot": a.foot, "start_s": float(a.start_time), "end_s": float(a.end_time),
+             "distance_m": float(a.distance_m) if a.distance_m is not None else None, "flagged": bool(a.flagged)}
+            for a in loads.assignment
+        ],
+        "flagged_bouts": len(flagged),
+        "unmeasured_frames": int((~at_kin.measured).sum()),
+    }
+    return trial, report
+
+
+def subject_record(files: TrialFiles, model: BodyModel) -> SubjectRecord:
+    """The database subject of a trial's model (mass from the manifest, else the model)."""
+    mass = files.mass_kg if files.mass_kg is not None else model.mass
+    return SubjectRecord(
+        key=files.subject,
+        mass_kg=float(mass),
+        height_m=files.height_m,
+        model_mjcf=model.mjcf,
+        model_source=str(files.model),
+        coordinate_names=model.coordinate_names,
+        attrs={"model_mass_kg": float(model.mass), "model_notes": " | ".join(model.notes)},
+        model_spec=spec_to_json(model.spec),
+    )
+
+
+class ModelCache:
+    """Models imported once per file for a whole import run."""
+
+    def __init__(self) -> None:
+        self._models: dict[str, BodyModel] = {}
+
+    def get(self, path: Path) -> BodyModel:
+        key = str(Path(path).resolve())
+        if key not in self._models:
+            self._models[key] = load_osim(path)
+        return self._models[key]
+
+
+def import_trials(
+    trials: Iterable[TrialFiles],
+    options: ImportOptions = ImportOptions(),
+    on_result: Callable[[TrialFiles, TrialRecord | None, dict | None, str | None], None] | None = None,
+) -> tuple[list[SubjectRecord], list[TrialRecord], list[tuple[str, str]]]:
+    """Import trials; a trial that fails is skipped with its one-line reason (never half-written)."""
+    cache = ModelCache()
+    subjects: dict[str, SubjectRecord] = {}
+    records: list[TrialRecord] = []
+    failed: list[tuple[str, str]] = []
+    for tf in trials:
+        try:
+            model = cache.get(tf.model)
+            rec, rep = import_trial(tf, model, options)
+            subjects.setdefault(tf.subject, subject_record(tf, model))
+        except (InputError, ModelError) as exc:
+            failed.append((tf.name, str(exc)))
+            if on_result:
+                on_result(tf, None, None, str(exc))
+            continue
+        records.append(rec)
+        if on_result:
+            on_result(tf, rec, rep, None)
+    return list(subjects.values()), records, failed
+
+
+__all__ = [
+    "DEFAULT_CUTOFF_HZ",
+    "ImportOptions",
+    "ModelCache",
+    "RawKinematics",
+    "TrialFiles",
+    "category_from_name",
+    "chi_from_loads",
+    "discover_trials",
+    "id_setup_cutoff",
+    "import_trial",
+    "import_trials",
+    "measured_foot_loads",
+    "process_kinematics",
+    "read_trial_kinematics",
+    "subject_record",
+]

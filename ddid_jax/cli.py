@@ -18,7 +18,7 @@ from ddid_jax.errors import DDIDError
 def _console():
     from rich.console import Console
 
-    return Console(stderr=False, highlight=False)
+    return Console(stderr=False, highlight=False, soft_wrap=True)
 
 
 def cmd_import(args: argparse.Namespace) -> int:

@@ -24,8 +24,11 @@ pytestmark = [
 
 #: Agreement with OpenSim 4.6's own InverseDynamicsTool on the same inputs (% of peak |torque|).
 OPENSIM_TOOL_PCT = 0.5
-#: Distance from a loaded foot's COP to its heel-MTP segment (horizontal plane), m.
-COP_TO_FOOT_M = 0.05
+#: Distance from a loaded foot's COP to its heel-toe segment (horizontal plane), m: median and
+#: 95th percentile over loaded frames (forefoot running and sprinting put the COP under the
+#: toes, a few cm lateral of the segment).
+COP_TO_FOOT_MEDIAN_M = 0.04
+COP_TO_FOOT_P95_M = 0.08
 
 
 @pytest.fixture(scope="module")
@@ -76,10 +79,11 @@ def test_plates_on_the_right_foot(dev_db):
                 toe = segs[m, k, 1][:, [0, 2]]
                 own = _segment_distance(cop, heel, toe)
                 other = _segment_distance(cop, segs[m, 1 - k, 0][:, [0, 2]], segs[m, 1 - k, 1][:, [0, 2]])
-                worst[(name, k)] = float(np.percentile(own, 95))
+                worst[(name, k)] = (float(np.median(own)), float(np.percentile(own, 95)))
                 assert np.median(own) < np.median(other), (name, k)
-    print({f"{n} {'rl'[k]}": round(v, 3) for (n, k), v in worst.items()})
-    assert max(worst.values()) < COP_TO_FOOT_M, worst
+    print({f"{n} {'rl'[k]}": (round(a, 3), round(b, 3)) for (n, k), (a, b) in worst.items()})
+    assert max(a for a, _ in worst.values()) < COP_TO_FOOT_MEDIAN_M, worst
+    assert max(b for _, b in worst.values()) < COP_TO_FOOT_P95_M, worst
 
 
 def test_compare_id_json(dev_db, tmp_path):
@@ -159,7 +163,8 @@ def test_import_bad_grf_time_range(tmp_path, capsys):
     db = tmp_path / "bad.h5"
     assert cli.main(["import", str(tmp_path), "--db", str(db)]) == 2
     captured = capsys.readouterr()
-    assert "grf.mot" in captured.out and "does not overlap" in captured.out
+    line = next(x for x in captured.out.splitlines() if "Bad/s1/walk1" in x)
+    assert "grf.mot" in line and "does not overlap" in line
     assert "no trial could be imported" in captured.err
     assert not db.exists()
     assert not list(tmp_path.glob(".*h5*"))

@@ -1,0 +1,192 @@
+"""ddid_jax.dynamics: MJX against MuJoCo's C implementation, coordinate-level identities, vmap,
+and gradients.
+
+Every model (the 8 OpenSim models under ../shared/data and the 44-DOF skeleton) is checked at
+``N_STATES`` seeded random states. The per-state quantities come from one jitted probe per model
+(tests/conftest.py), so each model is compiled once.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from jax.test_util import check_grads
+
+from conftest import jitted, model_params, osim_params, probe_states, run_probe
+from ddid_jax import dynamics as dyn
+
+# MJX vs MuJoCo C (and identities between our own functions), float64, relative to the largest
+# absolute entry of the reference.
+RTOL = 1e-8
+# jax.test_util.check_grads: AD against central differences with step GRAD_EPS.
+GRAD_TOL = 1e-5
+GRAD_EPS = 1e-6
+
+MODELS = model_params()
+
+
+def rel_err(actual, expected) -> float:
+    actual, expected = np.asarray(actual), np.asarray(expected)
+    assert actual.shape == expected.shape, (actual.shape, expected.shape)
+    scale = float(np.max(np.abs(expected)))
+    return float(np.max(np.abs(actual - expected))) / (scale if scale > 0 else 1.0)
+
+
+def assert_close(actual, expected, what: str, tol: float = RTOL) -> None:
+    err = rel_err(actual, expected)
+    assert err <= tol, f"{what}: relative error {err:.3g} > {tol:g}"
+
+
+def mujoco_c(mj_model: mujoco.MjModel, qpos, qvel, qacc, points, bodies) -> dict:
+    """The same quantities from MuJoCo's C functions."""
+    d = mujoco.MjData(mj_model)
+    d.qpos[:] = qpos
+    d.qvel[:] = qvel
+    mujoco.mj_forward(mj_model, d)
+    nv = mj_model.nv
+    full = np.zeros((nv, nv))
+    mujoco.mj_fullM(mj_model, full, d.qM)
+    jacs = []
+    for p, b in zip(points, bodies):
+        jacp, jacr = np.zeros((3, nv)), np.zeros((3, nv))
+        mujoco.mj_jac(mj_model, d, jacp, jacr, np.asarray(p, float), int(b))
+        jacs.append((jacp, jacr))
+    bias = d.qfrc_bias.copy()
+    d.qacc[:] = qacc
+    mujoco.mj_inverse(mj_model, d)
+    return dict(M=full, bias=bias, jac=jacs, inverse=d.qfrc_inverse.copy())
+
+
+def _states(models, key):
+    return models(key), probe_states(key)
+
+
+# ------------------------------------------------------------------------------------------------
+# MuJoCo level: MJX vs C
+# ------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("key", MODELS)
+def test_mujoco_level_matches_c(models, key):
+    model, states = _states(models, key)
+    flags = model.mj_model.opt.disableflags
+    assert flags & mujoco.mjtDisableBit.mjDSBL_CONTACT and flags & mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
+    for i, s in enumerate(states):
+        o = s.out
+        ref = mujoco_c(model.mj_model, o["qpos"], s.qvel, s.qacc, s.wrench.cop, [f.body_id for f in model.feet])
+        assert_close(o["M_mj"], ref["M"], f"state {i}: mass_matrix_mj vs mj_fullM")
+        assert_close(o["bias_mj"], ref["bias"], f"state {i}: bias_force_mj vs qfrc_bias")
+        assert_close(o["inverse_mj"], ref["inverse"], f"state {i}: inverse_mj vs mj_inverse")
+        for k, ((jp, jr), (rp, rr)) in enumerate(zip(o["jac_mj"], ref["jac"])):
+            assert_close(jp.T, rp, f"state {i} foot {k}: point_jacobian_mj (translation) vs mj_jac")
+            assert_close(jr.T, rr, f"state {i} foot {k}: point_jacobian_mj (rotation) vs mj_jac")
+
+
+@pytest.mark.parametrize("key", MODELS)
+def test_body_masses_reach_the_engine(models, key):
+    """``with_body_masses`` gives the inverse dynamics MuJoCo C computes with those masses."""
+    model, states = _states(models, key)
+    s = states[0]
+    rng = np.random.default_rng(7)
+    masses = np.asarray(model.body_masses) * rng.uniform(0.7, 1.3, model.mj_model.nbody)
+    out = run_probe(model, model.with_body_masses(masses), s.q, s.qd, s.qdd, s.wrench, s.qvel, s.qacc)
+    mj = copy.deepcopy(model.mj_model)
+    mj.body_mass[:] = masses
+    ref = mujoco_c(mj, out["qpos"], s.qvel, s.qacc, [], [])
+    assert_close(out["inverse_mj"], ref["inverse"], "inverse_mj with new masses vs mj_inverse")
+    assert rel_err(out["inverse_mj"], s.out["inverse_mj"]) > 1e-3  # the masses did change it
+
+
+# ------------------------------------------------------------------------------------------------
+# Coordinate level
+# ------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("key", MODELS)
+def test_coordinate_mass_matrix(models, key):
+    model, states = _states(models, key)
+    for i, s in enumerate(states):
+        o = s.out
+        jac = o["qpos_jac"]
+        assert jac.shape == (model.mj_model.nq, model.nc)
+        assert_close(o["M"], jac.T @ o["M_mj"] @ jac, f"state {i}: mass_matrix vs J^T M J")
+        assert_close(o["M"], o["M"].T, f"state {i}: mass_matrix symmetric")
+        assert np.linalg.eigvalsh(o["M"]).min() > 0, f"state {i}: mass_matrix not positive definite"
+        assert_close(o["M_mj"], o["M_mj"].T, f"state {i}: mass_matrix_mj symmetric")
+
+
+@pytest.mark.parametrize("key", MODELS)
+def test_lift_and_generalized_force(models, key):
+    model, states = _states(models, key)
+    for i, s in enumerate(states):
+        o = s.out
+        jac = o["qpos_jac"]
+        assert_close(o["lift_qpos"], o["qpos"], f"state {i}: lift qpos")
+        assert_close(o["lift_qvel"], jac @ s.qd, f"state {i}: lift qvel = J qd")
+        assert_close(
+            o["generalized"], o["M"] @ s.qdd + o["bias"], f"state {i}: generalized_force = M qdd + bias"
+        )
+
+
+@pytest.mark.parametrize("key", MODELS)
+def test_contact_and_inverse_dynamics(models, key):
+    model, states = _states(models, key)
+    for i, s in enumerate(states):
+        o = s.out
+        for k in range(2):
+            assert o["wrench_jac"][k].shape == (model.nc, 4)
+        expected = sum(
+            o["wrench_jac"][k] @ np.concatenate([s.wrench.force[k], [s.wrench.free_moment[k]]])
+            for k in range(2)
+        )
+        assert_close(o["contact"], expected, f"state {i}: contact_generalized_force vs wrench_jacobian")
+        assert_close(
+            o["id_generalized"], o["generalized"] - o["contact"], f"state {i}: inverse_dynamics with wrench"
+        )
+        assert model.root_index == tuple(range(6))
+        assert sorted(model.root_index + model.actuated_index) == list(range(model.nc))
+        np.testing.assert_array_equal(o["id_root"], o["id_generalized"][list(model.root_index)])
+        np.testing.assert_array_equal(o["id_joint"], o["id_generalized"][list(model.actuated_index)])
+
+
+# The sequence entry point costs one more compilation per model: checked on two models, one of
+# them with coupled coordinates.
+@pytest.mark.parametrize("key", [p for p in osim_params() if p.values[0] in ("gait2354", "rajagopal")])
+def test_sequence_equals_loop(models, key):
+    model, states = _states(models, key)
+    stack = lambda xs: jnp.asarray(np.stack(xs))  # noqa: E731
+    wrench = dyn.FootWrench(*(stack([getattr(s.wrench, f) for s in states]) for f in dyn.FootWrench._fields))
+    res = dyn.inverse_dynamics_sequence(
+        model, stack([s.q for s in states]), stack([s.qd for s in states]), stack([s.qdd for s in states]), wrench
+    )
+    assert res.generalized.shape == (len(states), model.nc)
+    for i, s in enumerate(states):
+        assert_close(res.generalized[i], s.out["id_generalized"], f"frame {i}: sequence vs per-frame")
+        assert_close(res.root_residual[i], s.out["id_root"], f"frame {i}: root residual")
+        assert_close(res.joint_torques[i], s.out["id_joint"], f"frame {i}: joint torques")
+
+
+# ------------------------------------------------------------------------------------------------
+# Gradients
+# ------------------------------------------------------------------------------------------------
+def _id_of_everything(model, masses, q, qd, qdd, force, cop, free_moment):
+    return dyn.inverse_dynamics(
+        model.with_body_masses(masses), q, qd, qdd, dyn.FootWrench(force, cop, free_moment)
+    ).generalized
+
+
+# One check over all inputs at once (one random direction through q, qd, qdd, the wrench and the
+# masses): each jvp/vjp of an MJX function is a fresh compilation of 10-30 s on CPU.
+@pytest.mark.parametrize("key", [p for p in osim_params() if p.values[0] in ("gait2354", "rajagopal")])
+def test_inverse_dynamics_gradients(models, key):
+    model, states = _states(models, key)
+    s = states[0]
+    fn = jitted(model, _id_of_everything)
+    args = tuple(
+        jnp.asarray(a)
+        for a in (model.body_masses, s.q, s.qd, s.qdd, s.wrench.force, s.wrench.cop, s.wrench.free_moment)
+    )
+    assert_close(fn(model, *args), s.out["id_generalized"], "inverse_dynamics vs the probe")
+    check_grads(
+        lambda *a: fn(model, *a), args, order=1, modes=("fwd", "rev"), atol=GRAD_TOL, rtol=GRAD_TOL, eps=GRAD_EPS
+    )

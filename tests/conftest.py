@@ -182,7 +182,7 @@ def _probe_body(model: BodyModel, q, qd, qdd, wrench: dyn.FootWrench, qvel, qacc
 COMPILER_OPTIONS = {"xla_backend_optimization_level": 0}
 
 
-def _jitted(model: BodyModel, body):
+def _jitted(model: BodyModel, body, compiler_options=None):
     """``body(model, *args)`` jitted with the model's arrays as arguments (cached per model id).
 
     Models that differ only in array values (``with_body_masses``) reuse the compilation.
@@ -191,7 +191,7 @@ def _jitted(model: BodyModel, body):
     if key not in _PROBES:
         arrays, static = eqx.partition(model, eqx.is_array)
         fn = jax.jit(
-            lambda arrs, *args: body(eqx.combine(arrs, static), *args), compiler_options=COMPILER_OPTIONS
+            lambda arrs, *args: body(eqx.combine(arrs, static), *args), compiler_options=compiler_options
         )
         _PROBES[key] = (model, fn)
     return lambda m, *args: _PROBES[key][1](eqx.filter(m, eqx.is_array), *args)
@@ -199,7 +199,7 @@ def _jitted(model: BodyModel, body):
 
 def run_probe(model: BodyModel, variant: BodyModel | None, q, qd, qdd, wrench, qvel, qacc) -> dict:
     """The probe of ``model`` evaluated on ``variant`` (same structure, other values) or itself."""
-    fn = _jitted(model, _probe_body)
+    fn = _jitted(model, _probe_body, COMPILER_OPTIONS)
     out = fn(variant if variant is not None else model, *map(jnp.asarray, (q, qd, qdd)),
              dyn.FootWrench(*map(jnp.asarray, wrench)), jnp.asarray(qvel), jnp.asarray(qacc))
     return jax.tree.map(np.asarray, out)
@@ -219,7 +219,8 @@ def probe_states(key: str) -> list[State]:
 
 
 def jitted(model: BodyModel, body):
-    """Public handle on the per-model jit cache (see :func:`_jitted`)."""
+    """Public handle on the per-model jit cache (see :func:`_jitted`); differentiable (no
+    compiler options, which JAX allows on top-level jits only)."""
     return _jitted(model, body)
 
 

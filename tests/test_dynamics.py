@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 
+import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -49,7 +50,10 @@ def mujoco_c(mj_model: mujoco.MjModel, qpos, qvel, qacc, points, bodies) -> dict
     mujoco.mj_forward(mj_model, d)
     nv = mj_model.nv
     full = np.zeros((nv, nv))
-    mujoco.mj_fullM(mj_model, full, d.qM)
+    if hasattr(d, "qM"):  # MuJoCo < 4: mj_fullM(m, dst, qM)
+        mujoco.mj_fullM(mj_model, full, d.qM)
+    else:  # MuJoCo >= 4: mj_fullM(m, d, dst)
+        mujoco.mj_fullM(mj_model, d, full)
     jacs = []
     for p, b in zip(points, bodies):
         jacp, jacr = np.zeros((3, nv)), np.zeros((3, nv))
@@ -91,7 +95,10 @@ def test_body_masses_reach_the_engine(models, key):
     s = states[0]
     rng = np.random.default_rng(7)
     masses = np.asarray(model.body_masses) * rng.uniform(0.7, 1.3, model.mj_model.nbody)
-    out = run_probe(model, model.with_body_masses(masses), s.q, s.qd, s.qdd, s.wrench, s.qvel, s.qacc)
+    # Put the new masses where the model's arrays are: a committed array where the compiled probe
+    # saw one keeps the probe's compilation (an uncommitted one would recompile it).
+    variant = model.with_body_masses(jax.device_put(masses, model.body_masses.sharding))
+    out = run_probe(model, variant, s.q, s.qd, s.qdd, s.wrench, s.qvel, s.qacc)
     mj = copy.deepcopy(model.mj_model)
     mj.body_mass[:] = masses
     ref = mujoco_c(mj, out["qpos"], s.qvel, s.qacc, [], [])

@@ -83,7 +83,7 @@ def cmd_compare_id(args: argparse.Namespace) -> int:
         worst = max(errs.items(), key=lambda kv: kv[1].rmse_pct_peak)
         con.print(
             f"{name}: {len(errs)} coordinates, worst {worst[0]} {worst[1].rmse_pct_peak:.2f} % of peak "
-            f"({worst[1].rmse_n_m:.3g} N m)"
+            f"({worst[1].rmse_n_m:.3g} {'N' if worst[0].endswith(('_tx', '_ty', '_tz')) else 'N m'})"
         )
 
     with MotionDatabase(args.db) as db:

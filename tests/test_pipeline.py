@@ -98,11 +98,13 @@ def test_compare_id_json(dev_db, tmp_path):
     for trial, coords in res["trials"].items():
         for c, e in coords.items():
             assert set(e) >= {"rmse_n_m", "rmse_pct_peak"} and np.isfinite(e["rmse_n_m"])
-    # JA1 was processed by OpenSim 4 exactly as we do (no filter): it must agree closely.
-    ja1 = res["trials"]["Sprint_JA1Gait35/JA1/JA1Gait35"]
-    for c, e in ja1.items():
-        limit = 2.0 if c.startswith(("hip", "knee", "ankle")) else 5.0
-        assert e["rmse_pct_peak"] <= limit, (c, e)
+    # JA1 (OpenSim 4, no filter) and Rajagopal (6 Hz) must agree: 2 % of peak for hip, knee and
+    # ankle, 5 % for the rest. Gait2354's shipped output is not reproduced by OpenSim 4.6's own
+    # ID tool either (see test_matches_opensim_id_tool), so it is checked against that tool.
+    for trial in ("Sprint_JA1Gait35/JA1/JA1Gait35", "Rajagopal2016_Walk/subject_walk/walk"):
+        for c, e in res["trials"][trial].items():
+            limit = 2.0 if c.startswith(("hip", "knee", "ankle")) else 5.0
+            assert e["rmse_pct_peak"] <= limit, (trial, c, e)
 
 
 def test_matches_opensim_id_tool(dev_db, tmp_path):

@@ -2,8 +2,8 @@
 
 For every trial that ships an OpenSim ID output (``reference_id`` in the database), the raw
 coordinates stored at the kinematics' own rate are processed the way OpenSim's ID tool did for
-that output (low-pass cutoff from the trial's ID setup file; no filter when the setup says so or
-none is shipped; interpolating quintic spline for velocities and accelerations), the measured
+that output (low-pass cutoff from the trial's ID setup file, see :func:`reference_cutoff`;
+interpolating quintic spline for velocities and accelerations), the measured
 foot loads at the same times are applied at the centre of pressure of each foot, and the
 generalized forces are compared coordinate by coordinate with the reference, after trimming
 ``trim_s`` seconds at each end (OpenSim's outputs have end transients, e.g. JA1 near t = 0).
@@ -43,8 +43,16 @@ def wrench_from_chi(chi: np.ndarray, cop_height: np.ndarray) -> dynamics.FootWre
 
 
 def reference_cutoff(trial: TrialRecord) -> float | None:
-    """Low-pass cutoff that OpenSim used for the trial's reference ID output (None: none)."""
+    """Low-pass cutoff to reproduce the trial's reference ID output (None: no filter).
+
+    The trial's OpenSim ID setup decides when one is shipped (its
+    ``lowpass_cutoff_frequency_for_coordinates``; negative or missing means no filter). When no
+    setup is shipped, the database's own per-category cutoff is used (6 Hz for walking), the
+    standard choice of the labs whose data we read.
+    """
     v = float(trial.attrs.get("id_setup_cutoff_hz", -2.0))
+    if v == -2.0:  # no setup file shipped
+        v = float(trial.attrs.get("lowpass_cutoff_hz", -1.0))
     return v if v > 0 else None
 
 

@@ -1,4 +1,7 @@
-"""ddid_jax: data-driven inverse dynamics for human motion in JAX + MuJoCo MJX."""
+"""ddid_jax: data-driven inverse dynamics for human motion in JAX + MuJoCo MJX.
+
+The public surface is re-exported here; submodules hold the rest (see the README's map).
+"""
 
 import jax as _jax
 
@@ -6,3 +9,50 @@ import jax as _jax
 _jax.config.update("jax_enable_x64", True)
 
 __version__ = "0.1.0"
+
+# MJX prints "Failed to import warp" to stdout when its optional GPU backend (NVIDIA Warp) is
+# absent; that is expected on CPU, so the first import of MJX is made quietly.
+import contextlib as _contextlib  # noqa: E402
+import io as _io  # noqa: E402
+
+with _contextlib.redirect_stdout(_io.StringIO()):
+    import mujoco.mjx as _mjx  # noqa: E402,F401
+
+from ddid_jax.dynamics import (  # noqa: E402
+    FootWrench,
+    InverseDynamicsResult,
+    bias_force,
+    contact_generalized_force,
+    foot_segments,
+    inverse_dynamics,
+    inverse_dynamics_sequence,
+    mass_matrix,
+    wrench_jacobian,
+)
+from ddid_jax.errors import DDIDError, InputError, ModelError  # noqa: E402
+from ddid_jax.io.database import MotionDatabase, SubjectRecord, TrialRecord  # noqa: E402
+from ddid_jax.model.build import BodyModel, build_model  # noqa: E402
+from ddid_jax.model.osim import load_osim  # noqa: E402
+from ddid_jax.model.skeleton import skeleton44  # noqa: E402
+
+__all__ = [
+    "BodyModel",
+    "DDIDError",
+    "FootWrench",
+    "InputError",
+    "InverseDynamicsResult",
+    "ModelError",
+    "MotionDatabase",
+    "SubjectRecord",
+    "TrialRecord",
+    "bias_force",
+    "build_model",
+    "contact_generalized_force",
+    "foot_segments",
+    "inverse_dynamics",
+    "inverse_dynamics_sequence",
+    "load_osim",
+    "mass_matrix",
+    "skeleton44",
+    "wrench_jacobian",
+]

@@ -143,6 +143,11 @@ def main(argv: list[str] | None = None) -> int:
     except (DDIDError, FileNotFoundError, PermissionError) as exc:
         print(f"ddid: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # e.g. `ddid list ... | head`
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except KeyboardInterrupt:
         print("ddid: interrupted; nothing was written", file=sys.stderr)
         return 130

@@ -217,7 +217,11 @@ class BodyModel(eqx.Module):
 
     def with_body_masses(self, masses: Float[Array, " nbody"]) -> "BodyModel":
         """The same model with other segment masses (differentiable)."""
-        return eqx.tree_at(lambda b: b.mjx_model.body_mass, self, jnp.asarray(masses))
+        new = jnp.asarray(masses, dtype=self.mjx_model.body_mass.dtype)
+        if not isinstance(new, jax.core.Tracer):
+            # keep the original placement so that a jit that saw this model does not recompile
+            new = jax.device_put(new, self.mjx_model.body_mass.sharding)
+        return eqx.tree_at(lambda b: b.mjx_model.body_mass, self, new)
 
     def with_gravity(self, gravity: Sequence[float]) -> "BodyModel":
         m = self.mjx_model

@@ -96,6 +96,18 @@ def cmd_compare_id(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_preprocess(args: argparse.Namespace) -> int:
+    from ddid_jax.preprocess.pipeline import preprocess_database
+
+    con = _console()
+    result = preprocess_database(args.db, on_event=con.print)
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=1))
+        con.print(f"wrote {args.json}")
+    con.print(f"preprocessed {len(result['trials'])} trial(s) in {result['timing_s']['total']:.1f} s; results stored in {args.db}")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from ddid_jax.demo import run_demo
 
@@ -128,6 +140,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", help="write per-trial, per-coordinate RMSE here")
     s.add_argument("--trim-s", type=float, default=0.1, help="seconds left out at each end (default 0.1)")
     s.set_defaults(func=cmd_compare_id)
+
+    s = sub.add_parser("preprocess", help="time alignment, segment parameters (Eq. 4), contact reconciliation (Eq. 5)")
+    s.add_argument("--db", required=True)
+    s.add_argument("--json", help="write the per-subject / per-trial summary here")
+    s.set_defaults(func=cmd_preprocess)
 
     s = sub.add_parser("demo", help="end-to-end demo on motion the project generates itself")
     s.add_argument("--out", default="demo_output")

@@ -86,6 +86,7 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Float, Int
 
+from ddid_jax.preprocess._common import require_trial_for_model
 from ddid_jax import dynamics
 from ddid_jax.errors import InputError
 from ddid_jax.evaluation.compare_id import wrench_from_chi
@@ -293,15 +294,6 @@ def trial_frames(trial: TrialRecord, index: np.ndarray, wrench: dynamics.FootWre
         wrench = wrench_from_chi(trial.chi[index], trial.cop_height)
     return Frames(jnp.asarray(trial.q[index]), jnp.asarray(trial.qd[index]), jnp.asarray(trial.qdd[index]), wrench)
 
-
-def _check_trial(model: BodyModel, trial: TrialRecord) -> None:
-    if tuple(trial.coordinate_names) != tuple(model.coordinate_names):
-        raise InputError(
-            f"trial {trial.name}: its coordinates do not match model {model.name!r} "
-            f"({len(trial.coordinate_names)} vs {model.nc}); use the subject's own model"
-        )
-    if model.up_axis != 1:
-        raise InputError(f"model {model.name!r}: chi assumes +Y up, the model's up axis is {model.up_axis}")
 
 
 # ------------------------------------------------------------------------------------------------
@@ -537,7 +529,7 @@ def fit_trial(
     valid frames are only reported for the measured contact. ``stated_mass_kg`` (default: the
     model's mass) is what the plates are compared with (``plate_weight_ratio``).
     """
-    _check_trial(model, trial)
+    require_trial_for_model(model, trial)
     init = segment_init(model) if init is None else init
     idx = select_frames(trial, config.n_frames, config.edge_frames)
     w_fit = None if wrench is None else jax.tree.map(lambda a: jnp.asarray(a)[idx], wrench)
@@ -604,7 +596,7 @@ def fit_subject_pooled(
     if not trials:
         raise InputError(f"subject {subject or model.name}: no trials to fit")
     for t in trials:
-        _check_trial(model, t)
+        require_trial_for_model(model, t)
     init = segment_init(model)
     idx = [select_frames(t, config.n_frames, config.edge_frames) for t in trials]
     parts = [trial_frames(t, i) for t, i in zip(trials, idx)]
@@ -728,7 +720,7 @@ def consistent_wrench(
     the foot), with no free moment; the right foot takes the rest of the moment as above. Flight:
     the whole wrench on the right foot (kinematics are rarely exactly ballistic).
     """
-    _check_trial(model, trial)
+    require_trial_for_model(model, trial)
     frames = trial_frames(trial, np.arange(trial.n_frames))
     force, moment = required_wrench(model, frames, chunk)
     t = force.shape[0]

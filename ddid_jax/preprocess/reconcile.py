@@ -61,6 +61,7 @@ import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 from mujoco.mjx._src import smooth
 
+from ddid_jax.preprocess._common import require_trial_for_model
 from ddid_jax import dynamics
 from ddid_jax.errors import InputError
 from ddid_jax.io.database import CHI_FIELDS, MotionDatabase, TrialRecord, update_database
@@ -465,18 +466,6 @@ def make_weights(model: BodyModel, config: ReconcileConfig) -> Weights:
     )
 
 
-def _check_trial(model: BodyModel, trial: TrialRecord) -> None:
-    if tuple(trial.coordinate_names) != tuple(model.coordinate_names):
-        raise InputError(
-            f"trial {trial.name}: coordinates do not match the model's "
-            f"({len(trial.coordinate_names)} vs {len(model.coordinate_names)} names)"
-        )
-    if model.up_axis != UP:
-        raise InputError(f"model {model.name!r}: chi is in the +Y-up OpenSim ground frame; model up axis is {model.up_axis}")
-    for k in ("q", "qd", "qdd", "chi"):
-        if not np.all(np.isfinite(getattr(trial, k))):
-            raise InputError(f"trial {trial.name}: field '{k}' is not finite")
-
 
 def _capsule_inside(cop: np.ndarray, seg: np.ndarray, half_width: float) -> np.ndarray:
     """cop (..., 2) within ``half_width`` of segment seg (..., 2 (heel, toe), 2) on the floor."""
@@ -496,7 +485,7 @@ def _rms(x: np.ndarray) -> float:
 
 def reconcile_trial(model: BodyModel, trial: TrialRecord, config: ReconcileConfig = CONSISTENT) -> Reconciliation:
     """Eq. 5 on every frame of ``trial``; statistics over the frames that have measured support."""
-    _check_trial(model, trial)
+    require_trial_for_model(model, trial)
     chi = np.asarray(trial.chi, dtype=float)
     loaded = np.asarray(trial.contact, dtype=bool)
     t = chi.shape[0]

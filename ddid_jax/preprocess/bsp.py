@@ -68,9 +68,13 @@ dropped at each end (finite-difference end effects), and K = ``BSPConfig.n_frame
 spaced frames are taken from the rest. Residuals before/after are reported on the K fit frames
 and on every valid frame.
 
-Jit: one compiled solve per model structure and K (model arrays, data and weights are traced);
-evaluation of the root residual over all valid frames is chunked to a fixed size so it compiles
-once per model too.
+Speed: for fixed kinematics the root rows are exactly linear in the bodies' inertial parameters
+``(m, m c, J_origin)`` (:func:`ddid_jax.preprocess.host.inertial_regressor`), so the regressor of
+the K frames is computed once on the host (MuJoCo C) and the Levenberg-Marquardt residual is a
+small tensor contraction of it with the parametrised segments (:class:`RootRegressor`). The
+solve compiles once per (number of bodies, K), in seconds, instead of differentiating MJX's
+inverse dynamics (1-2 minutes of compile per model); residuals over whole trials are evaluated
+on the host too (:func:`root_residuals`).
 """
 
 from __future__ import annotations
@@ -87,6 +91,7 @@ import optimistix as optx
 from jaxtyping import Array, Float, Int
 
 from ddid_jax.preprocess._common import require_trial_for_model
+from ddid_jax.preprocess import host
 from ddid_jax import dynamics
 from ddid_jax.errors import InputError
 from ddid_jax.evaluation.compare_id import wrench_from_chi
@@ -110,7 +115,7 @@ class BSPConfig:
         edge_frames: frames dropped at each end of a trial before choosing the K frames.
         units: ``"normalised"`` (default) or ``"si"`` (the paper's literal units); module docstring.
         rtol, atol, max_steps: Levenberg-Marquardt stopping criteria.
-        eval_chunk: frames per jitted call when the residual is evaluated over a whole trial.
+        eval_chunk: frames per jitted call of the coordinate map when residuals are evaluated.
         mass_ratio_tol: a subject is flagged when mean measured vertical force / (m g) differs from
             1 by more than this.
         spread_tol: a subject is flagged when a segment mass of a per-trial fit differs from the
@@ -128,7 +133,7 @@ class BSPConfig:
     rtol: float = 1e-6
     atol: float = 1e-6
     max_steps: int = 100
-    eval_chunk: int = 64
+    eval_chunk: int = 256
     mass_ratio_tol: float = 0.05
     spread_tol: float = 0.25
     plausibility_band: float = 0.35
@@ -299,27 +304,73 @@ def trial_frames(trial: TrialRecord, index: np.ndarray, wrench: dynamics.FootWre
 # ------------------------------------------------------------------------------------------------
 # Eq. 4 residual terms, fn(y, args)
 # ------------------------------------------------------------------------------------------------
-class BSPArgs(eqx.Module):
-    """Data of the Eq. 4 objective: the model, its initial segments, the frames, the weights."""
+class RootRegressor(eqx.Module):
+    """The root rows of Eq. 3 at K frames as an exact linear function of the segment parameters.
 
-    model: BodyModel
+    ``rows(pi) = r0 + Y (pi - pi0)`` (:mod:`ddid_jax.preprocess.host`): ``pi`` are the bodies'
+    ten inertial parameters ``(m, m c, J_origin)`` in body frame; ``r0`` the root rows (contact
+    included) with the initial parameters ``pi0``; ``iquat_rot`` the fixed principal frames.
+    """
+
+    Y: Float[Array, "K nr n 10"]
+    r0: Float[Array, "K nr"]
+    pi0: Float[Array, "n 10"]
+    iquat_rot: Float[Array, "n 3 3"]
+
+
+def root_regressor(model: BodyModel, init: SegmentInit, frames: Frames) -> RootRegressor:
+    """:class:`RootRegressor` of ``model`` at ``frames`` (host, MuJoCo C; no compile)."""
+    q, qd, qdd = (np.asarray(a, np.float64) for a in (frames.q, frames.qd, frames.qdd))
+    lifted = host.lift(model, q, qd, qdd)
+    ids = np.asarray(init.body_ids)
+    Y = host.inertial_regressor(model, q, qd, qdd, ids, rows=np.asarray(model.root_index), lifted=lifted)
+    r0 = root_residuals(model, frames, lifted=lifted)
+    iquat = np.asarray(model.mjx_model.body_iquat, np.float64)[ids]
+    pi0 = host.body_pi(np.asarray(init.mass), np.asarray(init.com), np.asarray(init.inertia), iquat)
+    rot = np.stack([_quat_mat(qt) for qt in iquat])
+    return RootRegressor(jnp.asarray(Y), jnp.asarray(r0), jnp.asarray(pi0), jnp.asarray(rot))
+
+
+def _quat_mat(qt):
+    import mujoco
+
+    r = np.empty(9)
+    mujoco.mju_quat2Mat(r, np.asarray(qt, np.float64))
+    return r.reshape(3, 3)
+
+
+def segment_pi(seg: Segments, iquat_rot: Float[Array, "n 3 3"]) -> Float[Array, "n 10"]:
+    """Body-frame inertial parameters ``(m, m c, J_origin (xx, yy, zz, xy, xz, yz))`` (JAX)."""
+    m, c = seg.mass, seg.com
+    Jc = jnp.einsum("nij,nj,nkj->nik", iquat_rot, seg.inertia, iquat_rot)
+    cc = jnp.sum(c * c, axis=-1)
+    J = Jc + m[:, None, None] * (cc[:, None, None] * jnp.eye(3) - c[:, :, None] * c[:, None, :])
+    six = jnp.stack([J[:, 0, 0], J[:, 1, 1], J[:, 2, 2], J[:, 0, 1], J[:, 0, 2], J[:, 1, 2]], axis=-1)
+    return jnp.concatenate([m[:, None], m[:, None] * c, six], axis=-1)
+
+
+class BSPArgs(eqx.Module):
+    """Data of the Eq. 4 objective: initial segments, the frames' root regressor, the weights."""
+
     init: SegmentInit
-    frames: Frames
+    regressor: RootRegressor
     weights: Float[Array, " 4"]  # w1..w4
     scales: "TermScales"
 
 
 def root_rows(model: BodyModel, frames: Frames) -> Float[Array, "K nr"]:
-    """Root rows of ``M qdd + C + G - J_F^T F - J_tz^T tau_z`` per frame (vmapped)."""
+    """Root rows of ``M qdd + C + G - J_F^T F - J_tz^T tau_z`` per frame (MJX, vmapped; traceable)."""
     return jax.vmap(lambda q, qd, qdd, w: dynamics.inverse_dynamics(model, q, qd, qdd, w).root_residual)(
         frames.q, frames.qd, frames.qdd, frames.wrench
     )
 
 
 def root_residual_term(y: BSPParams, args: BSPArgs) -> Float[Array, "K nr"]:
-    """sqrt(w1) x root residual of Eq. 3 at the K frames, with the segments of ``y``."""
-    model = with_segments(args.model, args.init, segments(y, args.init))
-    return jnp.sqrt(args.weights[0]) * root_rows(model, args.frames) * args.scales.root
+    """sqrt(w1) x root residual of Eq. 3 at the K frames, with the segments of ``y`` (exact)."""
+    reg = args.regressor
+    pi = segment_pi(segments(y, args.init), reg.iquat_rot)
+    rows = reg.r0 + jnp.einsum("krne,ne->kr", reg.Y, pi - reg.pi0)
+    return jnp.sqrt(args.weights[0]) * rows * args.scales.root
 
 
 def inertia_prior_term(y: BSPParams, args: BSPArgs) -> Float[Array, "n 3"]:
@@ -384,21 +435,18 @@ def solve_bsp(y0: BSPParams, args: BSPArgs, solver: optx.AbstractLeastSquaresSol
     return sol.value, sol.result, sol.stats["num_steps"]
 
 
-@eqx.filter_jit
-def _root_rows_jit(model: BodyModel, frames: Frames):
-    return root_rows(model, frames)
+def root_residuals(model: BodyModel, frames: Frames, chunk: int = 256, *, lifted: host.Lifted | None = None) -> np.ndarray:
+    """Root rows at every frame of ``frames`` (host array; MuJoCo C, :mod:`~ddid_jax.preprocess.host`).
 
-
-def root_residuals(model: BodyModel, frames: Frames, chunk: int = 64) -> np.ndarray:
-    """Root rows at every frame of ``frames`` (host array), in fixed-size jitted chunks."""
-    n = int(frames.q.shape[0])
-    out = []
-    for s in range(0, n, chunk):
-        idx = np.arange(s, s + chunk)
-        idx = np.minimum(idx, n - 1)  # pad the last chunk with its last frame
-        part = jax.tree.map(lambda a: a[idx], frames)
-        out.append(np.asarray(_root_rows_jit(model, part))[: min(chunk, n - s)])
-    return np.concatenate(out, axis=0)
+    ``chunk``: frames per call of the jitted coordinate map (its only compiled piece).
+    """
+    q, qd, qdd = (np.asarray(a, np.float64) for a in (frames.q, frames.qd, frames.qdd))
+    lifted = host.lift(model, q, qd, qdd, chunk=chunk) if lifted is None else lifted
+    w = frames.wrench
+    gen = host.generalized_forces(
+        model, q, qd, qdd, np.asarray(w.force), np.asarray(w.cop), np.asarray(w.free_moment), lifted=lifted
+    )
+    return gen[:, np.asarray(model.root_index)]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -468,6 +516,15 @@ class BSPFit:
         return {n: float(m) for n, m in zip(self.body_names, self.mass)}
 
 
+class StoredFit(NamedTuple):
+    """The part of a :class:`BSPFit` that the database keeps (``bsp_fit_json``), enough for
+    :func:`plausibility`."""
+
+    body_names: tuple[str, ...]
+    mass: np.ndarray
+    mass_init: np.ndarray
+
+
 def make_solver(config: BSPConfig) -> optx.LevenbergMarquardt:
     return optx.LevenbergMarquardt(rtol=config.rtol, atol=config.atol)
 
@@ -506,7 +563,7 @@ def fit_frames(
 ) -> tuple[Segments, str, bool, int]:
     """Solve Eq. 4 on ``frames``; returns (segments, result message, success, steps)."""
     init = segment_init(model) if init is None else init
-    args = BSPArgs(model, init, frames, config.weights(), term_scales(model, init, config.units))
+    args = BSPArgs(init, root_regressor(model, init, frames), config.weights(), term_scales(model, init, config.units))
     y0 = initial_params(init) if y0 is None else y0
     y, result, steps = solve_bsp(y0, args, make_solver(config), config.max_steps)
     ok = bool(result == optx.RESULTS.successful)
@@ -870,7 +927,11 @@ __all__ = [
     "residual_stats",
     "root_residual_term",
     "root_residuals",
+    "root_regressor",
     "root_rows",
+    "RootRegressor",
+    "segment_pi",
+    "StoredFit",
     "term_scales",
     "TermScales",
     "segment_init",

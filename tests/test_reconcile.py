@@ -223,3 +223,23 @@ def test_failures_are_data_not_nan(case):
     # the host entry point refuses non-finite input with one sentence
     with pytest.raises(InputError, match="qdd"):
         rc.reconcile_trial(model, bad, rc.CONSISTENT)
+
+
+#: Host (MuJoCo C) problems vs the MJX ones: same model, same frames (N, N m per N or per N m).
+HOST_MJX_TOL = 1e-9
+
+
+def test_host_problems_equal_mjx(case, measured_run):
+    """The host builder (what reconcile_trial uses) gives the MJX per-frame problems."""
+    model, trial = case
+    clip = _clip(trial, trial.chi, trial.contact)
+    hp = rc.host_problems(model, clip)
+    mp = measured_run.problem
+    for name in ("base", "jac_force", "jac_rot", "feet"):
+        want = np.asarray(getattr(mp, name))
+        np.testing.assert_allclose(getattr(hp, name), want, atol=HOST_MJX_TOL * max(1.0, np.abs(want).max()), err_msg=name)
+    out = rc.solve_host(model, clip, rc.make_weights(model, rc.CONSISTENT), rc.CONSISTENT.max_steps,
+                        rc.CONSISTENT.rtol, rc.CONSISTENT.atol)
+    np.testing.assert_allclose(out.after, measured_run.after, atol=1e-6 * np.abs(measured_run.after).max())
+    np.testing.assert_allclose(out.before, measured_run.before, atol=1e-9 * np.abs(measured_run.before).max())
+    np.testing.assert_allclose(out.solution.force, measured_run.solution.force, atol=1e-4)

@@ -32,11 +32,14 @@ sets the weight of the 3 translational root rows separately (``CONSISTENT`` uses
 normalized units, i.e. the constraint by penalty). The root *moment* rows keep w1: enforcing
 them too would move the COP by ``M / F_y``, which leaves the foot at touch-down and lift-off.
 
-Per frame, MJX runs once (RNE for ``M qdd + C + G``, kinematics for the foot point Jacobians at
-the initial COP); the generalized force of a wrench is exactly bilinear in the COP offset and
-the force (:class:`FrameProblem`), so the LM residual is exact and cheap, and the generalized
-forces with the reconciled contact (``tau``) come from the same model. The tests check them
-against :func:`ddid_jax.dynamics.inverse_dynamics`.
+Per frame, the dynamics are evaluated once (RNE for ``M qdd + C + G``, kinematics for the foot
+point Jacobians at the initial COP); the generalized force of a wrench is exactly bilinear in the
+COP offset and the force (:class:`FrameProblem`), so the LM residual is exact and cheap, and the
+generalized forces with the reconciled contact (``tau``) come from the same model. Two builders
+of the same problems: :func:`frame_problem` (MJX, pure JAX, traceable; :func:`solve_clip`) and
+:func:`host_problems` (MuJoCo C on the host; :func:`solve_host`, what :func:`reconcile_trial`
+uses: no per-model or per-clip-length compile, the LM on the 6 root rows compiles once). The
+tests check both against :func:`ddid_jax.dynamics.inverse_dynamics` and against each other.
 
 Frames without data
 -------------------
@@ -62,6 +65,7 @@ from jaxtyping import Array, Bool, Float, Int
 from mujoco.mjx._src import smooth
 
 from ddid_jax.preprocess._common import require_trial_for_model
+from ddid_jax.preprocess import host
 from ddid_jax import dynamics
 from ddid_jax.errors import InputError
 from ddid_jax.io.database import CHI_FIELDS, MotionDatabase, TrialRecord, update_database
@@ -338,6 +342,70 @@ solve_clip = eqx.filter_jit(solve_frames)
 
 
 # ------------------------------------------------------------------------------------------------
+# The same problems built on the host (MuJoCo C), solved by one model-independent compiled LM
+# ------------------------------------------------------------------------------------------------
+def host_problems(model: BodyModel, clip: ClipInput) -> FrameProblem:
+    """Every frame's :class:`FrameProblem` (numpy, frame axis first) from MuJoCo's C engine.
+
+    Equals :func:`frame_problem` vmapped over the clip (``tests/test_reconcile.py``) without any
+    MJX compile: RNE and the foot Jacobians at the initial COP per frame, ``J^T`` of the
+    coordinate map (:func:`ddid_jax.preprocess.host.frame_dynamics`).
+    """
+    a = lambda x: np.asarray(x, dtype=np.float64)  # noqa: E731
+    cop0 = a(clip.cop_init)
+    h = a(clip.cop_height)
+    p0 = np.stack([cop0[..., 0], np.broadcast_to(h, cop0.shape[:2]), cop0[..., 1]], axis=-1)
+    fd = host.frame_dynamics(model, a(clip.q), a(clip.qd), a(clip.qdd), points=p0)
+    return FrameProblem(
+        base=fd.bias, jac_force=fd.jac_force, jac_rot=fd.jac_rot, force0=a(clip.force_init), cop0=cop0,
+        tau0=a(clip.tau_init), force_prior=a(clip.force_meas), cop_prior=a(clip.cop_meas), tau_prior=a(clip.tau_meas),
+        loaded=a(clip.loaded), feet=fd.feet,
+    )
+
+
+@eqx.filter_jit
+def _solve_root_problems(p: FrameProblem, w: Weights, max_steps: int, rtol: float, atol: float) -> FrameSolution:
+    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+    return jax.vmap(lambda pp: solve_frame(pp, w, solver, max_steps))(p)
+
+
+def _contact_force_np(force, cop, tau, p: FrameProblem) -> np.ndarray:
+    """numpy :func:`contact_force_model` over frames: (T, 2, nc)."""
+    dcop = cop - p.cop0
+    delta = np.stack([dcop[..., 0], np.zeros_like(dcop[..., 0]), dcop[..., 1]], axis=-1)
+    moment = np.cross(delta, force)
+    moment[..., UP] += tau
+    return np.einsum("tfci,tfi->tfc", p.jac_force, force) + np.einsum("tfci,tfi->tfc", p.jac_rot, moment)
+
+
+def solve_host(
+    model: BodyModel, clip: ClipInput, weights: Weights, max_steps: int = 64, rtol: float = 1e-10,
+    atol: float = 1e-10, chunk: int = 256,
+) -> ClipOutput:
+    """:func:`solve_frames` with the problems from :func:`host_problems`.
+
+    The LM only sees the 6 root rows, so its compile does not depend on the model: frames go
+    through one jitted, vmapped solve in chunks of ``chunk`` (the last padded), compiled once
+    per process (and per ``max_steps, rtol, atol``).
+    """
+    p = host_problems(model, clip)
+    root = np.asarray(model.root_index)
+    pr = p._replace(base=p.base[:, root], jac_force=p.jac_force[:, :, root], jac_rot=p.jac_rot[:, :, root])
+    T = p.base.shape[0]
+    parts = []
+    for s in range(0, T, chunk):
+        idx = np.minimum(np.arange(s, s + chunk), T - 1)
+        sub = jax.tree_util.tree_map(lambda x: jnp.asarray(x[idx]), pr)
+        out = _solve_root_problems(sub, weights, int(max_steps), float(rtol), float(atol))
+        parts.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[: min(chunk, T - s)], out))
+    sol = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, axis=0), *parts)
+    ld = p.loaded
+    after = p.base - _contact_force_np(sol.force, sol.cop, sol.tau, p).sum(1)
+    before = p.base - _contact_force_np(p.force_prior * ld[..., None], p.cop0, p.tau_prior * ld, p).sum(1)
+    return ClipOutput(sol, before, after, p.feet, p)
+
+
+# ------------------------------------------------------------------------------------------------
 # Trial level (host side)
 # ------------------------------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
@@ -505,7 +573,7 @@ def reconcile_trial(model: BodyModel, trial: TrialRecord, config: ReconcileConfi
         cop_height=jnp.asarray(trial.cop_height, dtype=float), loaded=jnp.asarray(loaded, dtype=float),
     )
     weights = make_weights(model, config)
-    sol, before, after, feet, _ = solve_clip(model, clip, weights, config.max_steps, config.rtol, config.atol)
+    sol, before, after, feet, _ = solve_host(model, clip, weights, config.max_steps, config.rtol, config.atol)
     sol = jax.tree_util.tree_map(np.asarray, sol)
     before, after, feet = np.asarray(before), np.asarray(after), np.asarray(feet)
     root = np.asarray(model.root_index)
@@ -615,6 +683,8 @@ __all__ = [
     "contact_force_model",
     "frame_problem",
     "generalized_model",
+    "host_problems",
+    "solve_host",
     "leg_length",
     "make_weights",
     "reconcile_database",

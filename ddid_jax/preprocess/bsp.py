@@ -111,7 +111,10 @@ class BSPConfig:
 
     Attributes:
         w_residual, w_inertia, w_mass, w_com: w1..w4 of Eq. 4 (paper: 0.1, 10, 5, 10).
-        n_frames: K, equally spaced frames per trial.
+        n_frames: K, equally spaced frames per trial (the paper gives no number). Default 100: with
+            the regressor more frames cost nothing, and on the dev walking trials the Eq. 5 force
+            change falls from 5.08 to 4.86 % BW (Gait2354 walk1) and 4.97 to 4.93 (Arnold walk3)
+            against K = 30 (the tests use K = 30).
         edge_frames: frames dropped at each end of a trial before choosing the K frames.
         units: ``"normalised"`` (default) or ``"si"`` (the paper's literal units); module docstring.
         rtol, atol, max_steps: Levenberg-Marquardt stopping criteria.
@@ -127,12 +130,12 @@ class BSPConfig:
     w_inertia: float = PAPER_WEIGHTS[1]
     w_mass: float = PAPER_WEIGHTS[2]
     w_com: float = PAPER_WEIGHTS[3]
-    n_frames: int = 30
+    n_frames: int = 100
     edge_frames: int = 5
     units: Literal["normalised", "si"] = "normalised"
     rtol: float = 1e-6
     atol: float = 1e-6
-    max_steps: int = 100
+    max_steps: int = 500  # cheap since the regressor (slow trials, e.g. Hamner2013 run200, take ~270)
     eval_chunk: int = 256
     mass_ratio_tol: float = 0.05
     spread_tol: float = 0.25

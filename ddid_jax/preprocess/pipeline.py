@@ -6,6 +6,11 @@ Per subject, in order (each stage is a module of :mod:`ddid_jax.preprocess`):
    stated mass against the plates, frames with a loaded foot off the plates; the measured
    contact is re-sampled at the estimated offset (``chi_aligned``) and the unmeasured support is
    removed from the trial's ``measured`` mask.
+   A subject whose stated mass the plates contradict (the mean ratio of plate-implied to stated
+   mass over its trials with a reliable check is off by more than
+   ``CheckOptions.mass_tolerance``) gets the plate-implied mass: every segment mass and inertia
+   is scaled by that ratio before Eq. 4 and Eq. 5 (``PreprocessConfig.correct_mass``); the
+   subject is named in its ``flags`` and ``mass_correction`` entry, never averaged silently.
 2. :mod:`~ddid_jax.preprocess.bsp` — Eq. 4: segment masses, centres of mass and inertias from K
    equally spaced frames of each aligned trial, averaged over the subject's trials.
 3. :mod:`~ddid_jax.preprocess.reconcile` — Eq. 5 with the fitted segment parameters: per frame,
@@ -14,17 +19,26 @@ Per subject, in order (each stage is a module of :mod:`ddid_jax.preprocess`):
 
 Everything is written back atomically: per trial ``derived/chi_aligned``, ``chi_reconciled``,
 ``tau``, ``reconciled``, ``unmeasured_support`` and ``measured_checked``; per subject the fitted
-segment parameters as attribute ``bsp_fit_json``. The raw measured ``chi`` stays as it was.
+segment parameters as attribute ``bsp_fit_json`` and its part of the summary as
+``preprocess_summary_json`` (:func:`stored_summary` puts the summary back together). The raw
+measured ``chi`` stays as it was.
+
+Timing (``summary["timing_s"]``): ``total`` wall time, ``compile`` the time JAX spent tracing,
+lowering and compiling (``jax.monitoring`` events), ``run`` = total - compile, and the wall time
+of each stage.
 """
 
 from __future__ import annotations
 
+import contextlib
+import copy
 import dataclasses
 import json
 import time
 from pathlib import Path
 from typing import Callable
 
+import jax.monitoring
 import numpy as np
 
 from ddid_jax.io.database import MotionDatabase, TrialRecord, update_database
@@ -38,9 +52,73 @@ class PreprocessConfig:
 
     bsp: bsp.BSPConfig = dataclasses.field(default_factory=bsp.BSPConfig)
     reconcile: reconcile.ReconcileConfig = reconcile.CONSISTENT
+    checks: checks.CheckOptions = dataclasses.field(default_factory=checks.CheckOptions)
     align: bool = True
     fit_bsp: bool = True
+    correct_mass: bool = True
 
+
+_COMPILE_EVENTS = (
+    "/jax/core/compile/jaxpr_trace_duration",
+    "/jax/core/compile/jaxpr_to_mlir_module_duration",
+    "/jax/core/compile/backend_compile_duration",
+)
+
+
+@contextlib.contextmanager
+def compile_timer():
+    """Sums the seconds JAX spends tracing, lowering and compiling inside the block."""
+    acc = {"s": 0.0}
+
+    def listen(event: str, duration: float, **_):
+        if event in _COMPILE_EVENTS:
+            acc["s"] += float(duration)
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        yield acc
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+
+
+def scale_mass(model: BodyModel, ratio: float) -> BodyModel:
+    """``model`` with every segment mass and inertia times ``ratio`` (C and MJX sides).
+
+    Uniform scaling keeps the centres of mass and the mass distribution: the model of the same
+    body with the mass the plates imply.
+    """
+    mj = copy.copy(model.mj_model)
+    mj.body_mass[:] = np.asarray(model.mjx_model.body_mass) * ratio
+    mj.body_inertia[:] = np.asarray(model.mjx_model.body_inertia) * ratio
+    mj.body_subtreemass[:] = np.asarray(model.mjx_model.body_subtreemass) * ratio
+    mx = model.mjx_model
+    new = mx.replace(body_mass=mx.body_mass * ratio, body_inertia=mx.body_inertia * ratio,
+                     body_subtreemass=mx.body_subtreemass * ratio)
+    return dataclasses.replace(model, mj_model=mj, mjx_model=new)
+
+
+def subject_mass_ratio(tcs, tolerance: float) -> tuple[float, int, bool]:
+    """Mean plate-implied / stated mass over the trials with a reliable check; flagged?"""
+    ratios = [c.mass.ratio for c in tcs if c.mass.reliable and np.isfinite(c.mass.ratio)]
+    if not ratios:
+        return float("nan"), 0, False
+    r = float(np.mean(ratios))
+    return r, len(ratios), bool(abs(r - 1.0) > tolerance)
+
+
+def stored_summary(path: str | Path) -> dict | None:
+    """The summary of the last ``preprocess_database(write=True)`` on ``path``, or None."""
+    out: dict = {"subjects": {}, "trials": {}, "timing_s": {}}
+    with MotionDatabase(path) as db:
+        for key in db.subject_keys():
+            text = db.subject(key).attrs.get("preprocess_summary_json")
+            if not text:
+                return None
+            part = json.loads(text)
+            out["subjects"][key] = part["subject"]
+            out["trials"].update(part["trials"])
+            out["timing_s"] = part["timing_s"]
+    return out
 
 def aligned_trial(trial: TrialRecord, tc: checks.TrialChecks) -> TrialRecord:
     """The trial with its contact re-sampled at the estimated offset and the checked mask."""
@@ -74,15 +152,18 @@ def preprocess_database(
     out: dict = {"subjects": {}, "trials": {}, "timing_s": {}}
     derived: dict[str, dict[str, np.ndarray]] = {}
     subject_attrs: dict[str, dict] = {}
+    stage = {"checks": 0.0, "bsp": 0.0, "reconcile": 0.0}
     t_start = time.perf_counter()
-    with MotionDatabase(path) as db:
+    with compile_timer() as compiled, MotionDatabase(path) as db:
         for key in db.subject_keys():
             subject = db.subject(key)
             model: BodyModel = subject.body_model()
             trials = db.trials(subject=key)
             # 1. checks and alignment
-            tc = {t.name: checks.check_trial(model, t, mass_kg=subject.mass_kg) for t in trials}
+            t0 = time.perf_counter()
+            tc = {t.name: checks.check_trial(model, t, config.checks, mass_kg=subject.mass_kg) for t in trials}
             aligned = [aligned_trial(t, tc[t.name]) if config.align else t for t in trials]
+            stage["checks"] += time.perf_counter() - t0
             for t in trials:
                 c = tc[t.name]
                 say(
@@ -90,24 +171,46 @@ def preprocess_database(
                     f"{c.mass.ratio:.3f}{' (flagged)' if c.mass.flagged else ''}, "
                     f"unmeasured support {int(c.unmeasured_support.sum())} foot-frames"
                 )
+            # stated mass against the plates, per subject
+            ratio, n_ratio, mass_flagged = subject_mass_ratio(tc.values(), config.checks.mass_tolerance)
+            base = model
+            mass_flags = []
+            correction = None
+            if mass_flagged:
+                mass_flags.append(
+                    f"{key}: stated mass {subject.mass_kg:.2f} kg disagrees with the plates (implied "
+                    f"{ratio * subject.mass_kg:.2f} kg, ratio {ratio:.3f} over {n_ratio} trial(s))"
+                    + ("; segment masses scaled to the plate-implied mass" if config.correct_mass else "")
+                )
+                say(mass_flags[-1])
+                if config.correct_mass:
+                    base = scale_mass(model, ratio)
+                    correction = {"ratio": ratio, "implied_mass_kg": ratio * subject.mass_kg,
+                                  "corrected_mass_kg": base.mass, "trials": n_ratio}
             # 2. segment parameters
+            t0 = time.perf_counter()
             fit = None
-            fitted = model
+            fitted = base
             if config.fit_bsp:
-                fit = bsp.fit_subject(model, aligned, config.bsp, subject=key, stated_mass_kg=subject.mass_kg)
+                fit = bsp.fit_subject(base, aligned, config.bsp, subject=key, stated_mass_kg=base.mass)
                 fitted = fit.model
                 for flag in fit.flags:
                     say(f"{key}: {flag}")
                 subject_attrs[key] = {"bsp_fit_json": _bsp_json(fit)}
+            stage["bsp"] += time.perf_counter() - t0
             masses = np.asarray(fitted.mj_model.body_mass) if fit is None else fit.mass
             names = fit.body_names if fit is not None else fitted.body_names
             out["subjects"][key] = {
                 "mass_kg": float(subject.mass_kg),
                 "model_mass_kg": float(np.sum(masses)),
                 "segment_masses_kg": {n: float(m) for n, m in zip(names, masses) if m > 0},
-                "flags": list(fit.flags) if fit is not None else [],
+                "mass_ratio_plates_over_stated": ratio,
+                "mass_flagged": mass_flagged,
+                "mass_correction": correction,
+                "flags": mass_flags + (list(fit.flags) if fit is not None else []),
             }
             # 3. reconciliation with the fitted parameters
+            t0 = time.perf_counter()
             for t_raw, t in zip(trials, aligned):
                 before = reconcile.reconcile_trial(model, t_raw, config.reconcile)
                 rec = reconcile.reconcile_trial(fitted, t, config.reconcile)
@@ -120,6 +223,10 @@ def preprocess_database(
                     "root_residual_force_n_after": sa.root_force_rms_n_after,
                     "root_residual_moment_n_m_before": sb.root_moment_rms_n_m_before,
                     "root_residual_moment_n_m_after": sa.root_moment_rms_n_m_after,
+                    "root_residual_moment_pct_bw_m_before": 100 * sb.root_moment_rms_n_m_before / sb.body_weight_n,
+                    "root_residual_moment_pct_bw_m_after": 100 * sa.root_moment_rms_n_m_after / sa.body_weight_n,
+                    "body_weight_n_before": sb.body_weight_n,
+                    "body_weight_n_after": sa.body_weight_n,
                     "root_residual_force_pct_bw_aligned_fitted": sa.root_force_rms_pct_bw_before,
                     "force_change_pct_bw": sa.force_change_rms_pct_bw,
                     "time_offset_ms": 1000.0 * c.alignment.offset_s,
@@ -142,10 +249,26 @@ def preprocess_database(
                     f"{entry['root_residual_moment_n_m_before']:.1f} -> {entry['root_residual_moment_n_m_after']:.1f} N m, "
                     f"force change {entry['force_change_pct_bw']:.2f} % BW"
                 )
-    out["timing_s"]["total"] = time.perf_counter() - t_start
+            stage["reconcile"] += time.perf_counter() - t0
+    total = time.perf_counter() - t_start
+    out["timing_s"] = {"total": total, "compile": compiled["s"], "run": total - compiled["s"],
+                       **{f"stage_{k}": v for k, v in stage.items()}}
+    say("timing: " + ", ".join(f"{k} {v:.1f} s" for k, v in out["timing_s"].items()))
     if write:
+        for key, sub in out["subjects"].items():
+            part = {"subject": sub, "trials": {n: e for n, e in out["trials"].items() if n.startswith(key + "/")},
+                    "timing_s": out["timing_s"]}
+            subject_attrs.setdefault(key, {})["preprocess_summary_json"] = json.dumps(part)
         update_database(path, derived=derived, subject_attrs=subject_attrs)
     return out
 
 
-__all__ = ["PreprocessConfig", "aligned_trial", "preprocess_database"]
+__all__ = [
+    "PreprocessConfig",
+    "aligned_trial",
+    "compile_timer",
+    "preprocess_database",
+    "scale_mass",
+    "stored_summary",
+    "subject_mass_ratio",
+]

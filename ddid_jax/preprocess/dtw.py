@@ -19,10 +19,17 @@ pressure. Here:
 Channels (:data:`CHANNELS`): hip, knee and ankle flexion (degrees; knee flexion positive
 whatever the model's sign convention), vertical and fore-aft ground force of the right foot
 (% body weight; fore-aft positive along the direction of travel), the right foot's COP along
-the foot from the heel (% of foot length, stance only; the foot's heel is placed from its COP
-track, see :func:`ddid_jax.preprocess.sync.foot_track_from_cop`), and, when inverse-dynamics
+the foot from the heel (stance only), and, when inverse-dynamics
 torques are given, hip, knee and ankle flexion torques (N m / kg). Values that were not
 measured (foot loaded off the plates, swing-phase COP) are NaN and left out of the averages.
+
+Foot-aligned COP: with the foot's heel and toe points from the kinematics (``foot_points``,
+e.g. :func:`ddid_jax.preprocess.checks.body_kinematics` or :func:`ddid_jax.dynamics.foot_segments`),
+the COP is projected on the floor onto the heel-to-toe line of the foot at that frame, in % of
+the heel-to-toe distance (0 = heel point, 100 = toe point). Without kinematics the foot is placed
+from its COP track (:func:`ddid_jax.preprocess.sync.foot_track_from_cop`), in % of a nominal
+``foot_length_m``; that placement assumes the COP track is centred on the sole, so it cannot show
+where on the foot the load really is.
 """
 
 from __future__ import annotations
@@ -61,7 +68,7 @@ CHANNELS: dict[str, str] = {
     "ankle_dorsiflexion": "deg",
     "vgrf": "% BW",
     "ap_grf": "% BW",
-    "cop_progression": "% foot length",
+    "cop_progression": "% heel-to-toe",
     "hip_torque": "N m/kg",
     "knee_torque": "N m/kg",
     "ankle_torque": "N m/kg",
@@ -208,8 +215,12 @@ def cycle_channels(
     body_mass_kg: float | None = None,
     torques: np.ndarray | None = None,
     foot_length_m: float = 0.26,
+    foot_points: np.ndarray | None = None,
 ) -> tuple[dict[str, np.ndarray], float]:
     """(T,) per-frame channels of the right side of one trial (see the module docstring).
+
+    ``foot_points``: optional (T, 2, 2, 3) heel and toe points of each foot (world frame,
+    ``dynamics.foot_segments`` layout); when given, the COP channel is foot-aligned with them.
 
     Returns:
         ``(channels, body_weight_n)``; body weight from ``body_mass_kg`` or, when not given, the
@@ -247,9 +258,18 @@ def cycle_channels(
     d = track.heading[:, 0]
     out["vgrf"] = np.where(meas, 100.0 * chi[:, 1] / bw, np.nan)
     out["ap_grf"] = np.where(meas, 100.0 * (chi[:, 0] * d[:, 0] + chi[:, 2] * d[:, 1]) / bw, np.nan)
-    uv = track.to_foot_frame(loads.cop[..., [0, 2]])[:, 0]
     reliable = meas & (chi[:, 1] > 0.05 * bw)
-    out["cop_progression"] = np.where(reliable, 100.0 * uv[:, 0] / foot_length_m, np.nan)
+    if foot_points is not None:
+        fp = np.asarray(foot_points, float)
+        if fp.shape != (trial.n_frames, 2, 2, 3):
+            raise InputError(f"foot_points for '{trial.name}' must have shape {(trial.n_frames, 2, 2, 3)}, got {fp.shape}")
+        heel, toe = fp[:, 0, 0][:, [0, 2]], fp[:, 0, 1][:, [0, 2]]
+        axis = toe - heel
+        s = ((chi[:, 3:5] - heel) * axis).sum(-1) / np.maximum((axis * axis).sum(-1), 1e-12)
+        out["cop_progression"] = np.where(reliable, 100.0 * s, np.nan)
+    else:
+        uv = track.to_foot_frame(loads.cop[..., [0, 2]])[:, 0]
+        out["cop_progression"] = np.where(reliable, 100.0 * uv[:, 0] / foot_length_m, np.nan)
     if torques is not None:
         tau = np.asarray(torques, float)
         if tau.shape != trial.q.shape:
@@ -342,6 +362,7 @@ def patterns(
     *,
     body_mass_kg: Mapping[str, float] | None = None,
     torques: Mapping[str, np.ndarray] | None = None,
+    foot_points: Mapping[str, np.ndarray] | None = None,
     n_points: int = N_POINTS,
     n_iter: int = 2,
     window: int | None = None,
@@ -355,6 +376,8 @@ def patterns(
             total vertical force over the trial's complete cycles.
         torques: ``{trial name: (T, C) joint torques}`` (e.g. inverse dynamics); torque channels
             appear only when every trial has one.
+        foot_points: ``{trial name: (T, 2, 2, 3)}`` heel and toe points from the kinematics; the
+            COP of those trials is foot-aligned with them (:func:`cycle_channels`).
         n_points: samples per cycle.
         n_iter: reference refinement rounds.
         window: optional DTW band half-width, samples.
@@ -369,7 +392,8 @@ def patterns(
         cyc = segment_cycles(tr.contact[:, 0])
         if not cyc:
             continue
-        ch, _ = cycle_channels(tr, body_mass_kg=mass, torques=torques[tr.name] if with_tau else None)
+        fp = None if not foot_points else foot_points.get(tr.name)
+        ch, _ = cycle_channels(tr, body_mass_kg=mass, torques=torques[tr.name] if with_tau else None, foot_points=fp)
         arr = np.stack([ch[c] for c in names], -1)
         for a, b in cyc:
             lin.append(_resample(arr[a : b + 1], n_points))

@@ -96,6 +96,10 @@ __all__ = [
     "plate_at",
     "tilted_weights",
     "sync_trial",
+    "IDENT_LOAD_FS",
+    "IDENT_MIN_FRAMES",
+    "k_crlb",
+    "identifiable_k_error",
 ]
 
 W1 = 100.0
@@ -106,6 +110,10 @@ N_SENSORS = 99
 """Sensors per insole (paper: 99, Novel pedar)."""
 NOISE_FS = 0.03
 """Reading accuracy, fraction of full scale (paper: linear within +-3 % of full scale)."""
+IDENT_LOAD_FS = 0.1
+"""A sensor counts as identifiable when its calibrated load exceeds this fraction of full scale ..."""
+IDENT_MIN_FRAMES = 50
+"""... in at least this many insole frames (:func:`identifiable_k_error`)."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -834,3 +842,78 @@ def sync_trial(
         k_rms_rel_error_seen=float(np.sqrt(np.mean(rel[seen] ** 2))) if seen.any() else float("nan"),
         identifiable=(res.rank[0] == rel.shape[1], res.rank[1] == rel.shape[1]),
     )
+
+
+# --------------------------------------------------------------------------------------------
+# How well k can be known at all (Cramer-Rao) and the identifiable sensors
+# --------------------------------------------------------------------------------------------
+
+
+def k_crlb(rec: InsoleRecording, w1: float = W1, noise_fs: float = NOISE_FS) -> Float[np.ndarray, "2 M"]:
+    """Cramer-Rao lower bound on the relative standard deviation of each ``k_m``, per foot.
+
+    The Eq. 2 data of one insole frame are three numbers (``F_z`` and the two COP moments, the
+    moments weighted by ``sqrt(w1)``); with the *true* conductances ``g_m = P_m / k_m`` they are
+    ``W diag(g) k + e`` with ``W = [1; sqrt(w1) u; sqrt(w1) v]`` and ``e = -W n``, where ``n`` is the
+    reading noise of the loaded sensors (uniform in +-``noise_fs`` full scale: variance
+    ``(noise_fs FS)^2 / 3``, independent per sensor and frame). The Fisher information of ``k`` is
+    ``sum_t (W diag g_t)^T C_t^-1 (W diag g_t)`` with ``C_t = W diag(var n_t) W^T``; no unbiased
+    estimator of ``k`` from these data has a smaller variance than the diagonal of its inverse.
+    It is optimistic for the real problem (the regressors are known exactly here; in Eq. 2 they
+    carry the same noise, and the plate side is interpolated). Uses the simulation's truth
+    (``pressure_true``, ``k_true``): it is a property of the recording, not an estimate.
+    """
+    pos = rec.layout.positions
+    M = pos.shape[0]
+    W = np.stack([np.ones(M), np.sqrt(w1) * pos[:, 0], np.sqrt(w1) * pos[:, 1]])  # (3, M)
+    var = (noise_fs * rec.full_scale_n) ** 2 / 3.0
+    out = np.full((2, M), np.inf)
+    for f in range(2):
+        P = rec.pressure_true[:, f]
+        on = P > 0
+        frames = np.flatnonzero(on.any(1))
+        if frames.size == 0:
+            continue
+        fisher = np.zeros((M, M))
+        for t in frames:
+            A = W * (P[t] / rec.k_true[f])[None, :]
+            C = (W[:, on[t]] * var[on[t]]) @ W[:, on[t]].T
+            C += 1e-12 * np.trace(C) * np.eye(3)
+            fisher += A.T @ np.linalg.solve(C, A)
+        cov = np.linalg.pinv(fisher, rcond=1e-13, hermitian=True)
+        sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        seen = on.any(0)
+        out[f] = np.where(seen, sd / rec.k_true[f], np.inf)
+    return out
+
+
+def identifiable_k_error(
+    rep: SyncReport, load_fs: float = IDENT_LOAD_FS, min_frames: int = IDENT_MIN_FRAMES
+) -> dict[str, float | int]:
+    """k_m errors over the sensors the data can identify, and the Cramer-Rao bound.
+
+    A sensor is *identifiable* when its calibrated load ``k_m / R_m`` (recovered ``k``, observed
+    readings only) exceeds ``load_fs`` of its full scale in at least ``min_frames`` insole frames.
+    Returns the count, the RMS relative error over those sensors and over all, the RMS and median
+    of :func:`k_crlb` (all sensors read at least once; unread sensors count as 100 %, the prior
+    spread being ~20 %), and ``frames_needed_3pct``: loaded insole frames per foot for the
+    median sensor's bound to reach 3 % (the bound falls as 1 / sqrt(frames)).
+    """
+    rec, res = rep.recording, rep.result
+    g = np.where(np.isfinite(rec.resistance), 1.0 / rec.resistance, 0.0)
+    load = g * res.k[None]
+    sel = (load > load_fs * rec.full_scale_n[None, None, :]).sum(0) >= min_frames  # (2, M)
+    rel = (res.k - rec.k_true) / rec.k_true
+    bound = k_crlb(rec, w1=res.w1)
+    b = np.minimum(bound, 1.0)
+    med = float(np.median(b))
+    loaded = max(1, int(np.mean(res.loaded_frames)))
+    return {
+        "k_ident_count": int(sel.sum()),
+        "k_rms_rel_error_identifiable": float(np.sqrt(np.mean(rel[sel] ** 2))) if sel.any() else float("nan"),
+        "k_crlb_rms_rel": float(np.sqrt(np.mean(b**2))),
+        "k_crlb_median_rel": med,
+        "k_crlb_rms_identifiable": float(np.sqrt(np.mean(b[sel] ** 2))) if sel.any() else float("nan"),
+        "k_crlb_below_3pct": int((bound < 0.03).sum()),
+        "frames_needed_3pct": float(loaded * (med / 0.03) ** 2),
+    }

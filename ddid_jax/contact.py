@@ -1,0 +1,415 @@
+"""Foot-ground contact: contact states (motion primitives), contact labels from measured forces
+or from kinematics alone, the friction-pyramid basis and the world positions of the contact
+points.
+
+Conventions
+-----------
+Feet are ordered ``FEET = ("r", "l")``; the ground frame is OpenSim's (+Y up, ``up_axis = 1``),
+and per-foot ``chi`` is ``(fx, fy, fz, cop_x, cop_z, tau_y)`` (see :mod:`ddid_jax.io.database`).
+
+Motion primitives (paper Sec. 5.2)
+----------------------------------
+The paper segments motions into four contact configurations: right foot contact, left foot
+contact, double contact and flight. Here they are ``PRIMITIVES = ("flight", "right", "left",
+"double")`` with integer codes 0..3, i.e. ``code = right + 2 * left`` for the two contact
+booleans, so a code is also a 2-bit mask (bit 0 right, bit 1 left).
+
+Contact labels
+--------------
+* :func:`labels_from_forces`: a foot is in contact when its vertical force exceeds 20 N
+  (DESIGN.md; the paper gives no threshold).
+* :func:`labels_from_kinematics`: contact from the motion alone (the paper does not say how an
+  input motion without forces is segmented; it needs its contact states, Sec. 5.2). A foot is
+  in contact when one of its contact points is *low* and *at rest on the support surface*; see
+  :class:`KinematicContactOptions` for every threshold and why it is set the way it is.
+
+Friction pyramid (paper Sec. 5.4, Eq. 20)
+-----------------------------------------
+:func:`friction_basis` gives the paper's 4 basis vectors per contact point. The paper only says
+they "approximately span the friction cone"; here they are the 4 edges of the pyramid
+*inscribed* in the Coulomb cone ``|F_horizontal| <= mu F_vertical``, along the +-X and +-Z
+horizontal axes: every non-negative combination is inside the cone, and the pyramid touches the
+cone along its 4 edges.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+from ddid_jax import dynamics
+from ddid_jax.errors import InputError
+from ddid_jax.model.build import BodyModel
+
+__all__ = [
+    "PRIMITIVES",
+    "FLIGHT",
+    "RIGHT",
+    "LEFT",
+    "DOUBLE",
+    "DEFAULT_MU",
+    "FORCE_THRESHOLD_N",
+    "KinematicContactOptions",
+    "KinematicContactDetail",
+    "contact_from_codes",
+    "contact_point_kinematics",
+    "contact_points_world",
+    "friction_basis",
+    "kinematic_contact_detail",
+    "label_agreement",
+    "labels_from_forces",
+    "labels_from_kinematics",
+    "point_forces_wrench",
+    "primitive_codes",
+]
+
+PRIMITIVES: tuple[str, str, str, str] = ("flight", "right", "left", "double")
+"""Contact states (motion primitives of the paper's Sec. 5.2), indexed by their code 0..3."""
+FLIGHT, RIGHT, LEFT, DOUBLE = 0, 1, 2, 3
+
+DEFAULT_MU = 0.8
+"""Friction coefficient of the data acquisition environment (paper Sec. 5.4)."""
+
+FORCE_THRESHOLD_N = 20.0
+"""Vertical force above which a foot counts as loaded (DESIGN.md), N."""
+
+UP_AXIS = 1  # OpenSim ground frame, +Y up
+
+
+# ------------------------------------------------------------------------------------------------
+# Contact states
+# ------------------------------------------------------------------------------------------------
+def labels_from_forces(
+    chi: Float[np.ndarray, "T 2 6"], threshold_n: float = FORCE_THRESHOLD_N
+) -> Bool[np.ndarray, "T 2"]:
+    """Contact per frame and foot from measured contact: vertical force ``fy > threshold_n``.
+
+    Strictly greater, as the importer's ``contact`` labels. Works on numpy or JAX arrays
+    (returns the same kind).
+    """
+    xp = jnp if isinstance(chi, jax.Array) else np
+    chi = xp.asarray(chi)
+    if chi.ndim != 3 or chi.shape[1:] != (2, 6):
+        raise InputError(f"chi must be (T, 2, 6), got shape {tuple(chi.shape)}")
+    return chi[..., UP_AXIS] > threshold_n
+
+
+def primitive_codes(contact: Bool[np.ndarray, "T 2"]) -> Int[np.ndarray, " T"]:
+    """Primitive code per frame: 0 flight, 1 right, 2 left, 3 double (``right + 2 * left``)."""
+    xp = jnp if isinstance(contact, jax.Array) else np
+    c = xp.asarray(contact)
+    if c.ndim != 2 or c.shape[1] != 2:
+        raise InputError(f"contact must be (T, 2), got shape {tuple(c.shape)}")
+    c = c.astype(bool)
+    return c[:, 0].astype(np.int32) + 2 * c[:, 1].astype(np.int32)
+
+
+def contact_from_codes(codes: Int[np.ndarray, " T"]) -> Bool[np.ndarray, "T 2"]:
+    """Inverse of :func:`primitive_codes`: (T,) codes 0..3 -> (T, 2) contact booleans."""
+    xp = jnp if isinstance(codes, jax.Array) else np
+    k = xp.asarray(codes)
+    return xp.stack([(k & 1) != 0, (k & 2) != 0], axis=-1)
+
+
+# ------------------------------------------------------------------------------------------------
+# Contact points and the friction pyramid (pure JAX, one frame)
+# ------------------------------------------------------------------------------------------------
+def friction_basis(mu: float = DEFAULT_MU) -> Float[Array, "4 3"]:
+    """The 4 unit edge vectors of the friction pyramid inscribed in the cone of coefficient mu.
+
+    Rows are ``(+-mu, 1, 0) / sqrt(1 + mu^2)`` and ``(0, 1, +-mu) / sqrt(1 + mu^2)`` in the
+    ground frame (+Y up): edges along +X, +Z, -X, -Z, in that order. The paper's ``B_m`` (3 x 4)
+    is the transpose. Differentiable in ``mu`` (motion editing changes it).
+    """
+    mu = jnp.asarray(mu, dtype=jnp.result_type(float))
+    one = jnp.ones_like(mu)
+    zero = jnp.zeros_like(mu)
+    rows = jnp.stack(
+        [
+            jnp.stack([mu, one, zero]),
+            jnp.stack([zero, one, mu]),
+            jnp.stack([-mu, one, zero]),
+            jnp.stack([zero, one, -mu]),
+        ]
+    )
+    return rows / jnp.sqrt(1.0 + mu * mu)
+
+
+def _foot_point_lists(model: BodyModel) -> tuple[tuple[tuple[int, tuple[float, float, float]], ...], int]:
+    counts = {len(f.contact_points) for f in model.feet}
+    if len(counts) != 1 or 0 in counts:
+        raise InputError(
+            f"model {model.name!r}: both feet need the same non-zero number of contact points, "
+            f"got {[len(f.contact_points) for f in model.feet]}"
+        )
+    pts = tuple(p for f in model.feet for p in f.contact_points)
+    return pts, counts.pop()
+
+
+def contact_points_world(model: BodyModel, q: Float[Array, " nc"]) -> Float[Array, "2 M 3"]:
+    """World positions of each foot's contact points, [foot (r, l), point, xyz] (one frame).
+
+    The points are ``BodyModel.feet[k].contact_points`` (for OpenSim models: heel, medial and
+    lateral MTP, toe tip, all fixed to the calcaneus). Pure JAX; vmap over frames.
+    """
+    pts, m = _foot_point_lists(model)
+    return dynamics.body_points(model, q, pts).reshape(2, m, 3)
+
+
+def contact_point_kinematics(
+    model: BodyModel, q: Float[Array, " nc"], qd: Float[Array, " nc"]
+) -> tuple[Float[Array, "2 M 3"], Float[Array, "2 M 3"]]:
+    """Positions and velocities (``d/dt`` along ``qd``, by ``jax.jvp``) of the contact points."""
+    return jax.jvp(lambda x: contact_points_world(model, x), (q,), (qd,))
+
+
+def point_forces_wrench(
+    points: Float[Array, "M 3"],
+    forces: Float[Array, "M 3"],
+    cop: Float[Array, " 3"],
+    up_axis: int = UP_AXIS,
+) -> tuple[Float[Array, " 3"], Float[Array, ""]]:
+    """Net force and free moment of point forces at contact points, about the COP (Eq. 21).
+
+    ``F = sum_m f_m`` and ``tau = (sum_m (pos_m - cop) x f_m)[up]``: the vertical component of
+    the moment about the centre of pressure, the paper's ``tau_z`` (the horizontal components
+    are what makes ``cop`` the centre of pressure and are not returned). With
+    ``forces = w @ friction_basis(mu)`` per point this is the conversion of the paper's Eq. 21.
+    """
+    force = jnp.sum(forces, axis=0)
+    moment = jnp.sum(jnp.cross(points - cop[None, :], forces), axis=0)
+    return force, moment[up_axis]
+
+
+# ------------------------------------------------------------------------------------------------
+# Contact from kinematics
+# ------------------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class KinematicContactOptions:
+    """Thresholds of :func:`labels_from_kinematics`, relative to the body.
+
+    Lengths are fractions of the model's leg length ``L``
+    (:func:`ddid_jax.preprocess.reconcile.leg_length`, the paper's ``len`` of Eq. 17, about 1 m
+    for an adult OpenSim model); speeds are fractions of ``sqrt(g L)``, the speed scale of legged
+    locomotion (Froude number 1, about 3 m/s), so one set of options fits any body size and any
+    gait from walking to sprinting. The values were chosen from these scales and checked, not
+    fitted, on the 10 development trials (per-frame agreement with the 20 N force labels 0.93 to
+    0.99 on the scored frames, walking, running, sprinting and drop jumps alike).
+
+    Attributes:
+        height_on: a contact point is low enough to *enter* contact below this height above its
+            own reference height (fraction of L; 0.03 L ~ 3 cm: heel pad and sole compression
+            plus IK noise).
+        height_off: ... and stays in contact below this height. Equal to ``height_on`` by
+            default: the height of a point resting on the floor is smooth, only its speed
+            chatters, so the hysteresis is in speed.
+        speed_on: speed relative to the support surface below which a low point enters
+            contact (fraction of sqrt(g L); 0.1 ~ 0.3 m/s: a foot at rest, up to filter noise).
+        speed_off: ... and below which it stays in contact (0.5 ~ 1.5 m/s). Loose because
+            low-pass filtered kinematics (6-12 Hz) spread the foot's deceleration at touch-down
+            and its acceleration at lift-off over several frames, while the plates see the load
+            at once.
+        min_contact_s: contact bouts shorter than this are dropped, s (0.03 s = 3 frames at
+            100 Hz; a sprint stance lasts ~0.1 s).
+        min_gap_s: gaps between contact bouts shorter than this are filled, s (running flight
+            lasts ~0.1 s).
+        reference_quantile: each contact point's reference ("on the ground") height is this
+            quantile of its height over the trial. The points (calcaneus origin, MTP joint
+            centres) sit a model- and calibration-dependent distance above the sole, so the
+            floor itself (``cop_height``) is not a usable reference; in every trial with ground
+            contact a point is at its lowest during stance. (A trial that never touches the
+            floor, or starts on a box for most of its frames, needs another reference.)
+    """
+
+    height_on: float = 0.03
+    height_off: float = 0.03
+    speed_on: float = 0.1
+    speed_off: float = 0.5
+    min_contact_s: float = 0.03
+    min_gap_s: float = 0.03
+    reference_quantile: float = 0.02
+
+    def __post_init__(self) -> None:
+        if not 0 < self.height_on <= self.height_off:
+            raise InputError(f"need 0 < height_on <= height_off, got {self.height_on}, {self.height_off}")
+        if not 0 < self.speed_on <= self.speed_off:
+            raise InputError(f"need 0 < speed_on <= speed_off, got {self.speed_on}, {self.speed_off}")
+        if self.min_contact_s < 0 or self.min_gap_s < 0:
+            raise InputError("min_contact_s and min_gap_s must be >= 0")
+        if not 0 <= self.reference_quantile < 0.5:
+            raise InputError(f"reference_quantile must be in [0, 0.5), got {self.reference_quantile}")
+
+
+@dataclasses.dataclass(frozen=True)
+class KinematicContactDetail:
+    """What :func:`kinematic_contact_detail` computed (per frame, foot and contact point).
+
+    Attributes:
+        contact: (T, 2) the labels.
+        height: (T, 2, M) height of each contact point above its reference height, m.
+        speed: (T, 2, M) speed of each point relative to the support surface, m/s.
+        reference_height: (2, M) each point's reference height (world up coordinate), m.
+        surface_velocity: (3,) velocity of the support surface (a treadmill belt), m/s.
+        leg_length: the model's leg length L, m.
+        enter, stay: (T, 2) the two hysteresis conditions before the bout-length filter.
+    """
+
+    contact: Bool[np.ndarray, "T 2"]
+    height: Float[np.ndarray, "T 2 M"]
+    speed: Float[np.ndarray, "T 2 M"]
+    reference_height: Float[np.ndarray, "2 M"]
+    surface_velocity: Float[np.ndarray, " 3"]
+    leg_length: float
+    enter: Bool[np.ndarray, "T 2"]
+    stay: Bool[np.ndarray, "T 2"]
+
+
+def _runs(b: np.ndarray) -> list[tuple[int, int]]:
+    """Half-open index ranges of the True runs of a 1-D boolean array."""
+    d = np.diff(np.concatenate([[0], np.asarray(b, dtype=np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist()))
+
+
+def _hysteresis(enter: np.ndarray, stay: np.ndarray, min_contact: int, min_gap: int) -> np.ndarray:
+    """Runs of ``stay | enter`` that contain an ``enter`` frame; short gaps filled, short bouts
+    dropped (gaps touching either end of the trial are never filled)."""
+    T = enter.shape[0]
+    c = np.zeros(T, dtype=bool)
+    for a, b in _runs(stay | enter):
+        if enter[a:b].any():
+            c[a:b] = True
+    for a, b in _runs(~c):
+        if b - a < min_gap and a > 0 and b < T:
+            c[a:b] = True
+    for a, b in _runs(c):
+        if b - a < min_contact:
+            c[a:b] = False
+    return c
+
+
+#: XLA options of the labeler's jitted kinematics: labelling a clip runs the compiled function
+#: once, so compile time (about a third less at optimisation level 0) outweighs run time
+#: (~0.2 ms per frame at level 0).
+LABELER_COMPILER_OPTIONS = {"xla_backend_optimization_level": 0}
+
+
+@functools.partial(eqx.filter_jit, compiler_options=LABELER_COMPILER_OPTIONS)
+def _point_kinematics_batch(model: BodyModel, q: Float[Array, "T nc"], qd: Float[Array, "T nc"]):
+    return jax.vmap(lambda a, b: contact_point_kinematics(model, a, b))(q, qd)
+
+
+def _point_kinematics_sequence(model: BodyModel, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(T, 2, M, 3) positions and velocities of the contact points, as numpy."""
+    p, v = _point_kinematics_batch(model, jnp.asarray(q, dtype=jnp.float64), jnp.asarray(qd, dtype=jnp.float64))
+    return np.asarray(p), np.asarray(v)
+
+
+def kinematic_contact_detail(
+    model: BodyModel,
+    q: Float[np.ndarray, "T nc"],
+    qd: Float[np.ndarray, "T nc"],
+    fps: float,
+    options: KinematicContactOptions = KinematicContactOptions(),
+    *,
+    surface_velocity: Sequence[float] | None = None,
+) -> KinematicContactDetail:
+    """Contact of each foot inferred from the kinematics alone, with the quantities behind it.
+
+    A foot is in contact when one of its contact points is low and at rest on the support
+    surface. Per point (world frame, from :func:`contact_point_kinematics`, jitted and vmapped):
+
+    * ``height = y - reference`` with ``reference`` the ``options.reference_quantile`` of the
+      point's height over the trial (see :class:`KinematicContactOptions`);
+    * ``speed = || v - surface_velocity ||`` (3-D: a point still descending onto the floor or
+      rising off it is not at rest). The support surface moves on a treadmill; unless given,
+      its velocity is estimated as the median horizontal velocity of all points while they
+      are below ``height_on`` (the belt speed on a treadmill, ~0 overground), vertical 0.
+
+    ``enter = any point with height < height_on L and speed < speed_on sqrt(g L)``,
+    ``stay = any point with height < height_off L and speed < speed_off sqrt(g L)``; a contact
+    bout is a run of ``stay`` frames containing at least one ``enter`` frame (hysteresis
+    symmetric in time, so touch-down and lift-off are treated alike). ``stay`` is loose in
+    speed because low-pass filtered kinematics spread the foot's deceleration at touch-down
+    (and its acceleration at lift-off) over several frames. Finally gaps shorter than
+    ``min_gap_s`` are filled and bouts shorter than ``min_contact_s`` dropped.
+
+    Host-side arrays in, numpy out. ``fps`` is the frame rate of ``q`` (Hz).
+    """
+    from ddid_jax.preprocess.reconcile import leg_length
+
+    q = np.asarray(q, dtype=np.float64)
+    qd = np.asarray(qd, dtype=np.float64)
+    if q.ndim != 2 or q.shape[1] != model.nc or q.shape != qd.shape:
+        raise InputError(
+            f"q and qd must both be (T, {model.nc}) for model {model.name!r}; got {q.shape}, {qd.shape}"
+        )
+    if not np.isfinite(q).all() or not np.isfinite(qd).all():
+        raise InputError("q and qd must be finite")
+    if not fps > 0:
+        raise InputError(f"fps must be positive, got {fps}")
+    up = model.up_axis
+    horiz = [k for k in range(3) if k != up]
+    g = float(np.linalg.norm(model.gravity)) or 9.80665
+    L = float(leg_length(model))
+    vscale = np.sqrt(g * L)
+
+    pos, vel = _point_kinematics_sequence(model, q, qd)  # (T, 2, M, 3)
+    ref = np.quantile(pos[..., up], options.reference_quantile, axis=0)  # (2, M)
+    height = pos[..., up] - ref[None]
+    if surface_velocity is None:
+        low = height < options.height_on * L
+        sv = np.zeros(3)
+        if low.any():
+            sv[horiz] = np.median(vel[low][:, horiz], axis=0)
+    else:
+        sv = np.asarray(surface_velocity, dtype=np.float64).reshape(3)
+    speed = np.linalg.norm(vel - sv, axis=-1)
+    enter = ((height < options.height_on * L) & (speed < options.speed_on * vscale)).any(axis=-1)
+    stay = ((height < options.height_off * L) & (speed < options.speed_off * vscale)).any(axis=-1)
+    min_c = int(round(options.min_contact_s * fps))
+    min_g = int(round(options.min_gap_s * fps))
+    contact = np.stack([_hysteresis(enter[:, f], stay[:, f], min_c, min_g) for f in range(2)], axis=1)
+    return KinematicContactDetail(
+        contact=contact,
+        height=height,
+        speed=speed,
+        reference_height=ref,
+        surface_velocity=sv,
+        leg_length=L,
+        enter=enter,
+        stay=stay,
+    )
+
+
+def labels_from_kinematics(
+    model: BodyModel,
+    q: Float[np.ndarray, "T nc"],
+    qd: Float[np.ndarray, "T nc"],
+    fps: float,
+    options: KinematicContactOptions = KinematicContactOptions(),
+    *,
+    surface_velocity: Sequence[float] | None = None,
+) -> Bool[np.ndarray, "T 2"]:
+    """(T, 2) contact labels from kinematics alone (see :func:`kinematic_contact_detail`)."""
+    return kinematic_contact_detail(
+        model, q, qd, fps, options, surface_velocity=surface_velocity
+    ).contact
+
+
+def label_agreement(
+    a: Bool[np.ndarray, "T 2"], b: Bool[np.ndarray, "T 2"], mask: Bool[np.ndarray, "T 2"] | None = None
+) -> float:
+    """Fraction of foot-frames (inside ``mask``, default all) where two label arrays agree."""
+    a, b = np.asarray(a, bool), np.asarray(b, bool)
+    if a.shape != b.shape:
+        raise InputError(f"label arrays differ in shape: {a.shape} vs {b.shape}")
+    m = np.ones_like(a) if mask is None else np.asarray(mask, bool)
+    n = int(m.sum())
+    return float(((a == b) & m).sum() / n) if n else float("nan")

@@ -1,0 +1,153 @@
+"""The DESIGN.md metrics against values computed by hand (no model, no JAX)."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from ddid_jax.errors import InputError
+from ddid_jax.evaluation import metrics as M
+
+MASS = 50.0
+G = 10.0
+BW = MASS * G  # 500 N
+
+
+def _chi(rows):
+    """rows[t][foot] = (fx, fy, fz, cop_x, cop_z, tau_y)."""
+    return np.asarray(rows, dtype=float)
+
+
+Z = (0, 0, 0, 0, 0, 0)
+GT = _chi(
+    [
+        [(10, 500, 0, 0.1, 0.2, 1.0), Z],
+        [(0, 300, 0, 0.0, 0.0, 0.0), (0, 300, 0, 0.5, 0.1, 2.0)],
+        [Z, (20, 600, -10, 1.0, 0.0, -1.0)],
+    ]
+)
+EST = _chi(
+    [
+        [(13, 504, 0, 0.13, 0.24, 2.0), Z],  # |dF| = 5, |dcop| = 5 cm, dtau = 1
+        [(0, 306, 8, 0.0, 0.0, 0.0), (0, 300, 0, 0.5, 0.1, 2.0)],  # |dF| = 10
+        [Z, (500, 0, 0, 9.0, 9.0, 50.0)],  # left foot here is not scored
+    ]
+)
+MASK = np.array([[True, True], [True, True], [True, False]])
+
+
+def test_grf_err():
+    # mean of (5, 0, 10, 0, 0) N over the 5 scored foot-frames, / 50 kg
+    assert M.grf_err_n_per_kg(EST, GT, MASK, MASS) == pytest.approx(3.0 / 50.0, rel=1e-12)
+
+
+def test_vgrf_rmse():
+    # vertical errors (4, 0, 6, 0, 0) N: RMS sqrt(52 / 5), in % of 500 N
+    assert M.vgrf_rmse_pct_bw(EST, GT, MASK, BW) == pytest.approx(100 * math.sqrt(10.4) / 500, rel=1e-12)
+
+
+def test_cop_err_only_where_the_plate_foot_is_loaded():
+    # loaded above 5 % BW (25 N): (t0, r) 5 cm, (t1, r) 0, (t1, l) 0
+    assert M.cop_err_cm(EST, GT, MASK, BW) == pytest.approx(5.0 / 3.0, rel=1e-9)
+    # raising the load threshold above 300 N keeps only (t0, r)
+    assert M.cop_err_cm(EST, GT, MASK, BW, min_load_bw=0.7) == pytest.approx(5.0, rel=1e-9)
+    assert math.isnan(M.cop_err_cm(EST, GT, MASK, BW, min_load_bw=2.0))
+
+
+def test_free_moment_rmse():
+    # errors (1, 0, 0, 0, 0) N m: RMS sqrt(1/5), / 50 kg
+    assert M.free_moment_rmse_n_m_per_kg(EST, GT, MASK, MASS) == pytest.approx(math.sqrt(0.2) / 50, rel=1e-12)
+
+
+def test_friction_violation_frac():
+    chi = np.zeros((3, 2, 6))
+    chi[0, 0, :3] = (0, 0, 0)  # no contact: not counted
+    chi[0, 1, :3] = (8, 10, 0)  # on the cone (mu = 0.8): inside within the tolerance
+    chi[1, 0, :3] = (8.1, 10, 0)  # outside
+    chi[1, 1, :3] = (0, -1, 0)  # pulling on the floor
+    chi[2, 0, :3] = (3, 10, 4)  # |F_h| = 5 < 8: inside
+    chi[2, 1, :3] = (100, 1, 0)  # outside but not scored
+    mask = np.array([[True, True], [True, True], [True, False]])
+    assert M.friction_violation_frac(chi, mask) == pytest.approx(2 / 4)
+    assert M.friction_violation_frac(chi, mask, mu=0.9) == pytest.approx(1 / 4)
+    assert math.isnan(M.friction_violation_frac(np.zeros((2, 2, 6)), np.ones((2, 2), bool)))
+
+
+NAMES = ("hip_flexion_r", "knee_angle_r", "lumbar_extension")
+TAU_GT = np.zeros((4, 3))
+TAU_EST = np.array([[1.0, 2, 0], [1, 0, 3], [0, 2, 0], [100, 100, 100]])
+TAU_MASK = np.array([[True, True], [True, True], [True, True], [True, False]])  # frame 3 out
+
+
+def test_tau_rmse_pooled_hka_and_per_joint():
+    assert M.tau_rmse_n_m_per_kg(TAU_EST, TAU_GT, TAU_MASK, 2.0) == pytest.approx(math.sqrt(19 / 9) / 2, rel=1e-12)
+    hka = M.hka_columns(NAMES)
+    assert hka == [0, 1]
+    assert M.tau_rmse_n_m_per_kg(TAU_EST, TAU_GT, TAU_MASK, 2.0, hka) == pytest.approx(
+        math.sqrt(10 / 6) / 2, rel=1e-12
+    )
+    per = M.tau_rmse_per_joint(TAU_EST, TAU_GT, TAU_MASK, 2.0, NAMES)
+    assert per == pytest.approx(
+        {"hip_flexion_r": math.sqrt(2 / 3) / 2, "knee_angle_r": math.sqrt(8 / 3) / 2, "lumbar_extension": 0.5 * math.sqrt(3)}
+    )
+
+
+def _model(kinds=("rotational",) * 3 + ("translational",) * 3):
+    return SimpleNamespace(
+        coordinate_names=("pelvis_tilt", "pelvis_list", "pelvis_rotation", "pelvis_tx", "pelvis_ty", "pelvis_tz") + NAMES,
+        coordinate_kinds=tuple(kinds) + ("rotational",) * 3,
+        root_index=(0, 1, 2, 3, 4, 5),
+        actuated_index=(6, 7, 8),
+        gravity=np.array([0.0, -G, 0.0]),
+    )
+
+
+def test_root_residual_uses_the_translational_rows():
+    r = np.array([[100.0, 100, 100, 3, 4, 0], [7, 7, 7, 0, 0, 12], [0, 0, 0, 1000, 0, 0]])
+    mask = np.array([[True, True], [True, True], [False, True]])
+    expected = 100 * math.sqrt((25 + 144) / 2) / 500
+    rows = M.root_force_rows(_model())
+    assert rows == [3, 4, 5]
+    assert M.root_residual_pct_bw(r, mask, rows, BW) == pytest.approx(expected, rel=1e-12)
+    # translations first: the force rows move with the coordinate kinds
+    flipped = _model(("translational",) * 3 + ("rotational",) * 3)
+    assert M.root_force_rows(flipped) == [0, 1, 2]
+    assert M.root_residual_pct_bw(r[:, [3, 4, 5, 0, 1, 2]], mask, [0, 1, 2], BW) == pytest.approx(expected)
+
+
+def test_score_trial_combines_the_metrics():
+    T = 3
+    tau_est = TAU_EST[:T]
+    tau_gt = TAU_GT[:T]
+    root = np.zeros((T, 6))
+    root[:, 4] = [5.0, 0.0, 50.0]  # frame 2 has one foot unscored -> left out
+    out = M.score_trial(EST, tau_est, GT, tau_gt, MASK, MASS, _model(), root, 0.3, compile_seconds=2.5)
+    assert set(M.METRIC_KEYS) <= set(out)
+    assert out["grf_err_n_per_kg"] == pytest.approx(0.06)
+    assert out["vgrf_rmse_pct_bw"] == pytest.approx(100 * math.sqrt(10.4) / 500)
+    assert out["cop_err_cm"] == pytest.approx(5 / 3)
+    assert out["free_moment_rmse_n_m_per_kg"] == pytest.approx(math.sqrt(0.2) / 50)
+    # frames 0 and 1 are scored: tau errors (1, 2, 0), (1, 0, 3)
+    assert out["tau_rmse_n_m_per_kg"] == pytest.approx(math.sqrt(15 / 6) / MASS)
+    assert out["tau_hka_rmse_n_m_per_kg"] == pytest.approx(math.sqrt(6 / 4) / MASS)
+    assert out["tau_rmse_per_joint"]["lumbar_extension"] == pytest.approx(math.sqrt(9 / 2) / MASS)
+    assert out["root_residual_pct_bw"] == pytest.approx(100 * math.sqrt(25 / 2) / BW)
+    assert out["friction_violation_frac"] == 0.0
+    assert out["seconds_per_frame"] == pytest.approx(0.1)
+    assert out["compile_s"] == 2.5
+    assert (out["frames"], out["scored_frames"], out["scored_foot_frames"]) == (3, 2, 5)
+
+
+def test_score_trial_rejects_bad_shapes():
+    root = np.zeros((3, 6))
+    with pytest.raises(InputError, match="actuated"):
+        M.score_trial(EST, np.zeros((3, 9)), GT, np.zeros((3, 9)), MASK, MASS, _model(), root, 1.0)
+    with pytest.raises(InputError, match="mask"):
+        M.score_trial(EST, TAU_EST[:3], GT, TAU_GT[:3], MASK.astype(int), MASS, _model(), root, 1.0)
+    with pytest.raises(InputError, match=r"\(T, 2, 6\)"):
+        M.grf_err_n_per_kg(EST[..., :5], GT, MASK, MASS)
+    with pytest.raises(InputError, match="mass_kg"):
+        M.grf_err_n_per_kg(EST, GT, MASK, 0.0)

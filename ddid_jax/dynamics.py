@@ -164,6 +164,28 @@ def wrench_jacobian(
     return jax.vmap(lambda c: model.cmap.project(q, c), in_axes=1, out_axes=1)(cols)
 
 
+def foot_jacobians(
+    model: BodyModel, q: Float[Array, " nc"]
+) -> tuple[Float[Array, "2 3"], Float[Array, "2 nc 6"]]:
+    """Each foot body's origin and the generalized-force map of a wrench applied there.
+
+    ``tau_q = J[k] @ concat(F, M)`` for a force ``F`` at the origin ``o[k]`` of foot ``k``'s body
+    plus a moment ``M`` (world frame). A force at a point ``p`` is ``(F, (p - o) x F)``; the
+    solver uses this to make the contact's generalized force bilinear in (COP, force) with no
+    dynamics call inside its iterations.
+    """
+    qpos = model.cmap.qpos(q)
+    d = position_stage(model.mjx_model, qpos)
+    origins, jacs = [], []
+    for foot in model.feet:
+        o = d.xpos[foot.body_id]
+        jacp, jacr = support.jac(model.mjx_model, d, o, foot.body_id)
+        cols = jnp.concatenate([jacp, jacr], axis=1)  # (nv, 6)
+        jacs.append(jax.vmap(lambda c: model.cmap.project(q, c), in_axes=1, out_axes=1)(cols))
+        origins.append(o)
+    return jnp.stack(origins), jnp.stack(jacs)
+
+
 def contact_generalized_force(
     model: BodyModel, q: Float[Array, " nc"], wrench: FootWrench
 ) -> Float[Array, " nc"]:
@@ -255,6 +277,7 @@ __all__ = [
     "center_of_mass",
     "contact_generalized_force",
     "contact_qfrc_mj",
+    "foot_jacobians",
     "foot_segments",
     "generalized_force",
     "inverse_dynamics",

@@ -1,0 +1,189 @@
+"""The prior's view of a motion database: one row of features per usable frame.
+
+Rows come from the preprocessed database (``ddid preprocess``): kinematics as imported, the
+reconciled contact ``chi_reconciled`` and the ground-truth joint torques ``tau`` (inverse
+dynamics with it) as the dynamic part, contact labels from the time-aligned measured plates
+(``chi_aligned``, vertical force > 20 N). A frame is usable when it was reconciled, no foot bears
+load off the plates there, and both feet are measured. Features are computed once per trial with
+its own model; :meth:`PriorDatabase.select` picks the columns of a layout and the rows a
+protocol allows (leave trial / subject / category out), so cross-validation never recomputes
+them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Callable, Iterable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ddid_jax.contact import labels_from_forces, primitive_codes
+from ddid_jax.errors import InputError
+from ddid_jax.io.database import MotionDatabase, TrialRecord
+from ddid_jax.model.build import BodyModel
+from ddid_jax.prior import features as ft
+
+
+@dataclasses.dataclass(frozen=True)
+class TrialRows:
+    """Everything the prior needs from one database trial (host arrays)."""
+
+    name: str
+    subject: str
+    category: str
+    coordinate_names: tuple[str, ...]
+    actuated_names: tuple[str, ...]
+    features: ft.TrialFeatures
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    tau: np.ndarray  # (T, C) on all coordinates
+    chi: np.ndarray  # (T, 2, 6) reconciled, zero where not in contact
+    contact: np.ndarray  # (T, 2) labels from the measured plates
+    usable: np.ndarray  # (T,)
+
+
+def contact_labels(trial: TrialRecord) -> np.ndarray:
+    """Ground-truth labels: time-aligned measured vertical force > 20 N."""
+    chi = trial.derived.get("chi_aligned", trial.chi)
+    return np.asarray(labels_from_forces(np.nan_to_num(chi)))
+
+
+def scored_mask(trial: TrialRecord) -> np.ndarray:
+    """``(T, 2)`` frames/feet that scores use: measured, checked, no unmeasured support."""
+    m = np.asarray(trial.derived.get("measured_checked", trial.measured), bool)
+    if "unmeasured_support" in trial.derived:
+        m = m & ~np.asarray(trial.derived["unmeasured_support"], bool)[:, None]
+    return m
+
+
+def trial_rows(trial: TrialRecord, model: BodyModel, height_m: float | None) -> TrialRows:
+    if "chi_reconciled" not in trial.derived or "tau" not in trial.derived:
+        raise InputError(
+            f"trial {trial.name}: no reconciled ground truth in the database; run `ddid preprocess` first"
+        )
+    scales = ft.body_scales(model, height_m)
+    tf = ft.trial_features(model, trial.q, trial.qd, trial.qdd, trial.fps, scales)
+    contact = contact_labels(trial)
+    chi = np.asarray(trial.derived["chi_reconciled"], float) * contact[..., None]
+    usable = np.asarray(trial.derived.get("reconciled", np.ones(trial.n_frames, bool)), bool)
+    usable = usable & scored_mask(trial).all(1) & np.isfinite(chi).all((1, 2))
+    return TrialRows(
+        name=trial.name,
+        subject=trial.subject,
+        category=trial.category,
+        coordinate_names=tuple(trial.coordinate_names),
+        actuated_names=tuple(model.coordinate_names[i] for i in model.actuated_index),
+        features=tf,
+        q=np.asarray(trial.q), qd=np.asarray(trial.qd), qdd=np.asarray(trial.qdd),
+        tau=np.asarray(trial.derived["tau"], float),
+        chi=np.nan_to_num(chi),
+        contact=contact,
+        usable=usable,
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class PriorData:
+    """Feature rows of the frames a prior may learn from (one layout, one selection)."""
+
+    layout: ft.FeatureLayout
+    kin: np.ndarray  # (N, n_kin) raw kinematic features (Eq. 13 space)
+    dyn: np.ndarray  # (N, n_dyn) scaled dynamic features (Eq. 14-17)
+    primitive: np.ndarray  # (N,) int
+    trial: tuple[str, ...]  # (N,) trial name per row
+    mean: np.ndarray  # (n_kin + n_dyn,) standardisation
+    std: np.ndarray
+
+    @property
+    def n_rows(self) -> int:
+        return self.kin.shape[0]
+
+    def standardized(self) -> np.ndarray:
+        z = np.concatenate([self.kin, self.dyn], -1)
+        return (z - self.mean) / self.std
+
+    def counts(self) -> dict[str, int]:
+        from ddid_jax.contact import PRIMITIVES
+
+        return {p: int((self.primitive == i).sum()) for i, p in enumerate(PRIMITIVES)}
+
+
+@dataclasses.dataclass(frozen=True)
+class PriorDatabase:
+    """Per-trial feature rows of a whole preprocessed database."""
+
+    trials: tuple[TrialRows, ...]
+    models: dict[str, BodyModel]
+
+    @classmethod
+    def from_database(
+        cls,
+        path: str | Path,
+        trials: Iterable[str] | None = None,
+        on_trial: Callable[[str], None] | None = None,
+    ) -> "PriorDatabase":
+        rows, models = [], {}
+        with MotionDatabase(path) as db:
+            names = list(trials) if trials is not None else db.trial_names()
+            for name in names:
+                tr = db.trial(name)
+                if tr.subject not in models:
+                    models[tr.subject] = db.subject(tr.subject).body_model()
+                subj = db.subject(tr.subject)
+                if on_trial:
+                    on_trial(name)
+                rows.append(trial_rows(tr, models[tr.subject], subj.height_m))
+        if not rows:
+            raise InputError(f"{path}: no trials to build a prior from")
+        return cls(trials=tuple(rows), models=models)
+
+    def select(
+        self,
+        layout: ft.FeatureLayout,
+        keep: Callable[[TrialRows], bool] = lambda r: True,
+    ) -> PriorData:
+        """Rows of the trials ``keep`` accepts, with the joint columns of ``layout``."""
+        kin, dyn, prim, names = [], [], [], []
+        for r in self.trials:
+            if not keep(r):
+                continue
+            u = r.usable
+            if not u.any():
+                continue
+            k = ft.kinematic_features(r.features, layout, r.q, r.qd, r.qdd)[u]
+            tidx = [r.coordinate_names.index(n) for n in layout.joints]
+            tau = np.asarray(ft.torque_features(jnp.asarray(r.tau[:, tidx]), r.features.scales))[u]
+            g = r.features.geometry
+            chi_f = np.asarray(
+                jax.vmap(ft.contact_features, in_axes=(0, 0, 0, None))(
+                    jnp.asarray(r.chi[u]), jnp.asarray(g.heading[u]), jnp.asarray(g.hip[u]), r.features.scales
+                )
+            )
+            kin.append(k)
+            dyn.append(np.concatenate([tau, chi_f], -1))
+            prim.append(np.asarray(primitive_codes(r.contact[u])))
+            names += [r.name] * int(u.sum())
+        if not kin:
+            raise InputError("the prior has no database frames left after the protocol's exclusions")
+        kin, dyn = np.concatenate(kin), np.concatenate(dyn)
+        z = np.concatenate([kin, dyn], -1)
+        mean = z.mean(0)
+        std = z.std(0)
+        std = np.where(std > 1e-6 * np.maximum(np.abs(mean), 1.0), std, 1.0)
+        return PriorData(
+            layout=layout, kin=kin, dyn=dyn, primitive=np.concatenate(prim), trial=tuple(names),
+            mean=mean, std=std,
+        )
+
+    def trial(self, name: str) -> TrialRows:
+        for r in self.trials:
+            if r.name == name:
+                return r
+        raise InputError(f"trial {name!r} is not in the prior database")
+
+
+__all__ = ["PriorData", "PriorDatabase", "TrialRows", "contact_labels", "scored_mask", "trial_rows"]

@@ -1,0 +1,107 @@
+"""Per-frame prior models, built batched on device: kNN (Eq. 13) -> local PCA -> GMM.
+
+:func:`local_models` builds one model per query frame from its K nearest database examples of
+the same contact primitive (the paper's method); :func:`global_models` one model per primitive
+from all of its examples (the ``global-pca`` ablation), broadcast to the frames. Both return the
+same :class:`PriorModels`, so the solver does not know which it got.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int
+
+from ddid_jax.contact import PRIMITIVES
+from ddid_jax.errors import InputError
+from ddid_jax.prior import gmm as gmm_mod
+from ddid_jax.prior import knn as knn_mod
+from ddid_jax.prior import pca as pca_mod
+from ddid_jax.prior.database import PriorData
+
+#: Fewest database examples a primitive needs before a prior can be built for it.
+MIN_EXAMPLES = 20
+
+
+class PriorConfig(eqx.Module):
+    k: int = eqx.field(static=True, default=knn_mod.K_NEAREST)
+    energy: float = pca_mod.ENERGY
+    max_dim: int = eqx.field(static=True, default=pca_mod.MAX_DIM)
+    max_components: int = eqx.field(static=True, default=gmm_mod.MAX_COMPONENTS)
+    em_iterations: int = eqx.field(static=True, default=gmm_mod.EM_ITERATIONS)
+    alpha: float = knn_mod.ALPHA
+    beta: float = knn_mod.BETA
+    gamma: float = knn_mod.GAMMA
+
+
+class PriorModels(NamedTuple):
+    """One prior per query frame (leading axis T) and the nearest example's row index."""
+
+    pca: pca_mod.PCAModel
+    gmm: gmm_mod.GMM
+    nearest: Int[Array, " T"]
+
+
+def check_primitives(data: PriorData, query_primitive: np.ndarray) -> None:
+    """A clear error when a query primitive has (almost) no database examples."""
+    counts = np.bincount(data.primitive, minlength=4)
+    for code in np.unique(query_primitive):
+        if counts[code] < MIN_EXAMPLES:
+            frames = np.flatnonzero(query_primitive == code)
+            raise InputError(
+                f"contact primitive {PRIMITIVES[code]!r} (frames {frames[0]}..{frames[-1]}, "
+                f"{frames.size} frames) has {counts[code]} examples in the database "
+                f"(need >= {MIN_EXAMPLES}); add motions with that contact or exclude these frames"
+            )
+
+
+def _fit(z_nb, w_nb, cfg: PriorConfig):
+    pca = pca_mod.fit_pca(z_nb, w_nb, cfg.energy, cfg.max_dim)
+    u = jax.vmap(lambda z: pca_mod.project(pca, z))(z_nb)
+    g = gmm_mod.fit_gmm(u, w_nb, pca.mask, cfg.max_components, cfg.em_iterations)
+    return pca, g
+
+
+@eqx.filter_jit
+def local_models(
+    query_kin: Float[Array, "T Dk"],
+    query_primitive: Int[Array, " T"],
+    db_kin: Float[Array, "N Dk"],
+    db_z: Float[Array, "N D"],
+    db_primitive: Int[Array, " N"],
+    kin_weights: Float[Array, " Dk"],
+    cfg: PriorConfig,
+) -> PriorModels:
+    """kNN among same-primitive examples, then PCA and GMM per query frame (vmapped)."""
+    nb = knn_mod.nearest(query_kin, query_primitive, db_kin, db_primitive, kin_weights, cfg.k)
+    z_nb = db_z[nb.index]  # (T, K, D)
+    w_nb = nb.valid.astype(db_z.dtype)
+    pca, g = jax.vmap(lambda z, w: _fit(z, w, cfg))(z_nb, w_nb)
+    return PriorModels(pca=pca, gmm=g, nearest=nb.index[:, 0])
+
+
+@eqx.filter_jit
+def global_models(
+    query_kin: Float[Array, "T Dk"],
+    query_primitive: Int[Array, " T"],
+    db_kin: Float[Array, "N Dk"],
+    db_z: Float[Array, "N D"],
+    db_primitive: Int[Array, " N"],
+    kin_weights: Float[Array, " Dk"],
+    cfg: PriorConfig,
+) -> PriorModels:
+    """One PCA + GMM per primitive over all of its examples; the nearest example as in kNN."""
+    nb = knn_mod.nearest(query_kin, query_primitive, db_kin, db_primitive, kin_weights, 1)
+    weights = (db_primitive[None, :] == jnp.arange(4)[:, None]).astype(db_z.dtype)  # (4, N)
+    pca, g = jax.vmap(lambda w: _fit(db_z, w, cfg))(weights)
+    pick = lambda x: x[query_primitive]  # noqa: E731
+    return PriorModels(
+        pca=jax.tree_util.tree_map(pick, pca), gmm=jax.tree_util.tree_map(pick, g), nearest=nb.index[:, 0]
+    )
+
+
+__all__ = ["MIN_EXAMPLES", "PriorConfig", "PriorModels", "check_primitives", "global_models", "local_models"]

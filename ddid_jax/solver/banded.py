@@ -1,0 +1,197 @@
+"""A lineax least-squares solver for residuals that are banded in time.
+
+Stage 2 of the paper's solver optimises a whole clip at once: T frames of n unknowns each. Every
+residual of the objective depends on one frame (physics, prior, data, friction) or on a short
+window of neighbouring frames (the second differences of Eq. 22). The Gauss–Newton matrix
+``J^T J`` is then block-banded in time, and the damped step of Levenberg–Marquardt,
+
+    (J^T J + lambda I) delta = J^T r,
+
+is solved here by a block-banded Cholesky factorisation in ``O(T n^3)``, never forming the dense
+``(sum of residuals) x (T n)`` Jacobian.
+
+How the blocks are found without knowing the residual function: optimistix hands the solver a
+linear operator (the linearised residual, with the damping rows appended). With window ``w``
+(a residual row at index ``k`` touches frames ``k .. k + w - 1``), frames of the same colour
+``t mod w`` never share a row, so ``w * n`` Jacobian-vector products with "colour ``c``, unknown
+``i``" probes recover every non-zero block (Curtis–Powell–Reid colouring). Each output leaf must
+carry the frame index on its leading axis; a leaf of length ``T - w + 1`` has window ``w``. The
+optimistix damping leaf (shape ``(T, n)``) is window 1 and contributes ``lambda I`` by itself.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+from jaxtyping import Array, Float, PyTree
+
+
+def _leaves_with_windows(tree: PyTree, n_frames: int) -> list[tuple[Array, int]]:
+    out = []
+    for leaf in jax.tree_util.tree_leaves(tree):
+        length = leaf.shape[0] if leaf.ndim else 0
+        window = n_frames - length + 1
+        if leaf.ndim == 0 or window < 1:
+            raise ValueError(
+                f"banded solve: every residual leaf needs the frame axis first (length {n_frames} "
+                f"- window + 1); got shape {leaf.shape}"
+            )
+        out.append((leaf.reshape(length, -1), window))
+    return out
+
+
+def normal_blocks(
+    operator: lx.AbstractLinearOperator, vector: PyTree[Array], n_frames: int, bandwidth: int
+) -> tuple[Float[Array, "T b1 n n"], Float[Array, "T n"]]:
+    """Banded ``J^T J`` (``blocks[t, d] = N[t, t + d]``) and ``J^T r`` of a frame-banded operator.
+
+    ``operator`` maps ``(T, n)`` arrays to a pytree of leaves with the frame axis first.
+    ``bandwidth`` is the largest window minus one (2 for second differences).
+    """
+    struct = operator.in_structure()
+    n = struct.shape[1]
+    period = bandwidth + 1
+    frames = jnp.arange(n_frames)
+    eye = jnp.eye(n, dtype=struct.dtype)
+
+    def probe(c, i):
+        return (frames % period == c)[:, None].astype(struct.dtype) * eye[i][None, :]
+
+    colour_unknown = jax.vmap(jax.vmap(lambda c, i: operator.mv(probe(c, i)), (None, 0)), (0, None))
+    responses = colour_unknown(jnp.arange(period), jnp.arange(n))  # leaves (P, n, L, ...)
+    resp_leaves = _leaves_with_windows(
+        jax.tree_util.tree_map(lambda x: x[0, 0], responses), n_frames
+    )
+    flat_resp = [x.reshape(period, n, x.shape[2], -1) for x in jax.tree_util.tree_leaves(responses)]
+    vec_leaves = [v.reshape(v.shape[0], -1) for v in jax.tree_util.tree_leaves(vector)]
+
+    blocks = jnp.zeros((n_frames, period, n, n), struct.dtype)
+    rhs = jnp.zeros((n_frames, n), struct.dtype)
+    for (_, window), resp, vec in zip(resp_leaves, flat_resp, vec_leaves):
+        if window > period:
+            raise ValueError(f"banded solve: a residual with window {window} > bandwidth + 1 = {period}")
+        length = resp.shape[2]
+        rows = jnp.arange(length)
+        # jac[o][k] = d r_k / d y_{k+o}, shape (L, n, r)
+        jac = [resp[(rows + o) % period, :, rows, :] for o in range(window)]
+        for o in range(window):
+            rhs = rhs.at[rows + o].add(jnp.einsum("lir,lr->li", jac[o], vec))
+            for o2 in range(o, window):
+                blk = jnp.einsum("lir,ljr->lij", jac[o], jac[o2])
+                blocks = blocks.at[rows + o, o2 - o].add(blk)
+    return blocks, rhs
+
+
+def banded_cholesky_solve(
+    blocks: Float[Array, "T b1 n n"], rhs: Float[Array, "T n"]
+) -> Float[Array, "T n"]:
+    """Solve ``N x = rhs`` for a symmetric positive-definite block-banded ``N``.
+
+    ``blocks[t, d] = N[t, t + d]`` (upper band, ``d = 0..b``; entries past the end are ignored).
+    Block Cholesky ``N = L L^T`` in one forward ``lax.scan`` (with the forward substitution),
+    then one backward scan.
+    """
+    n_frames, period, n, _ = blocks.shape
+    b = period - 1
+    dtype = blocks.dtype
+    zeros_blk = jnp.zeros((n, n), dtype)
+
+    def forward(carry, inputs):
+        # carry: previous b diagonal factors L[t-j, t-j] (j = 1..b), the sub-diagonal rows
+        # L[t-j, t-j-i] needed for the update, and the previous b forward-substitution results.
+        prev_diag, prev_rows, prev_y = carry  # (b, n, n), (b, b, n, n), (b, n)
+        t, n_cols, g = inputs  # n_cols[j] = N[t - j, t] for j = 0..b (upper-band column)
+        # L[t, t-j] for j = b..1, from the farthest to the nearest.
+        row = [zeros_blk] * (b + 1)  # row[j] = L[t, t-j]
+        for j in range(b, 0, -1):
+            valid = t - j >= 0
+            acc = n_cols[j].T  # N[t, t-j]
+            for i in range(j + 1, b + 1):
+                # sum over k < t-j of L[t, k] L[t-j, k]^T, k = t-i
+                acc = acc - row[i] @ prev_rows[j - 1, i - j - 1].T
+            lj = jax.scipy.linalg.solve_triangular(prev_diag[j - 1], acc.T, lower=True).T
+            row[j] = jnp.where(valid, lj, zeros_blk)
+        diag = n_cols[0]
+        for j in range(1, b + 1):
+            diag = diag - row[j] @ row[j].T
+        ltt = jnp.linalg.cholesky(0.5 * (diag + diag.T))
+        y_rhs = g
+        for j in range(1, b + 1):
+            y_rhs = y_rhs - row[j] @ prev_y[j - 1]
+        y = jax.scipy.linalg.solve_triangular(ltt, y_rhs, lower=True)
+        # shift carries: new "previous 1" is frame t.
+        new_diag = jnp.concatenate([ltt[None], prev_diag[:-1]], axis=0)
+        this_rows = jnp.stack(row[1:], axis=0)  # L[t, t-1..t-b]
+        new_rows = jnp.concatenate([this_rows[None], prev_rows[:-1]], axis=0)
+        new_y = jnp.concatenate([y[None], prev_y[:-1]], axis=0)
+        return (new_diag, new_rows, new_y), (ltt, this_rows, y)
+
+    # n_cols[t, j] = N[t-j, t] = blocks[t-j, j]
+    idx = jnp.arange(n_frames)[:, None] - jnp.arange(period)[None, :]
+    n_cols = blocks[jnp.clip(idx, 0), jnp.arange(period)[None, :]]
+    n_cols = jnp.where((idx >= 0)[..., None, None], n_cols, 0.0)
+    init = (
+        jnp.tile(jnp.eye(n, dtype=dtype)[None], (b, 1, 1)),
+        jnp.zeros((b, b, n, n), dtype),
+        jnp.zeros((b, n), dtype),
+    )
+    _, (diag, rows, y) = jax.lax.scan(forward, init, (jnp.arange(n_frames), n_cols, rhs))
+
+    def backward(carry, inputs):
+        next_x = carry  # x[t+1 .. t+b], (b, n)
+        t, ltt, below, acc = inputs  # below[j-1] = L[t+j, t]; acc starts as y[t]
+        for j in range(1, b + 1):
+            valid = t + j < n_frames
+            acc = acc - jnp.where(valid, below[j - 1].T @ next_x[j - 1], 0.0)
+        x = jax.scipy.linalg.solve_triangular(ltt.T, acc, lower=False)
+        return jnp.concatenate([x[None], next_x[:-1]], axis=0), x
+
+    # below[t, j-1] = L[t+j, t] = rows[t+j, j-1]
+    idx_b = jnp.arange(n_frames)[:, None] + jnp.arange(1, b + 1)[None, :]
+    below = rows[jnp.clip(idx_b, 0, n_frames - 1), jnp.arange(b)[None, :]]
+    _, x = jax.lax.scan(
+        backward, jnp.zeros((b, n), dtype), (jnp.arange(n_frames), diag, below, y), reverse=True
+    )
+    return x
+
+
+class BandedLeastSquares(lx.AbstractLinearSolver):
+    """Least-squares solve of a frame-banded operator through its banded normal equations.
+
+    For use as ``optimistix.LevenbergMarquardt(linear_solver=BandedLeastSquares(T, 2))``; the
+    unknown must be one ``(T, n)`` array. ``bandwidth`` = the largest residual window minus one.
+    """
+
+    n_frames: int = eqx.field(static=True)
+    bandwidth: int = eqx.field(static=True, default=2)
+
+    def init(self, operator: lx.AbstractLinearOperator, options: dict[str, Any]):
+        del options
+        struct = operator.in_structure()
+        if not hasattr(struct, "shape") or len(struct.shape) != 2 or struct.shape[0] != self.n_frames:
+            raise ValueError(f"BandedLeastSquares needs a ({self.n_frames}, n) unknown, got {struct}")
+        return operator
+
+    def compute(self, state, vector, options):
+        del options
+        blocks, rhs = normal_blocks(state, vector, self.n_frames, self.bandwidth)
+        x = banded_cholesky_solve(blocks, rhs)
+        ok = jnp.all(jnp.isfinite(x))
+        result = lx.RESULTS.where(ok, lx.RESULTS.successful, lx.RESULTS.singular)
+        return jnp.where(ok, x, 0.0), result, {}
+
+    def transpose(self, state, options):
+        raise NotImplementedError("BandedLeastSquares is not differentiated through")
+
+    def conj(self, state, options):
+        return state, options
+
+    def assume_full_rank(self):
+        return True
+
+
+__all__ = ["BandedLeastSquares", "banded_cholesky_solve", "normal_blocks"]

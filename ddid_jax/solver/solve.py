@@ -1,0 +1,314 @@
+"""The two-stage MAP solve of Section 5: data-driven inverse dynamics of one clip.
+
+Stage 1 (per frame, no smoothness): the objective of Eq. 8 without ``E_smooth``, one
+optimistix Levenberg–Marquardt solve per frame, vmapped, started from the closest database
+example (its contact mapped into this body's heading frame and scale, its joint torques replaced
+by the inverse dynamics of the motion with that contact). Stage 2 (whole sequence): all terms,
+one optimistix LM over every frame at once whose linear solve is the block-banded Cholesky of
+:mod:`ddid_jax.solver.banded` (no dense Jacobian over all frames).
+
+Everything the iterations need from the dynamics is computed once per clip: the generalized
+force of the motion ``M qdd + C + G`` and each foot's wrench Jacobian at its body origin, so the
+contact's generalized force is bilinear in (COP, force) and the solver never calls MJX inside an
+iteration. Clips are padded to a multiple of :data:`FRAME_BUCKET` frames (masked out) so that a
+batch of trials shares a few compilations.
+
+Failures come back as data: per-frame stage-1 results, the stage-2 result, and frames whose
+output is not finite (never silently NaN: they are reported and the stage-1 value is kept).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Literal
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+from jax.flatten_util import ravel_pytree
+from jaxtyping import Array, Float
+
+from ddid_jax import dynamics
+from ddid_jax.contact import contact_points_world, friction_basis, primitive_codes
+from ddid_jax.errors import InputError
+from ddid_jax.model.build import BodyModel
+from ddid_jax.prior import features as ft
+from ddid_jax.prior import pca as pca_mod
+from ddid_jax.prior.database import PriorData
+from ddid_jax.prior.local import PriorConfig, PriorModels, check_primitives, global_models, local_models
+from ddid_jax.solver import terms
+from ddid_jax.solver.banded import BandedLeastSquares
+from ddid_jax.solver.terms import Clip, Frame, FrameUnknowns, SolverConfig
+
+FRAME_BUCKET = 128
+Method = Literal["ddid", "physics-only", "prior-only", "global-pca"]
+METHODS: tuple[str, ...] = ("ddid", "physics-only", "prior-only", "global-pca")
+
+
+@dataclasses.dataclass(frozen=True)
+class SolveResult:
+    """Estimated contact and torques of a clip, plus what the solver reports about itself."""
+
+    chi: np.ndarray  # (T, 2, 6) per foot (fx, fy, fz, cop_x, cop_z, tau_y), ground frame
+    tau: np.ndarray  # (T, na) joint torques on the model's actuated coordinates
+    root_residual: np.ndarray  # (T, 6) root rows of Eq. 3 with the estimate, N and N m
+    contact: np.ndarray  # (T, 2) the contact labels used
+    stage1_failed: np.ndarray  # (T,) bool, frames whose stage-1 LM did not converge
+    stage2_result: str
+    stage1_steps: np.ndarray  # (T,)
+    stage2_steps: int
+    nonfinite_frames: np.ndarray  # (T,) bool: replaced by the stage-1 value
+    subspace_dim: np.ndarray  # (T,) kept PCA dimensions
+    gmm_components: np.ndarray  # (T,) GMM components chosen
+    seconds: dict[str, float]
+    method: str
+
+
+# ------------------------------------------------------------------------------------------------
+# Per-clip precomputation
+# ------------------------------------------------------------------------------------------------
+@eqx.filter_jit
+def clip_dynamics(model: BodyModel, q, qd, qdd):
+    """``M qdd + C + G`` (no contact), foot origins and wrench Jacobians, contact points; vmapped."""
+
+    def one(a, b, c):
+        bias = dynamics.generalized_force(model, a, b, c)
+        origin, jac = dynamics.foot_jacobians(model, a)
+        return bias, origin, jac, contact_points_world(model, a)
+
+    return jax.vmap(one)(q, qd, qdd)
+
+
+def row_scales(model: BodyModel, scales: ft.BodyScales) -> np.ndarray:
+    fs = scales.gravity * scales.mass
+    return np.array(
+        [fs if k == "translational" else fs * scales.height for k in model.coordinate_kinds], float
+    )
+
+
+def _pad(x: np.ndarray, n: int) -> np.ndarray:
+    if x.shape[0] == n:
+        return x
+    return np.concatenate([x, np.repeat(x[-1:], n - x.shape[0], axis=0)], 0)
+
+
+def _init_unknowns(frame: Frame, clip: Clip, nearest_dyn: Array, d: int, m_pts: int) -> FrameUnknowns:
+    """Stage-1 start: the nearest example's contact, this motion's ID torques, projected u."""
+    s = clip.scales
+    dyn = nearest_dyn * clip.dyn_std + clip.dyn_mean
+    nt = clip.tau_features.shape[0]
+    c = dyn[nt:].reshape(2, ft.N_CONTACT)
+    rot = ft.heading_rotation(frame.heading)
+    force = (c[:, 0:3] @ rot.T) * (s.gravity * s.mass) * frame.contact[:, None]
+    rel = jnp.stack([c[:, 3], jnp.zeros(2), c[:, 4]], -1) @ rot.T * s.leg_length
+    cop = (frame.hip + rel)[:, [0, 2]]
+    # points on the floor: keep the COP at the hip projection when the example had no contact
+    tz = c[:, 5] * (s.gravity * s.mass * s.height)
+    # split each foot's force equally over its points and over the 4 pyramid edges
+    mu = clip.basis[0, 0] / clip.basis[0, 1]
+    cb = clip.basis[0, 1]
+    f = force / m_pts
+    sy = jnp.maximum(f[:, 1], 0.02 * s.gravity * s.mass / m_pts) / (4 * cb)
+    hx = f[:, 0] / (2 * cb * mu)
+    hz = f[:, 2] / (2 * cb * mu)
+    w = jnp.stack([sy + hx, sy + hz, sy - hx, sy - hz], -1)  # (2, 4)
+    w = jnp.maximum(w, 0.05 * sy[:, None])
+    w = jnp.repeat(w[:, None, :], m_pts, axis=1) / clip.weight_scale
+    v = jnp.log(jnp.expm1(w))  # softplus^-1
+    y = FrameUnknowns(v=v, cop=cop, tz=tz, tau=jnp.zeros(clip.actuated.shape[0]), u=jnp.zeros(d))
+    # ID torques of the motion with this contact; u from the full feature vector
+    gen = terms.generalized_residual(y, frame, clip)
+    y = y._replace(tau=gen[clip.actuated])
+    z = jnp.concatenate([frame.kin, terms.dynamic_features(y, frame, clip)])
+    return y._replace(u=pca_mod.project(frame.pca, z))
+
+
+def _frame_fn(y, args):
+    frame, clip, cfg = args
+    return terms.frame_residuals(y, frame, clip, cfg)
+
+
+class _StageTwoArgs(eqx.Module):
+    frames: Frame
+    clip: Clip
+    cfg: SolverConfig
+    valid: Array
+    anchor: Array
+    unravel: object = eqx.field(static=True)
+
+
+def _stage2_fn(yflat, args: _StageTwoArgs):
+    ys = jax.vmap(args.unravel)(yflat)
+    per = jax.vmap(lambda y, f: terms.frame_residuals(y, f, args.clip, args.cfg))(ys, args.frames)
+    per = jax.tree_util.tree_map(lambda r: r * args.valid[:, None], per)
+    chi = jax.vmap(lambda y, f: terms.chi_of(y, f, args.clip))(ys, args.frames)
+    contact = args.frames.contact * args.valid[:, None]
+    smooth = terms.smooth_residual(chi, contact, args.clip, args.cfg)
+    anchor = 1e-4 * (yflat - args.anchor)
+    return per, smooth, anchor
+
+
+@eqx.filter_jit
+def solve_stages(frames: Frame, clip: Clip, y0: FrameUnknowns, valid: Array, cfg: SolverConfig):
+    """Stage 1 (vmapped per-frame LM) then stage 2 (whole-sequence banded LM)."""
+    lm1 = optx.LevenbergMarquardt(rtol=cfg.rtol, atol=cfg.atol)
+
+    def one(y, frame):
+        sol = optx.least_squares(
+            _frame_fn, lm1, y, args=(frame, clip, cfg), max_steps=cfg.stage1_steps, throw=False
+        )
+        return sol.value, sol.result == optx.RESULTS.successful, sol.stats["num_steps"]
+
+    y1, ok1, steps1 = jax.vmap(one)(y0, frames)
+    # a frame whose stage 1 went non-finite restarts stage 2 from its initial value
+    finite1 = jax.vmap(lambda y: jnp.all(jnp.isfinite(ravel_pytree(y)[0])))(y1)
+    y1 = jax.tree_util.tree_map(
+        lambda a, b: jnp.where(finite1.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), y1, y0
+    )
+    n_frames = valid.shape[0]
+    _, unravel = ravel_pytree(jax.tree_util.tree_map(lambda x: x[0], y1))
+    flat1 = jax.vmap(lambda y: ravel_pytree(y)[0])(y1)
+    args = _StageTwoArgs(frames=frames, clip=clip, cfg=cfg, valid=valid.astype(flat1.dtype), anchor=flat1, unravel=unravel)
+    lm2 = optx.LevenbergMarquardt(
+        rtol=cfg.rtol, atol=cfg.atol, linear_solver=BandedLeastSquares(n_frames=n_frames, bandwidth=2)
+    )
+    sol2 = optx.least_squares(_stage2_fn, lm2, flat1, args=args, max_steps=cfg.stage2_steps, throw=False)
+    flat2 = sol2.value
+    finite2 = jnp.all(jnp.isfinite(flat2), axis=1)
+    flat2 = jnp.where(finite2[:, None], flat2, flat1)
+    y2 = jax.vmap(unravel)(flat2)
+    chi = jax.vmap(lambda y, f: terms.chi_of(y, f, clip))(y2, frames)
+    gen = jax.vmap(lambda y, f: terms.generalized_residual(y, f, clip))(y2, frames)
+    return y2, chi, gen, ok1 & finite1, steps1, sol2.result, sol2.stats["num_steps"], ~finite2
+
+
+def _check_kinematics(model: BodyModel, q, qd, qdd, contact) -> None:
+    for name, x in (("q", q), ("qd", qd), ("qdd", qdd)):
+        x = np.asarray(x)
+        if x.ndim != 2 or x.shape[1] != model.nc:
+            raise InputError(f"{name} must be (T, {model.nc}) for model {model.name!r}, got {x.shape}")
+        bad = ~np.isfinite(x).all(1)
+        if bad.any():
+            frames = np.flatnonzero(bad)
+            raise InputError(
+                f"kinematics {name} are not finite at {frames.size} frame(s) (first {frames[:5].tolist()}); "
+                "fill or trim them before solving"
+            )
+    if np.asarray(contact).shape != (np.asarray(q).shape[0], 2):
+        raise InputError(f"contact labels must be (T, 2), got {np.asarray(contact).shape}")
+
+
+def solve_clip(
+    model: BodyModel,
+    q: Float[np.ndarray, "T nc"],
+    qd: Float[np.ndarray, "T nc"],
+    qdd: Float[np.ndarray, "T nc"],
+    fps: float,
+    contact: np.ndarray,
+    cop_height: np.ndarray,
+    prior: PriorData,
+    *,
+    height_m: float | None = None,
+    method: Method = "ddid",
+    config: SolverConfig = SolverConfig(),
+    prior_config: PriorConfig = PriorConfig(),
+) -> SolveResult:
+    """Contact and joint torques of one clip from its kinematics (the paper's Section 5).
+
+    ``contact`` (T, 2) are the contact labels (the paper's protocol takes them from the
+    ground truth; :func:`ddid_jax.contact.labels_from_kinematics` infers them). ``prior`` is the
+    database the prior learns from (built with a layout the model has). ``method`` picks the
+    full method or one of its ablations.
+    """
+    if method not in METHODS:
+        raise InputError(f"unknown method {method!r}; choose from {METHODS}")
+    _check_kinematics(model, q, qd, qdd, contact)
+    missing = [n for n in prior.layout.joints if n not in model.coordinate_names]
+    if missing:
+        raise InputError(f"model {model.name!r} lacks the prior's coordinates {missing}")
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    contact = np.asarray(contact, bool)
+    prim = np.asarray(primitive_codes(contact))
+    check_primitives(prior, prim)
+    scales = ft.body_scales(model, height_m)
+    tf = ft.trial_features(model, q, qd, qdd, fps, scales)
+    kin = ft.kinematic_features(tf, prior.layout, q, qd, qdd)
+    n_kin = prior.layout.n_kin
+    kin_std = (kin - prior.mean[:n_kin]) / prior.std[:n_kin]
+    z_db = prior.standardized()
+
+    n = q.shape[0]
+    n_pad = int(np.ceil(n / FRAME_BUCKET) * FRAME_BUCKET)
+    valid = np.arange(n_pad) < n
+    P = lambda x: jnp.asarray(_pad(np.asarray(x), n_pad))  # noqa: E731
+    builder = global_models if method == "global-pca" else local_models
+    priors: PriorModels = builder(
+        P(kin), P(prim), jnp.asarray(prior.kin),
+        jnp.asarray(z_db), jnp.asarray(prior.primitive),
+        jnp.asarray(prior.layout.kin_weights(prior_config.alpha, prior_config.beta, prior_config.gamma)),
+        prior_config,
+    )
+    jax.block_until_ready(priors)
+    timings["prior_s"] = time.perf_counter() - t0
+
+    t1 = time.perf_counter()
+    bias, origin, jac, points = clip_dynamics(model, P(q), P(qd), P(qdd))
+    act_names = [model.coordinate_names[i] for i in model.actuated_index]
+    clip = Clip(
+        row_scale=jnp.asarray(row_scales(model, scales)),
+        actuated=jnp.asarray(model.actuated_index, dtype=int),
+        tau_features=jnp.asarray([act_names.index(j) for j in prior.layout.joints], dtype=int),
+        cop_height=jnp.asarray(cop_height, float),
+        scales=ft.BodyScales(*[jnp.asarray(float(x)) for x in scales]),
+        basis=friction_basis(config.mu),
+        dyn_mean=jnp.asarray(prior.mean[n_kin:]),
+        dyn_std=jnp.asarray(prior.std[n_kin:]),
+        weight_scale=jnp.asarray(scales.gravity * scales.mass / (4.0 * points.shape[2])),
+    )
+    frames = Frame(
+        bias=bias, origin=origin, jac=jac, points=points,
+        contact=P(contact.astype(float)) * jnp.asarray(valid, float)[:, None],
+        heading=P(tf.geometry.heading), hip=P(tf.geometry.hip), kin=P(kin_std),
+        pca=priors.pca, gmm=priors.gmm,
+    )
+    d = priors.pca.mask.shape[1]
+    nearest_dyn = jnp.asarray(z_db[:, n_kin:])[priors.nearest]
+    y0 = jax.vmap(lambda f, nd: _init_unknowns(f, clip, nd, d, points.shape[2]))(frames, nearest_dyn)
+    cfg = config
+    if method == "physics-only":
+        cfg = eqx.tree_at(lambda c: c.lambda_prior, cfg, 0.0)
+    elif method == "prior-only":
+        cfg = eqx.tree_at(lambda c: c.lambda_physical, cfg, 0.0)
+    timings["setup_s"] = time.perf_counter() - t1
+    t2 = time.perf_counter()
+    out = solve_stages(frames, clip, y0, jnp.asarray(valid), cfg)
+    out = jax.block_until_ready(out)
+    timings["solve_s"] = time.perf_counter() - t2
+    y2, chi, gen, ok1, steps1, res2, steps2, nonfinite = out
+    root = np.asarray(gen)[:n][:, list(model.root_index)]
+    return SolveResult(
+        chi=np.asarray(chi)[:n],
+        tau=np.asarray(y2.tau)[:n],
+        root_residual=root,
+        contact=contact,
+        stage1_failed=~np.asarray(ok1)[:n],
+        stage2_result=_result_name(res2),
+        stage1_steps=np.asarray(steps1)[:n],
+        stage2_steps=int(steps2),
+        nonfinite_frames=np.asarray(nonfinite)[:n],
+        subspace_dim=np.asarray(priors.pca.mask.sum(1))[:n],
+        gmm_components=np.asarray(jnp.isfinite(priors.gmm.log_weight).sum(1))[:n],
+        seconds=timings,
+        method=method,
+    )
+
+
+def _result_name(result) -> str:
+    return "successful" if bool(result == optx.RESULTS.successful) else str(result)
+
+
+__all__ = ["FRAME_BUCKET", "METHODS", "SolveResult", "clip_dynamics", "solve_clip", "solve_stages"]

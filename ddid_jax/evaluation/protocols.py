@@ -1,0 +1,624 @@
+"""Cross-validation protocols: every method on every test trial, scored against the plates.
+
+A *protocol* says which database frames the prior of a test trial may learn from (DESIGN.md,
+"Evaluation protocols"):
+
+====================  ==========================================================================
+protocol              the prior of test trial ``t`` learns from
+====================  ==========================================================================
+leave-trial-out       every trial of ``--db`` except ``t`` (the paper's cross validation)
+leave-subject-out     every trial of ``--db`` whose subject is not ``t``'s (new people)
+leave-category-out    every trial of ``--db`` whose category is not ``t``'s (new motions)
+test-db               all of ``--db``; the test trials are those of ``--test-db`` (imported data)
+====================  ==========================================================================
+
+A *method* turns one trial's kinematics and contact labels into contact ``chi`` and torques
+``tau``; :data:`METHODS` is the registry (adding a method is one :class:`Method` entry).
+``ddid``, ``physics-only``, ``prior-only`` and ``global-pca`` are
+:func:`ddid_jax.solver.solve.solve_clip`; ``ko-badler`` is
+:func:`ddid_jax.baselines.solve_ko_badler` (no prior).
+
+Ground truth (one definition, :func:`ground_truth`): contact scores compare with the
+time-aligned *measured* plates (``derived['chi_aligned']``, else ``chi``) on the foot-frames of
+:func:`ddid_jax.prior.database.scored_mask`; the ground-truth torques are ``derived['tau']``
+(inverse dynamics with the reconciled contact, ``ddid preprocess``) on the actuated
+coordinates, or, for a trial that was not preprocessed (an imported ``--test-db``), inverse
+dynamics with the measured contact (:func:`ddid_jax.preprocess.host.generalized_forces`, the
+MuJoCo-C twin of :func:`ddid_jax.dynamics.inverse_dynamics_sequence`: the same numbers without
+an XLA compile per model). Contact labels are the measured ones (vertical force > 20 N,
+``labels="ground-truth"``, the paper's protocol) or inferred from the kinematics alone
+(``labels="kinematic"``, :func:`ddid_jax.contact.labels_from_kinematics`).
+
+Timing: each solve runs under a JAX compile timer; ``compile_s`` is the time JAX spent tracing,
+lowering and compiling inside it, ``solve_s`` the rest of the wall time, and
+``seconds_per_frame`` is ``solve_s / T``.
+
+A solve that raises :class:`~ddid_jax.errors.InputError` for one trial (a contact primitive with
+no database examples, a model that shares too few coordinates) is recorded for that trial with
+its reason; the evaluation goes on. With ``json_path`` the result is written (atomically) after
+every trial, with ``"complete": false`` until the last one, so an interrupted run keeps what it
+finished.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+import uuid
+from pathlib import Path
+from typing import Any, Callable, Literal, NamedTuple, Sequence
+
+import numpy as np
+
+from ddid_jax.errors import InputError
+from ddid_jax.evaluation.metrics import METRIC_KEYS, score_trial
+from ddid_jax.io.database import MotionDatabase, SubjectRecord, TrialRecord
+from ddid_jax.model.build import BodyModel
+
+__all__ = [
+    "CATEGORY_GROUPS",
+    "Estimate",
+    "Evaluation",
+    "EvalEvent",
+    "GroundTruth",
+    "LABELS",
+    "METHODS",
+    "Method",
+    "PROTOCOLS",
+    "SolveInput",
+    "TrialOutcome",
+    "check_methods",
+    "evaluate",
+    "ground_truth",
+    "summarize",
+    "write_json_atomic",
+]
+
+PROTOCOLS: tuple[str, ...] = ("leave-trial-out", "leave-subject-out", "leave-category-out", "test-db")
+LABELS: tuple[str, ...] = ("ground-truth", "kinematic")
+CATEGORY_GROUPS: dict[str, tuple[str, ...]] = {"walk+run": ("walk", "run")}
+"""Groups of categories whose trials are also averaged together (the issue's joint bar)."""
+
+#: Clips are padded to a multiple of this many frames before the Ko & Badler solve, so that
+#: trials of one model share a compilation (as ``solve_clip`` does).
+KO_BADLER_BUCKET = 128
+
+
+# ------------------------------------------------------------------------------------------------
+# Methods
+# ------------------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class SolveInput:
+    """What a method sees of one test trial (host arrays)."""
+
+    name: str
+    model: BodyModel
+    q: np.ndarray  # (T, nc)
+    qd: np.ndarray
+    qdd: np.ndarray
+    fps: float
+    contact: np.ndarray  # (T, 2) labels the method must match
+    cop_height: np.ndarray  # (2,)
+    mass_kg: float
+    height_m: float | None
+    prior: Any = None  # PriorData when the method needs a prior, else None
+
+
+@dataclasses.dataclass(frozen=True)
+class Estimate:
+    """A method's answer for one trial: contact, torques, root residual, and its own report."""
+
+    chi: np.ndarray  # (T, 2, 6)
+    tau: np.ndarray  # (T, na) on model.actuated_index
+    root_residual: np.ndarray  # (T, nr) on model.root_index
+    stats: dict[str, Any] = dataclasses.field(default_factory=dict)
+    stage1_failed: np.ndarray | None = None  # (T,) bool, when the method has a stage 1
+
+
+@dataclasses.dataclass(frozen=True)
+class Method:
+    """One entry of :data:`METHODS`: a name, whether it needs a prior, and the solve."""
+
+    name: str
+    needs_prior: bool
+    solve: Callable[[SolveInput], Estimate]
+    summary: str
+
+
+def _solve_clip_method(name: str) -> Callable[[SolveInput], Estimate]:
+    def run(x: SolveInput) -> Estimate:
+        from ddid_jax.solver.solve import solve_clip
+
+        res = solve_clip(
+            x.model, x.q, x.qd, x.qdd, x.fps, x.contact, x.cop_height, x.prior,
+            height_m=x.height_m, method=name,
+        )
+        return Estimate(
+            chi=np.asarray(res.chi),
+            tau=np.asarray(res.tau),
+            root_residual=np.asarray(res.root_residual),
+            stage1_failed=np.asarray(res.stage1_failed, bool),
+            stats={
+                "stage1_failed_frames": int(np.sum(res.stage1_failed)),
+                "stage1_steps_mean": float(np.mean(res.stage1_steps)),
+                "stage2_result": res.stage2_result,
+                "stage2_steps": int(res.stage2_steps),
+                "nonfinite_frames": int(np.sum(res.nonfinite_frames)),
+                "subspace_dim_mean": float(np.mean(res.subspace_dim)),
+                "gmm_components_mean": float(np.mean(res.gmm_components)),
+                "breakdown_s": {k: float(v) for k, v in res.seconds.items()},
+            },
+        )
+
+    return run
+
+
+def _pad_frames(x: np.ndarray, n: int) -> np.ndarray:
+    return x if x.shape[0] == n else np.concatenate([x, np.repeat(x[-1:], n - x.shape[0], axis=0)], 0)
+
+
+def _ko_badler(x: SolveInput) -> Estimate:
+    from ddid_jax.baselines import solve_ko_badler
+
+    n = x.q.shape[0]
+    n_pad = int(math.ceil(n / KO_BADLER_BUCKET) * KO_BADLER_BUCKET)
+    P = lambda a: _pad_frames(np.asarray(a), n_pad)  # noqa: E731
+    res = solve_ko_badler(x.model, P(x.q), P(x.qd), P(x.qdd), P(np.asarray(x.contact, bool)), x.cop_height)
+    return Estimate(
+        chi=np.asarray(res.chi)[:n],
+        tau=np.asarray(res.tau)[:n],
+        root_residual=np.asarray(res.root_residual)[:n],
+    )
+
+
+METHODS: dict[str, Method] = {
+    m.name: m
+    for m in (
+        Method("ddid", True, _solve_clip_method("ddid"), "data-driven inverse dynamics (Sec. 5, all terms)"),
+        Method("physics-only", True, _solve_clip_method("physics-only"), "ddid without the prior term"),
+        Method("prior-only", True, _solve_clip_method("prior-only"), "ddid without the physical term"),
+        Method("global-pca", True, _solve_clip_method("global-pca"), "ddid with one PCA per contact primitive"),
+        Method("ko-badler", False, _ko_badler, "single-frame inverse dynamics, Ko & Badler split"),
+    )
+}
+"""The method registry, in report order."""
+
+
+def check_methods(methods: Sequence[str] | str) -> tuple[str, ...]:
+    """Method names as a tuple (a comma-separated string is split); one error for unknown ones."""
+    names = [m.strip() for m in methods.split(",")] if isinstance(methods, str) else [str(m) for m in methods]
+    names = [m for m in names if m]
+    if not names:
+        raise InputError(f"no method given; known methods: {', '.join(METHODS)}")
+    unknown = [m for m in names if m not in METHODS]
+    if unknown:
+        raise InputError(f"unknown method(s) {', '.join(unknown)}; known methods: {', '.join(METHODS)}")
+    return tuple(dict.fromkeys(names))
+
+
+def _check_choice(value: str, choices: Sequence[str], what: str) -> str:
+    if value not in choices:
+        raise InputError(f"unknown {what} {value!r}; choose from {', '.join(choices)}")
+    return value
+
+
+# ------------------------------------------------------------------------------------------------
+# Ground truth
+# ------------------------------------------------------------------------------------------------
+class GroundTruth(NamedTuple):
+    """What a trial is scored against (host arrays)."""
+
+    chi: np.ndarray  # (T, 2, 6) measured, time-aligned, finite (0 where unknown)
+    tau: np.ndarray  # (T, na) on the model's actuated coordinates
+    mask: np.ndarray  # (T, 2) scored foot-frames
+    contact: np.ndarray  # (T, 2) measured labels (vertical force > 20 N)
+    tau_source: str  # "derived" (reconciled ID) or "measured-contact inverse dynamics"
+
+
+def _check_coordinates(trial: TrialRecord, model: BodyModel) -> None:
+    if tuple(trial.coordinate_names) != tuple(model.coordinate_names):
+        raise InputError(
+            f"trial {trial.name}: its coordinate columns differ from its subject's model "
+            f"{model.name!r}; re-import the trial"
+        )
+
+
+def ground_truth(trial: TrialRecord, model: BodyModel) -> GroundTruth:
+    """The measured contact, scored mask, labels and ground-truth torques of ``trial``."""
+    from ddid_jax.prior.database import contact_labels, scored_mask
+
+    _check_coordinates(trial, model)
+    raw = np.asarray(trial.derived.get("chi_aligned", trial.chi), np.float64)
+    finite = np.isfinite(raw).all(axis=-1)
+    chi = np.where(finite[..., None], raw, 0.0)
+    mask = scored_mask(trial) & finite
+    act = list(model.actuated_index)
+    if "tau" in trial.derived:
+        tau = np.asarray(trial.derived["tau"], np.float64)[:, act]
+        source = "derived"
+    else:
+        from ddid_jax.preprocess import host
+
+        T = trial.n_frames
+        cop3 = np.stack([chi[..., 3], np.broadcast_to(np.asarray(trial.cop_height, float), (T, 2)), chi[..., 4]], -1)
+        gen = host.generalized_forces(model, trial.q, trial.qd, trial.qdd, chi[..., :3], cop3, chi[..., 5])
+        tau = np.asarray(gen)[:, act]
+        source = "measured-contact inverse dynamics"
+    if not np.isfinite(tau[mask.all(axis=1)]).all():
+        raise InputError(f"trial {trial.name}: the ground-truth torques are not finite on scored frames")
+    return GroundTruth(chi=chi, tau=np.nan_to_num(tau), mask=mask, contact=contact_labels(trial), tau_source=source)
+
+
+# ------------------------------------------------------------------------------------------------
+# One trial, one method
+# ------------------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class TrialOutcome:
+    """One method on one trial: the per-trial record of the JSON, and the series for plots."""
+
+    trial: str
+    method: str
+    record: dict[str, Any]  # {"category", metrics..., extras} or {"category", "error"}
+    estimate: Estimate | None  # None when the solve failed
+    truth: GroundTruth | None
+    time: np.ndarray | None
+    contact: np.ndarray | None = None  # (T, 2) the labels the method was given
+
+
+class EvalEvent(NamedTuple):
+    """Progress of an evaluation, for ``on_event`` (``kind``: prior, start, done, trial)."""
+
+    kind: Literal["prior", "start", "done", "trial"]
+    message: str
+    trial: str | None = None
+    method: str | None = None
+    index: int = 0  # trials finished so far
+    total: int = 0  # trials in the evaluation
+    record: dict | None = None
+
+
+_MODELS: dict[tuple, BodyModel] = {}
+
+
+def _model_key(path: Path, subject: str) -> tuple:
+    st = path.stat()
+    return (str(path.resolve()), st.st_mtime_ns, st.st_size, subject)
+
+
+def _compile_timer():
+    from ddid_jax.preprocess.pipeline import compile_timer
+
+    return compile_timer()
+
+
+class Evaluation:
+    """The databases of one protocol, with the prior features and models loaded once.
+
+    ``Evaluation(db, protocol, test_db=None, labels=...)``; :meth:`run` solves one trial with
+    one method and scores it. Use it as a context manager (it holds the HDF5 files open).
+    """
+
+    def __init__(
+        self,
+        db_path: str | os.PathLike,
+        protocol: str,
+        test_db: str | os.PathLike | None = None,
+        labels: str = "ground-truth",
+        on_event: Callable[[EvalEvent], None] | None = None,
+    ):
+        self.protocol = _check_choice(protocol, PROTOCOLS, "protocol")
+        self.labels = _check_choice(labels, LABELS, "contact labels")
+        if (protocol == "test-db") != (test_db is not None):
+            raise InputError(
+                "--test-db goes with --protocol test-db (and that protocol needs a test database)"
+            )
+        self.db_path = Path(db_path)
+        self.test_path = Path(test_db) if test_db is not None else self.db_path
+        self._say = on_event or (lambda e: None)
+        self._db = MotionDatabase(self.db_path)
+        self._test = MotionDatabase(self.test_path) if test_db is not None else self._db
+        self._prior_db = None
+        self._layouts: dict[str, Any] = {}
+        self._selection: tuple[Any, Any] | None = None  # (key, PriorData): the last one
+        self.prior_build_s = 0.0
+
+    # context manager ------------------------------------------------------------------------
+    def close(self) -> None:
+        self._db.close()
+        if self._test is not self._db:
+            self._test.close()
+
+    def __enter__(self) -> "Evaluation":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # trials ---------------------------------------------------------------------------------
+    def test_trials(self, trials: Sequence[str] | None = None) -> list[str]:
+        """The test trials (all of the test database by default), checked to exist."""
+        have = self._test.trial_names()
+        if trials is None:
+            return have
+        names = list(dict.fromkeys(t.strip() for t in trials if t.strip()))
+        missing = [t for t in names if t not in have]
+        if missing:
+            raise InputError(f"{self.test_path}: no trial {', '.join(missing)} (see `ddid list --db {self.test_path}`)")
+        if not names:
+            raise InputError("no test trial given")
+        return names
+
+    def trial(self, name: str) -> tuple[TrialRecord, SubjectRecord]:
+        t = self._test.trial(name)
+        return t, self._test.subject(t.subject)
+
+    def category(self, name: str) -> str:
+        return self._test.trial(name).category
+
+    def model(self, subject: SubjectRecord) -> BodyModel:
+        """The subject's body model, one object per database file and subject in the process
+        (jitted solves key on the model object: the same model never compiles twice)."""
+        key = _model_key(self.test_path, subject.key)
+        if key not in _MODELS:
+            pdb = self._prior_db if self._test is self._db else None
+            if pdb is not None and subject.key in pdb.models:
+                _MODELS[key] = pdb.models[subject.key]
+            else:
+                _MODELS[key] = subject.body_model()
+        return _MODELS[key]
+
+    # prior ----------------------------------------------------------------------------------
+    def prior_database(self):
+        """Per-trial prior features of all of ``--db`` (built on first use, ~20 s on dev data)."""
+        if self._prior_db is None:
+            from ddid_jax.prior.database import PriorDatabase
+
+            self._say(EvalEvent("prior", f"building prior features of {self.db_path}"))
+            t0 = time.perf_counter()
+            self._prior_db = PriorDatabase.from_database(self.db_path)
+            self.prior_build_s = time.perf_counter() - t0
+            self._say(EvalEvent("prior", f"prior features of {len(self._prior_db.trials)} trial(s) in {self.prior_build_s:.1f} s"))
+        return self._prior_db
+
+    def keep(self, trial: TrialRecord) -> Callable[[Any], bool]:
+        """The protocol's rule: which database trials' rows the prior of ``trial`` may use."""
+        if self.protocol == "leave-trial-out":
+            return lambda r: r.name != trial.name
+        if self.protocol == "leave-subject-out":
+            return lambda r: r.subject != trial.subject
+        if self.protocol == "leave-category-out":
+            return lambda r: r.category != trial.category
+        return lambda r: True
+
+    def _exclusion_key(self, trial: TrialRecord) -> tuple:
+        return {
+            "leave-trial-out": ("trial", trial.name),
+            "leave-subject-out": ("subject", trial.subject),
+            "leave-category-out": ("category", trial.category),
+            "test-db": ("none",),
+        }[self.protocol]
+
+    def prior(self, trial: TrialRecord, model: BodyModel, subject_key: str):
+        """PriorData for ``trial`` under the protocol (the last selection is cached)."""
+        from ddid_jax.prior.features import shared_layout
+
+        pdb = self.prior_database()
+        if subject_key not in self._layouts:
+            self._layouts[subject_key] = shared_layout(list(pdb.models.values()) + [model])
+        layout = self._layouts[subject_key]
+        key = (self._exclusion_key(trial), subject_key)
+        if self._selection is None or self._selection[0] != key:
+            self._selection = (key, pdb.select(layout, keep=self.keep(trial)))
+        return self._selection[1]
+
+    # one solve ------------------------------------------------------------------------------
+    def contact_labels(self, trial: TrialRecord, model: BodyModel, truth: GroundTruth) -> np.ndarray:
+        if self.labels == "ground-truth":
+            return truth.contact
+        from ddid_jax.contact import labels_from_kinematics
+
+        return np.asarray(labels_from_kinematics(model, trial.q, trial.qd, trial.fps), bool)
+
+    def run(self, name: str, method: str) -> TrialOutcome:
+        """Solve ``name`` with ``method`` and score it; an InputError becomes the record's error."""
+        spec = METHODS[check_methods([method])[0]]
+        trial, subject = self.trial(name)
+        record: dict[str, Any] = {
+            "category": trial.category, "subject": trial.subject, "mass_kg": float(subject.mass_kg),
+            "frames": trial.n_frames,
+        }
+        try:
+            if spec.needs_prior:
+                self.prior_database()
+            model = self.model(subject)
+            truth = ground_truth(trial, model)
+            labels = self.contact_labels(trial, model, truth)
+            prior = self.prior(trial, model, ("test:" if self._test is not self._db else "") + subject.key) if spec.needs_prior else None
+            x = SolveInput(
+                name=name, model=model, q=np.asarray(trial.q), qd=np.asarray(trial.qd), qdd=np.asarray(trial.qdd),
+                fps=float(trial.fps), contact=labels, cop_height=np.asarray(trial.cop_height, float),
+                mass_kg=float(subject.mass_kg), height_m=subject.height_m, prior=prior,
+            )
+            with _compile_timer() as compiled:
+                t0 = time.perf_counter()
+                est = spec.solve(x)
+                wall = time.perf_counter() - t0
+            for field in ("chi", "tau", "root_residual"):
+                if not np.isfinite(getattr(est, field)).all():
+                    raise InputError(f"{method} returned non-finite {field} for {name}")
+            compile_s = float(compiled["s"])
+            solve_s = max(wall - compile_s, 0.0)
+            scores = score_trial(
+                est.chi, est.tau, truth.chi, truth.tau, truth.mask, subject.mass_kg, model,
+                est.root_residual, solve_s, compile_seconds=compile_s,
+            )
+        except InputError as exc:
+            record.update({k: None for k in METRIC_KEYS})
+            record["error"] = str(exc)
+            return TrialOutcome(name, method, record, None, None, None)
+        from ddid_jax.contact import label_agreement
+
+        record.update(scores)
+        record.update(
+            solve_s=solve_s,
+            wall_s=wall,
+            labels=self.labels,
+            label_agreement=label_agreement(labels, truth.contact, truth.mask),
+            tau_ground_truth=truth.tau_source,
+            prior_rows=None if prior is None else int(prior.n_rows),
+            **est.stats,
+        )
+        return TrialOutcome(name, method, record, est, truth, np.asarray(trial.time), labels)
+
+
+# ------------------------------------------------------------------------------------------------
+# Summaries and the JSON
+# ------------------------------------------------------------------------------------------------
+def _finite(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _means(records: list[dict]) -> dict[str, Any]:
+    ok = [r for r in records if "error" not in r]
+    out: dict[str, Any] = {}
+    for k in METRIC_KEYS + ("compile_s", "solve_s"):
+        vals = [r[k] for r in ok if _finite(r.get(k))]
+        out[k] = float(np.mean(vals)) if vals else None
+    out["trials"] = len(ok)
+    out["failed"] = len(records) - len(ok)
+    return out
+
+
+def summarize(per_trial: dict[str, dict]) -> dict[str, Any]:
+    """``{"overall", "per_category", "<group>", "failed"}`` of one method's per-trial records.
+
+    Overall and per category: the mean over trials of each metric (trials whose metric is
+    undefined, e.g. no loaded frame for the COP, are left out of that metric's mean).
+    """
+    records = list(per_trial.values())
+    cats = sorted({r["category"] for r in records})
+    out: dict[str, Any] = {
+        "overall": _means(records),
+        "per_category": {c: _means([r for r in records if r["category"] == c]) for c in cats},
+    }
+    for group, members in CATEGORY_GROUPS.items():
+        out[group] = _means([r for r in records if r["category"] in members])
+    out["failed"] = {t: r["error"] for t, r in per_trial.items() if "error" in r}
+    out["compile_s_total"] = float(sum(r.get("compile_s") or 0.0 for r in records))
+    out["solve_s_total"] = float(sum(r.get("solve_s") or 0.0 for r in records))
+    out["stage1_failed_frames"] = int(sum(r.get("stage1_failed_frames") or 0 for r in records))
+    return out
+
+
+def _json_safe(x: Any) -> Any:
+    """NaN / inf -> None, numpy scalars -> Python, recursively (strict JSON)."""
+    if isinstance(x, dict):
+        return {str(k): _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    if isinstance(x, (np.bool_, bool)):
+        return bool(x)
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        return float(x) if math.isfinite(x) else None
+    return x
+
+
+def write_json_atomic(path: str | os.PathLike, obj: Any) -> None:
+    """``obj`` as strict JSON (NaN -> null) into ``path``: temporary sibling, fsync, rename."""
+    p = Path(path)
+    if not p.parent.is_dir():
+        raise InputError(f"folder {str(p.parent)!r} does not exist", p)
+    tmp = p.with_name(f".{p.name}.{uuid.uuid4().hex[:12]}.tmp")
+    try:
+        with open(tmp, "w") as fh:
+            json.dump(_json_safe(obj), fh, indent=1, allow_nan=False)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, p)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def evaluate(
+    db_path: str | os.PathLike,
+    protocol: str,
+    methods: Sequence[str] | str,
+    test_db: str | os.PathLike | None = None,
+    trials: Sequence[str] | None = None,
+    labels: str = "ground-truth",
+    on_event: Callable[[EvalEvent], None] | None = None,
+    *,
+    json_path: str | os.PathLike | None = None,
+    report_dir: str | os.PathLike | None = None,
+) -> dict[str, Any]:
+    """Every method on every test trial under ``protocol``; the DESIGN.md JSON dict.
+
+    Returns ``{"protocol", "labels", "db", "test_db", "trials", "complete", "methods":
+    {method: {"overall": {metric: mean}, "per_trial": {trial: {"category", metric: value, ...}},
+    "per_category": {...}, "walk+run": {...}, "failed": {trial: reason}, ...}}}``. Metrics that
+    are undefined (no frame to average) are None in the JSON. With ``json_path`` the dict is
+    written after every trial (``"complete": false`` until the end); with ``report_dir`` the
+    Fig. 7-style figure of each trial and ``report.md`` are written as trials finish.
+    """
+    names = check_methods(methods)
+    say = on_event or (lambda e: None)
+    if report_dir is not None:
+        from ddid_jax.evaluation import report as report_mod
+
+        report_dir = Path(report_dir)
+        report_dir.mkdir(parents=True, exist_ok=True)
+    with Evaluation(db_path, protocol, test_db=test_db, labels=labels, on_event=say) as ev:
+        tests = ev.test_trials(trials)
+        result: dict[str, Any] = {
+            "protocol": protocol,
+            "labels": labels,
+            "db": str(db_path),
+            "test_db": None if test_db is None else str(test_db),
+            "trials": tests,
+            "complete": False,
+            "methods": {m: {"overall": {}, "per_trial": {}} for m in names},
+        }
+        if any(METHODS[m].needs_prior for m in names):
+            ev.prior_database()
+        for i, name in enumerate(tests):
+            outcomes = []
+            for m in names:
+                say(EvalEvent("start", f"{name}: {m}", name, m, i, len(tests)))
+                out = ev.run(name, m)
+                outcomes.append(out)
+                result["methods"][m]["per_trial"][name] = out.record
+                say(EvalEvent("done", _one_line(out), name, m, i, len(tests), out.record))
+            for m in names:
+                result["methods"][m].update(summarize(result["methods"][m]["per_trial"]))
+            result["prior_build_s"] = ev.prior_build_s
+            result["complete"] = i == len(tests) - 1
+            if report_dir is not None:
+                report_mod.trial_figure(outcomes, report_dir / report_mod.figure_name(name))
+                report_mod.write_markdown(result, report_dir)
+            if json_path is not None:
+                write_json_atomic(json_path, result)
+            say(EvalEvent("trial", f"{name} done", name, None, i + 1, len(tests)))
+    return _json_safe(result)
+
+
+def _one_line(out: TrialOutcome) -> str:
+    r = out.record
+    if "error" in r:
+        return f"{out.trial} {out.method}: failed: {r['error']}"
+
+    def f(k, fmt):
+        v = r.get(k)
+        return "n/a" if not _finite(v) else format(v, fmt)
+
+    extra = f", stage-1 failed {r['stage1_failed_frames']}" if "stage1_failed_frames" in r else ""
+    return (
+        f"{out.trial} {out.method}: grf {f('grf_err_n_per_kg', '.3f')} N/kg, cop {f('cop_err_cm', '.2f')} cm, "
+        f"tau_hka {f('tau_hka_rmse_n_m_per_kg', '.3f')} N m/kg, root {f('root_residual_pct_bw', '.2f')} %BW, "
+        f"friction {f('friction_violation_frac', '.3f')}, compile {r['compile_s']:.1f} s, solve {r['solve_s']:.2f} s{extra}"
+    )

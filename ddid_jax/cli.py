@@ -108,6 +108,122 @@ def cmd_preprocess(args: argparse.Namespace) -> int:
     return 0
 
 
+def _solve_result_file(path: Path, out, meta: dict) -> None:
+    """Writes one solve (``TrialOutcome``) to HDF5, atomically (temporary sibling + rename)."""
+    import h5py
+    import numpy as np
+
+    from ddid_jax.io.database import CHI_FIELDS, FEET, _atomic_write
+
+    if path.is_dir() or not path.parent.is_dir():
+        raise DDIDError(f"{path}: cannot write here (a folder, or its folder does not exist)")
+    est, truth, rec = out.estimate, out.truth, out.record
+
+    def scalar(v):
+        return np.nan if v is None else v
+
+    def fill(f: h5py.File) -> None:
+        f.attrs.update({"format": "ddid_jax.solve", "version": 1, "chi_fields": list(CHI_FIELDS), "feet": list(FEET)})
+        f.attrs.update({k: v for k, v in meta.items() if v is not None})
+        f["time"] = out.time
+        f["chi"] = est.chi
+        f["tau"] = est.tau
+        f["root_residual"] = est.root_residual
+        f["contact"] = out.contact
+        f["actuated_names"] = np.array(list(rec["tau_rmse_per_joint"]), dtype=h5py.string_dtype())
+        f["chi_measured"] = truth.chi
+        f["tau_ground_truth"] = truth.tau
+        f["scored_mask"] = truth.mask
+        if est.stage1_failed is not None:
+            f["stage1_failed"] = est.stage1_failed
+        g = f.create_group("metrics")
+        for k, v in rec.items():
+            if isinstance(v, (int, float)) and not isinstance(v, bool) or v is None:
+                g.attrs[k] = scalar(v)
+            elif isinstance(v, str):
+                g.attrs[k] = v
+            elif k == "tau_rmse_per_joint":
+                gj = g.create_group(k)
+                gj.attrs.update({j: scalar(x) for j, x in v.items()})
+            elif k == "breakdown_s":
+                g.create_group(k).attrs.update({j: float(x) for j, x in v.items()})
+
+    _atomic_write(path, fill)
+
+
+def cmd_solve(args: argparse.Namespace) -> int:
+    from ddid_jax.evaluation.protocols import Evaluation, check_methods
+
+    con = _console()
+    method = check_methods([args.method])[0]
+    protocol = {"trial": "leave-trial-out", "subject": "leave-subject-out", "category": "leave-category-out"}[args.exclude]
+    with Evaluation(args.db, protocol, labels=args.labels, on_event=lambda e: con.print(e.message)) as ev:
+        ev.test_trials([args.trial])
+        out = ev.run(args.trial, method)
+    if "error" in out.record:
+        raise DDIDError(f"{args.trial}: {method} failed: {out.record['error']}")
+    rec = out.record
+    meta = {
+        "trial": args.trial, "method": method, "exclude": args.exclude, "protocol": protocol,
+        "labels": args.labels, "db": str(args.db), "category": rec["category"], "subject": rec["subject"],
+        "mass_kg": rec["mass_kg"], "stage2_result": rec.get("stage2_result"),
+    }
+    _solve_result_file(Path(args.out), out, meta)
+    from ddid_jax.evaluation.protocols import _one_line
+
+    con.print(_one_line(out))
+    con.print(f"wrote {args.out}")
+    return 0
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from ddid_jax.evaluation.protocols import check_methods, evaluate
+
+    con = _console()
+    methods = check_methods(args.methods)
+    protocol = args.protocol or ("test-db" if args.test_db else None)
+    if protocol is None:
+        raise DDIDError("--protocol is required (leave-trial-out, leave-subject-out, leave-category-out, test-db)")
+    trials = args.trials.split(",") if args.trials else None
+    json_dir = Path(args.json).parent
+    if not json_dir.is_dir():
+        raise DDIDError(f"{args.json}: folder {str(json_dir)!r} does not exist")
+    cols = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    with Progress(*cols, console=con, transient=True) as prog:
+        task = prog.add_task("evaluating", total=None)
+
+        def show(e):
+            if e.kind == "start":
+                prog.update(task, total=e.total * len(methods), description=f"{e.trial} {e.method}")
+            elif e.kind == "done":
+                prog.advance(task)
+                con.print(e.message)
+            elif e.kind == "prior":
+                prog.update(task, description=e.message)
+                con.print(e.message)
+
+        result = evaluate(
+            args.db, protocol, methods, test_db=args.test_db, trials=trials, labels=args.labels,
+            on_event=show, json_path=args.json, report_dir=args.report,
+        )
+    for m, d in result["methods"].items():
+        o = d["overall"]
+
+        def f(k, fmt=".3f"):
+            return "n/a" if o.get(k) is None else format(o[k], fmt)
+
+        con.print(
+            f"{m} overall ({o['trials']} trial(s), {o['failed']} failed): grf {f('grf_err_n_per_kg')} N/kg, "
+            f"cop {f('cop_err_cm', '.2f')} cm, tau_hka {f('tau_hka_rmse_n_m_per_kg')} N m/kg, "
+            f"root {f('root_residual_pct_bw', '.2f')} %BW, friction {f('friction_violation_frac')}, "
+            f"{f('seconds_per_frame', '.4f')} s/frame"
+        )
+    con.print(f"wrote {args.json}" + (f" and {Path(args.report) / 'report.md'}" if args.report else ""))
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from ddid_jax.demo import run_demo
 
@@ -145,6 +261,28 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--db", required=True)
     s.add_argument("--json", help="write the per-subject / per-trial summary here")
     s.set_defaults(func=cmd_preprocess)
+
+    s = sub.add_parser("solve", help="data-driven inverse dynamics (or a baseline) of one database trial")
+    s.add_argument("--db", required=True, help="preprocessed motion database (the prior learns from it)")
+    s.add_argument("--trial", required=True, help="DATASET/SUBJECT/TRIAL to solve")
+    s.add_argument("--method", default="ddid", help="ddid, physics-only, prior-only, global-pca or ko-badler (default ddid)")
+    s.add_argument("--exclude", choices=["trial", "subject", "category"], default="trial",
+                   help="what the prior leaves out: the trial itself, its subject or its category (default trial)")
+    s.add_argument("--labels", choices=["ground-truth", "kinematic"], default="ground-truth",
+                   help="contact labels from the measured plates (the paper's protocol) or from the kinematics")
+    s.add_argument("--out", required=True, help="HDF5 file to write (chi, tau, root residual, contact, metrics)")
+    s.set_defaults(func=cmd_solve)
+
+    s = sub.add_parser("evaluate", help="cross-validate methods on database trials, scored against the plates")
+    s.add_argument("--db", required=True, help="preprocessed motion database (the prior learns from it)")
+    s.add_argument("--test-db", help="solve every trial of this database with the prior of --db (protocol test-db)")
+    s.add_argument("--protocol", choices=["leave-trial-out", "leave-subject-out", "leave-category-out", "test-db"])
+    s.add_argument("--methods", required=True, help="comma-separated: ddid,ko-badler,physics-only,prior-only,global-pca")
+    s.add_argument("--json", required=True, help="write the results here (updated after every trial)")
+    s.add_argument("--report", help="folder for the per-trial figures and report.md")
+    s.add_argument("--trials", help="comma-separated DATASET/SUBJECT/TRIAL names (default: every test trial)")
+    s.add_argument("--labels", choices=["ground-truth", "kinematic"], default="ground-truth")
+    s.set_defaults(func=cmd_evaluate)
 
     s = sub.add_parser("demo", help="end-to-end demo on motion the project generates itself")
     s.add_argument("--out", default="demo_output")

@@ -3,8 +3,8 @@
 Rows come from the preprocessed database (``ddid preprocess``): kinematics as imported, the
 reconciled contact ``chi_reconciled`` and the ground-truth joint torques ``tau`` (inverse
 dynamics with it) as the dynamic part, contact labels from the time-aligned measured plates
-(``chi_aligned``, vertical force > 20 N). A frame is usable when it was reconciled, no foot bears
-load off the plates there, and both feet are measured. Features are computed once per trial with
+(``chi_aligned``, vertical force > 20 N). A frame is usable when it was reconciled (or is a flight
+frame), no foot bears load off the plates there, and both feet are measured. Features are computed once per trial with
 its own model; :meth:`PriorDatabase.select` picks the columns of a layout and the rows a
 protocol allows (leave trial / subject / category out), so cross-validation never recomputes
 them.
@@ -69,8 +69,9 @@ def trial_rows(trial: TrialRecord, model: BodyModel, height_m: float | None) -> 
     tf = ft.trial_features(model, trial.q, trial.qd, trial.qdd, trial.fps, scales)
     contact = contact_labels(trial)
     chi = np.asarray(trial.derived["chi_reconciled"], float) * contact[..., None]
+    # reconciled frames, and flight frames (no contact, nothing to reconcile)
     usable = np.asarray(trial.derived.get("reconciled", np.ones(trial.n_frames, bool)), bool)
-    usable = usable & scored_mask(trial).all(1) & np.isfinite(chi).all((1, 2))
+    usable = (usable | ~contact.any(1)) & scored_mask(trial).all(1) & np.isfinite(chi).all((1, 2))
     return TrialRows(
         name=trial.name,
         subject=trial.subject,

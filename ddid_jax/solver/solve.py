@@ -56,7 +56,8 @@ class SolveResult:
     tau: np.ndarray  # (T, na) joint torques on the model's actuated coordinates
     root_residual: np.ndarray  # (T, 6) root rows of Eq. 3 with the estimate, N and N m
     contact: np.ndarray  # (T, 2) the contact labels used
-    stage1_failed: np.ndarray  # (T,) bool, frames whose stage-1 LM did not converge
+    stage1_failed: np.ndarray  # (T,) bool: stage-1 LM diverged / went non-finite (restarted from its start)
+    stage1_converged: np.ndarray  # (T,) bool: stage 1 met its tolerance before stage1_steps
     stage2_result: str
     stage1_steps: np.ndarray  # (T,)
     stage2_steps: int
@@ -146,7 +147,8 @@ def _stage2_fn(yflat, args: _StageTwoArgs):
     per = jax.tree_util.tree_map(lambda r: r * args.valid[:, None], per)
     chi = jax.vmap(lambda y, f: terms.chi_of(y, f, args.clip))(ys, args.frames)
     contact = args.frames.contact * args.valid[:, None]
-    smooth = terms.smooth_residual(chi, contact, args.clip, args.cfg)
+    # second differences whose window reaches a padded frame are not part of the clip
+    smooth = terms.smooth_residual(chi, contact, args.clip, args.cfg) * args.valid[2:, None]
     anchor = 1e-4 * (yflat - args.anchor)
     return per, smooth, anchor
 
@@ -160,7 +162,9 @@ def solve_stages(frames: Frame, clip: Clip, y0: FrameUnknowns, valid: Array, cfg
         sol = optx.least_squares(
             _frame_fn, lm1, y, args=(frame, clip, cfg), max_steps=cfg.stage1_steps, throw=False
         )
-        return sol.value, sol.result == optx.RESULTS.successful, sol.stats["num_steps"]
+        # hitting max_steps is not a failure here: stage 1 only initialises stage 2
+        ok = (sol.result == optx.RESULTS.successful) | (sol.result == optx.RESULTS.max_steps_reached)
+        return sol.value, jnp.stack([ok, sol.result == optx.RESULTS.successful]), sol.stats["num_steps"]
 
     y1, ok1, steps1 = jax.vmap(one)(y0, frames)
     # a frame whose stage 1 went non-finite restarts stage 2 from its initial value
@@ -182,7 +186,7 @@ def solve_stages(frames: Frame, clip: Clip, y0: FrameUnknowns, valid: Array, cfg
     y2 = jax.vmap(unravel)(flat2)
     chi = jax.vmap(lambda y, f: terms.chi_of(y, f, clip))(y2, frames)
     gen = jax.vmap(lambda y, f: terms.generalized_residual(y, f, clip))(y2, frames)
-    return y2, chi, gen, ok1 & finite1, steps1, sol2.result, sol2.stats["num_steps"], ~finite2
+    return y2, chi, gen, ok1[:, 0] & finite1, ok1[:, 1], steps1, sol2.result, sol2.stats["num_steps"], ~finite2
 
 
 def _check_kinematics(model: BodyModel, q, qd, qdd, contact) -> None:
@@ -288,7 +292,7 @@ def solve_clip(
     out = solve_stages(frames, clip, y0, jnp.asarray(valid), cfg)
     out = jax.block_until_ready(out)
     timings["solve_s"] = time.perf_counter() - t2
-    y2, chi, gen, ok1, steps1, res2, steps2, nonfinite = out
+    y2, chi, gen, ok1, conv1, steps1, res2, steps2, nonfinite = out
     root = np.asarray(gen)[:n][:, list(model.root_index)]
     return SolveResult(
         chi=np.asarray(chi)[:n],
@@ -296,6 +300,7 @@ def solve_clip(
         root_residual=root,
         contact=contact,
         stage1_failed=~np.asarray(ok1)[:n],
+        stage1_converged=np.asarray(conv1)[:n],
         stage2_result=_result_name(res2),
         stage1_steps=np.asarray(steps1)[:n],
         stage2_steps=int(steps2),
@@ -308,7 +313,10 @@ def solve_clip(
 
 
 def _result_name(result) -> str:
-    return "successful" if bool(result == optx.RESULTS.successful) else str(result)
+    for name in ("successful", "max_steps_reached", "nonlinear_divergence", "singular"):
+        if hasattr(optx.RESULTS, name) and bool(result == getattr(optx.RESULTS, name)):
+            return name
+    return str(result)
 
 
 __all__ = ["FRAME_BUCKET", "METHODS", "SolveResult", "clip_dynamics", "solve_clip", "solve_stages"]

@@ -52,14 +52,14 @@ class SolverConfig(eqx.Module):
     lambda_data: float = 100.0
     lambda_friction: float = 100.0
     lambda_smooth: float = 1.0
-    sigma_physics: float = 0.02
+    sigma_physics: float = 0.005
     friction_alpha: float = 100.0
     smooth_alpha: float = 5.0
     smooth_beta: float = 100.0
     smooth_scale: float = 0.01
     mu: float = 0.8
-    stage1_steps: int = eqx.field(static=True, default=60)
-    stage2_steps: int = eqx.field(static=True, default=40)
+    stage1_steps: int = eqx.field(static=True, default=30)
+    stage2_steps: int = eqx.field(static=True, default=20)
     rtol: float = eqx.field(static=True, default=1e-4)
     atol: float = eqx.field(static=True, default=1e-6)
     free_regulariser: float = 1e-2

@@ -163,7 +163,7 @@ def solve_stages(frames: Frame, clip: Clip, y0: FrameUnknowns, valid: Array, cfg
             _frame_fn, lm1, y, args=(frame, clip, cfg), max_steps=cfg.stage1_steps, throw=False
         )
         # hitting max_steps is not a failure here: stage 1 only initialises stage 2
-        ok = (sol.result == optx.RESULTS.successful) | (sol.result == optx.RESULTS.max_steps_reached)
+        ok = (sol.result == optx.RESULTS.successful) | (sol.result == optx.RESULTS.nonlinear_max_steps_reached)
         return sol.value, jnp.stack([ok, sol.result == optx.RESULTS.successful]), sol.stats["num_steps"]
 
     y1, ok1, steps1 = jax.vmap(one)(y0, frames)
@@ -313,7 +313,7 @@ def solve_clip(
 
 
 def _result_name(result) -> str:
-    for name in ("successful", "max_steps_reached", "nonlinear_divergence", "singular"):
+    for name in ("successful", "nonlinear_max_steps_reached", "nonlinear_divergence", "singular"):
         if hasattr(optx.RESULTS, name) and bool(result == getattr(optx.RESULTS, name)):
             return name
     return str(result)

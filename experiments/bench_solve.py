@@ -127,7 +127,7 @@ def main(argv=None) -> int:
     say(
         f"{out['clip_frames']} frames: compile {out['compile_s']:.1f} s, solve {out['solve_s']:.3f} s "
         f"(prior {out['breakdown_s'].get('prior_s', float('nan')):.3f} s, stages {out['breakdown_s'].get('solve_s', float('nan')):.3f} s), "
-        f"{out['speedup_vs_paper']:.0f}x faster than the paper's {PAPER_S:.0f} s"
+        f"{out['speedup_vs_paper']:.2f}x faster than the paper's {PAPER_S:.0f} s"
     )
     cfg.json.write_text(json.dumps(out, indent=1))
     say(f"wrote {cfg.json}")

@@ -127,6 +127,11 @@ def _init_unknowns(frame: Frame, clip: Clip, nearest_dyn: Array, d: int, m_pts: 
     return y._replace(u=pca_mod.project(frame.pca, z))
 
 
+@eqx.filter_jit
+def _initial_unknowns(frames: Frame, clip: Clip, nearest_dyn: Array, d: int, m_pts: int) -> FrameUnknowns:
+    return jax.vmap(lambda f, nd: _init_unknowns(f, clip, nd, d, m_pts))(frames, nearest_dyn)
+
+
 def _frame_fn(y, args):
     frame, clip, cfg = args
     return terms.frame_residuals(y, frame, clip, cfg)
@@ -281,7 +286,7 @@ def solve_clip(
     )
     d = priors.pca.mask.shape[1]
     nearest_dyn = jnp.asarray(z_db[:, n_kin:])[priors.nearest]
-    y0 = jax.vmap(lambda f, nd: _init_unknowns(f, clip, nd, d, points.shape[2]))(frames, nearest_dyn)
+    y0 = _initial_unknowns(frames, clip, nearest_dyn, d, points.shape[2])
     cfg = config
     if method == "physics-only":
         cfg = eqx.tree_at(lambda c: c.lambda_prior, cfg, 0.0)

@@ -1,203 +1,78 @@
-"""End-to-end demo on motion the project makes itself: the 44-DOF skeleton walking.
+"""End-to-end demo on data the project makes itself: ``make demo`` (``ddid demo --out DIR``).
 
-:func:`synthesize_walk` makes a smooth, periodic, walking-like motion (textbook sagittal gait
-curves for hip, knee and ankle, pelvis tilt/list/rotation, trunk counter-rotation and arm
-swing, the pelvis moving forward at a constant speed and its height chosen so that the lower
-foot touches the floor). :func:`run_demo` runs it through the pipeline as a short sequence of
-named stages (build model, synthesize motion, derivatives, inverse dynamics without contact,
-write outputs); the root rows of the result are the total external force and moment the motion
-asks of the ground. Later stages (contact estimation) slot in after ``inverse dynamics``.
+:func:`run_demo` runs a short sequence of named stages, each timed and reported as it ends:
+
+1. **Inverse dynamics of one walk**: the 44-DOF skeleton, a synthetic walk
+   (:func:`ddid_jax.synthetic.synthesize_walk`), its derivatives and inverse dynamics without
+   contact; the root rows are the total external force and moment the motion asks of the ground.
+2. **Synthetic motion database** (:func:`ddid_jax.synthetic.write_synthetic_database`): eight
+   walks of four subjects of different height and mass, each with ground-truth contact that
+   satisfies Eq. 3 exactly (the required wrench split between the feet; see
+   :mod:`ddid_jax.synthetic` for what that ground truth is and is not).
+3. **Prior**: the database's feature rows (:class:`~ddid_jax.prior.database.PriorDatabase`) on
+   the coordinates all subjects share, leaving the test subject out (leave-subject-out).
+4. **Data-driven inverse dynamics** of the held-out walk (:func:`ddid_jax.solver.solve_clip`,
+   ``method="ddid"``) and the **Ko & Badler** baseline on the same clip and contact labels.
+5. **Scores** (:func:`ddid_jax.evaluation.metrics.score_trial`) against the ground truth, a
+   figure (vertical force per foot, COP, knee torque: ground truth, ddid, Ko & Badler) and
+   ``report.md``.
+
+Step 1's outputs are ``motion.mot``, ``model.xml`` and ``inverse_dynamics.png``; steps 2-5 add
+``synthetic_walks.h5``, ``ddid_vs_ko_badler.png`` and ``scores.json``; ``report.md`` covers both.
 """
 
 from __future__ import annotations
 
 import contextlib
-import math
+import json
 import time
 from pathlib import Path
 from typing import Callable, Iterator
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from ddid_jax.dynamics import InverseDynamicsResult, inverse_dynamics_sequence
-from ddid_jax.errors import InputError
 from ddid_jax.io.tables import write_table
 from ddid_jax.kinematics import derivatives
 from ddid_jax.model.build import BodyModel
+from ddid_jax.synthetic import (
+    DEMO_DURATION_S,
+    DEMO_FPS,
+    DEMO_SPEED_M_S,
+    DEMO_WALKS,
+    model_height,
+    synthesize_walk,
+    write_synthetic_database,
+)
 
-# ------------------------------------------------------------------------------------------------
-# Gait patterns: (percent of the gait cycle from right heel strike, angle in degrees) key points,
-# after the mean adult curves of Winter (1991) and Perry (1992). Each becomes a periodic cubic
-# spline truncated to GAIT_HARMONICS harmonics, so every curve is smooth and exactly periodic.
-# ------------------------------------------------------------------------------------------------
-HIP_FLEXION_DEG = ((0, 30), (10, 27), (30, 8), (50, -10), (60, -2), (75, 22), (87, 32), (100, 30))
-KNEE_FLEXION_DEG = ((0, 5), (15, 18), (40, 4), (60, 38), (72, 62), (85, 35), (97, 4), (100, 5))
-ANKLE_DORSIFLEXION_DEG = ((0, 0), (7, -6), (30, 5), (45, 10), (62, -18), (72, -6), (85, 1), (100, 0))
-GAIT_HARMONICS = 6
-"""Harmonics kept in every periodic curve (6 at 0.9 strides/s: content up to about 5.5 Hz)."""
-
-HIP_ADDUCTION_AMPLITUDE_DEG = 4.0
-PELVIS_TILT_AMPLITUDE_DEG = 2.0  # twice per stride
-PELVIS_LIST_AMPLITUDE_DEG = 4.0  # swing side drops
-PELVIS_ROTATION_AMPLITUDE_DEG = 5.0  # the leading leg's side forward
-TRUNK_COUNTER_ROTATION = 0.6  # lumbar_rotation = -0.6 pelvis_rotation
-TRUNK_LIST_COMPENSATION = 0.7  # lumbar_bending = -0.7 pelvis_list
-ARM_SWING_AMPLITUDE_DEG = 18.0
-ARM_ABDUCTION_DEG = 6.0  # keeps the hands clear of the thighs
-ELBOW_FLEXION_DEG = (20.0, 8.0)  # mean, swing amplitude (more flexed with the arm forward)
-PELVIS_SWAY_M = 0.02  # lateral sway of the pelvis towards the stance leg
-STRIDE_LENGTH_PER_HEIGHT = 0.78
-"""Stride length / body height at 1.2 m/s; it grows as sqrt(speed / 1.2)."""
-FLOOR_SOFTMIN_M = 0.004
-"""Temperature of the soft minimum over the feet's contact-point heights (pelvis height)."""
-PELVIS_HEIGHT_HARMONICS = 2
-"""Harmonics kept in the pelvis height: the mean and the step-frequency oscillation (the 2nd
-stride harmonic). Higher ones, from the corners of the lowest-foot envelope, would ask for
-vertical forces far from walking's; without them the lower foot stays within about 2 cm of the
-floor."""
-STRIDE_SAMPLES = 128
-
-DEMO_DURATION_S = 2.0
-DEMO_FPS = 100.0
-DEMO_SPEED_M_S = 1.2
-
-
-def _periodic_curve(points: tuple[tuple[float, float], ...] | np.ndarray, harmonics: int = GAIT_HARMONICS):
-    """A smooth 1-periodic function of the gait phase through ``(percent, value)`` key points."""
-    pts = np.asarray(points, dtype=float)
-    if pts.ndim == 2 and pts.shape[1] == 2:
-        spline = CubicSpline(pts[:, 0] / 100.0, pts[:, 1], bc_type="periodic")
-        samples = spline(np.arange(STRIDE_SAMPLES) / STRIDE_SAMPLES)
-    else:
-        samples = pts  # already STRIDE_SAMPLES samples over one stride
-    coef = np.fft.rfft(samples) / samples.size
-    coef[harmonics + 1 :] = 0.0
-
-    def curve(phase: np.ndarray) -> np.ndarray:
-        k = np.arange(harmonics + 1)
-        arg = 2.0 * np.pi * np.outer(np.asarray(phase, float), k)
-        scale = np.where(k == 0, 1.0, 2.0)
-        return (np.cos(arg) * (scale * coef[: harmonics + 1].real) - np.sin(arg) * (scale * coef[: harmonics + 1].imag)).sum(1)
-
-    return curve
-
-
-def _model_height(model: BodyModel) -> float:
-    if model.spec.height_m:
-        return float(model.spec.height_m)
-    try:  # hip height is about 0.53 of stature
-        return float(model.spec.coordinate("pelvis_ty").default) / 0.53
-    except KeyError:
-        return 1.75
-
-
-def _contact_heights(model: BodyModel, q: np.ndarray) -> np.ndarray:
-    """Heights (world y) of every foot contact point, (T, n_points), by MuJoCo's C kinematics."""
-    qpos = np.asarray(jax.jit(jax.vmap(model.cmap.qpos))(jnp.asarray(q)))
-    mj = model.mj_model
-    data = mujoco.MjData(mj)
-    pts = [p for f in model.feet for p in (f.contact_points or (f.heel, f.toe))]
-    up = model.up_axis
-    out = np.empty((q.shape[0], len(pts)))
-    for i in range(q.shape[0]):
-        data.qpos[:] = qpos[i]
-        mujoco.mj_kinematics(mj, data)
-        for j, (bid, p) in enumerate(pts):
-            out[i, j] = data.xpos[bid][up] + data.xmat[bid].reshape(3, 3)[up] @ np.asarray(p)
-    return out
-
-
-def _gait_angles(phase: np.ndarray) -> dict[str, np.ndarray]:
-    """Joint angles [rad] of one gait phase array (0 = right heel strike), by coordinate name."""
-    hip, knee, ankle = (_periodic_curve(p) for p in (HIP_FLEXION_DEG, KNEE_FLEXION_DEG, ANKLE_DORSIFLEXION_DEG))
-    rad = math.radians
-    c, s = np.cos(2 * np.pi * phase), np.sin(2 * np.pi * phase)
-    out: dict[str, np.ndarray] = {}
-    for side, ph, sign in (("r", phase, 1.0), ("l", phase + 0.5, -1.0)):
-        out[f"hip_flexion_{side}"] = np.deg2rad(hip(ph))
-        out[f"knee_angle_{side}"] = np.deg2rad(knee(ph))
-        out[f"ankle_angle_{side}"] = np.deg2rad(ankle(ph))
-        out[f"hip_adduction_{side}"] = rad(HIP_ADDUCTION_AMPLITUDE_DEG) * sign * s
-        out[f"arm_flex_{side}"] = -rad(ARM_SWING_AMPLITUDE_DEG) * sign * c
-        out[f"arm_add_{side}"] = np.full_like(phase, -rad(ARM_ABDUCTION_DEG))
-        out[f"elbow_flex_{side}"] = rad(ELBOW_FLEXION_DEG[0]) - rad(ELBOW_FLEXION_DEG[1]) * sign * c
-    out["pelvis_tilt"] = rad(PELVIS_TILT_AMPLITUDE_DEG) * np.cos(4 * np.pi * phase)
-    out["pelvis_list"] = -rad(PELVIS_LIST_AMPLITUDE_DEG) * s
-    out["pelvis_rotation"] = rad(PELVIS_ROTATION_AMPLITUDE_DEG) * c
-    out["lumbar_rotation"] = -TRUNK_COUNTER_ROTATION * out["pelvis_rotation"]
-    out["lumbar_bending"] = -TRUNK_LIST_COMPENSATION * out["pelvis_list"]
-    return out
-
-
-def _fill(model: BodyModel, phase: np.ndarray) -> np.ndarray:
-    q = np.tile(model.default_q(), (phase.size, 1))
-    lookup = {n: i for i, n in enumerate(model.coordinate_names)}
-    for name, values in _gait_angles(phase).items():
-        if name in lookup:
-            q[:, lookup[name]] = values
-    return q
-
-
-def synthesize_walk(
-    model: BodyModel,
-    duration_s: float = DEMO_DURATION_S,
-    fps: float = DEMO_FPS,
-    speed: float = DEMO_SPEED_M_S,
-) -> tuple[np.ndarray, np.ndarray]:
-    """A smooth, periodic walking-like motion of ``model``: ``(time (T,), q (T, nc))``.
-
-    Rotations in radians, in the order of ``model.coordinate_names``; coordinates the model
-    lacks are skipped and the others stay at their defaults. The pelvis moves along +X at
-    ``speed`` [m/s] with a stride frequency ``speed / stride_length``; its height is the
-    standing height minus a soft minimum (:data:`FLOOR_SOFTMIN_M`) of the contact points'
-    heights over one stride, truncated to :data:`PELVIS_HEIGHT_HARMONICS` harmonics, so the lower
-    foot stays near the floor and every coordinate is a smooth periodic function of time.
-    """
-    for what, v in (("duration_s", duration_s), ("fps", fps), ("speed", speed)):
-        if not (np.isfinite(v) and v > 0):
-            raise InputError(f"synthesize_walk: {what} must be a positive number, got {v}")
-    n = int(round(duration_s * fps))
-    if n < 6:
-        raise InputError(f"synthesize_walk: {duration_s} s at {fps} fps gives {n} frames; need at least 6")
-    for needed in ("pelvis_tx", "pelvis_ty"):
-        if needed not in model.coordinate_names:
-            raise InputError(f"synthesize_walk: model {model.name!r} has no coordinate {needed!r}")
-    t = np.arange(n) / fps
-    stride = STRIDE_LENGTH_PER_HEIGHT * _model_height(model) * math.sqrt(speed / DEMO_SPEED_M_S)
-    freq = speed / stride
-    phase = freq * t
-    ix = {n_: i for i, n_ in enumerate(model.coordinate_names)}
-
-    # Pelvis height over one stride: lift the body so that the lowest contact point is on y = 0.
-    grid = np.arange(STRIDE_SAMPLES) / STRIDE_SAMPLES
-    q_grid = _fill(model, grid)
-    heights = _contact_heights(model, q_grid)
-    tau = FLOOR_SOFTMIN_M
-    low = heights.min(1)
-    softmin = low - tau * np.log(np.exp(-(heights - low[:, None]) / tau).sum(1))
-    ty = _periodic_curve(q_grid[:, ix["pelvis_ty"]] - softmin, PELVIS_HEIGHT_HARMONICS)
-
-    q = _fill(model, phase)
-    q[:, ix["pelvis_tx"]] = speed * t
-    q[:, ix["pelvis_ty"]] = ty(phase)
-    if "pelvis_tz" in ix:
-        q[:, ix["pelvis_tz"]] = PELVIS_SWAY_M * np.sin(2 * np.pi * phase)
-    return t, q
-
-
-# ------------------------------------------------------------------------------------------------
-# The demo pipeline
-# ------------------------------------------------------------------------------------------------
 RIGHT_LEG = ("hip_flexion_r", "knee_angle_r", "ankle_angle_r")
+DEMO_TEST_TRIAL = "SyntheticWalk/s2/walk1"
+"""The held-out walk of the demo (the 1.70 m, 65 kg subject: inside the database's range)."""
+DEMO_SOLVE_FRAMES = 128
+"""Frames of the held-out walk that are solved (1.28 s, one stride; the solver pads clips to
+multiples of ``solver.solve.FRAME_BUCKET`` = 128 frames, and its cost grows with them)."""
+DEMO_METRICS = (
+    ("grf_err_n_per_kg", "GRF error [N/kg]"),
+    ("vgrf_rmse_pct_bw", "vertical GRF RMSE [% BW]"),
+    ("cop_err_cm", "COP error [cm]"),
+    ("free_moment_rmse_n_m_per_kg", "free moment RMSE [N m/kg]"),
+    ("tau_rmse_n_m_per_kg", "joint torque RMSE, all joints [N m/kg]"),
+    ("tau_hka_rmse_n_m_per_kg", "joint torque RMSE, hip/knee/ankle [N m/kg]"),
+    ("root_residual_pct_bw", "root force residual [% BW]"),
+    ("friction_violation_frac", "friction-cone violations [fraction]"),
+    ("seconds_per_frame", "wall time per frame, first call [s]"),
+)
 
 
+# ------------------------------------------------------------------------------------------------
+# Stages
+# ------------------------------------------------------------------------------------------------
 @contextlib.contextmanager
 def _stages(quiet: bool) -> Iterator[Callable[[str], contextlib.AbstractContextManager]]:
-    """``stage(name)`` context managers that show a rich spinner and record wall times."""
+    """``stage(name)`` context managers that show a rich spinner and record wall times;
+    ``stage.log(text)`` prints a progress line."""
     from rich.console import Console
 
     console = Console(stderr=True, quiet=quiet)
@@ -212,9 +87,13 @@ def _stages(quiet: bool) -> Iterator[Callable[[str], contextlib.AbstractContextM
         console.log(f"{name}: {times[name]:.2f} s")
 
     stage.times = times  # type: ignore[attr-defined]
+    stage.log = console.log  # type: ignore[attr-defined]
     yield stage
 
 
+# ------------------------------------------------------------------------------------------------
+# Step 1: inverse dynamics of one walk
+# ------------------------------------------------------------------------------------------------
 def _timed_inverse_dynamics(model, q, qd, qdd) -> tuple[InverseDynamicsResult, float, float]:
     """Inverse dynamics of the clip; (result, compile seconds, run seconds)."""
     args = [jnp.asarray(a) for a in (q, qd, qdd)]
@@ -235,7 +114,7 @@ def _summarize(model: BodyModel, t, q, tau: np.ndarray, speed: float) -> dict:
     return {
         "model": model.name,
         "mass_kg": model.mass,
-        "height_m": _model_height(model),
+        "height_m": model_height(model),
         "n_dofs": model.nc,
         "n_bodies": len(model.spec.bodies),
         "n_frames": int(t.size),
@@ -251,12 +130,17 @@ def _summarize(model: BodyModel, t, q, tau: np.ndarray, speed: float) -> dict:
     }
 
 
-def _plot(path: Path, model: BodyModel, t, tau: np.ndarray) -> None:
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def _plot(path: Path, model: BodyModel, t, tau: np.ndarray) -> None:
+    plt = _pyplot()
     ix = {n: i for i, n in enumerate(model.coordinate_names)}
     weight = model.mass * float(np.linalg.norm(model.gravity))
     fig, (a0, a1) = plt.subplots(2, 1, figsize=(8, 6), sharex=True, constrained_layout=True)
@@ -275,21 +159,221 @@ def _plot(path: Path, model: BodyModel, t, tau: np.ndarray) -> None:
     plt.close(fig)
 
 
-def _report(path: Path, summary: dict) -> None:
-    s = summary
-    lines = [
-        f"# ddid_jax demo: {s['model']} walking",
+def _walk_inverse_dynamics(stage, out: Path, model: BodyModel | None, duration_s, fps, speed, method) -> dict:
+    """Step 1 (module docstring): returns the summary and writes motion.mot, model.xml, the figure."""
+    with stage("build model"):
+        if model is None:
+            from ddid_jax.model.skeleton import skeleton44
+
+            model = skeleton44()
+    with stage("synthesize motion"):
+        t, q = synthesize_walk(model, duration_s, fps, speed)
+    with stage("derivatives"):
+        qd, qdd = derivatives(t, q, method=method)  # type: ignore[arg-type]
+    with stage("inverse dynamics"):
+        result, compile_s, run_s = _timed_inverse_dynamics(model, q, qd, qdd)
+        tau = np.asarray(result.generalized)
+    summary = _summarize(model, t, q, tau, speed)
+    summary.update(build_s=stage.times["build model"], synthesize_s=stage.times["synthesize motion"],
+                   compile_s=compile_s, run_s=run_s)
+    rot = np.array([k == "rotational" for k in model.coordinate_kinds])
+    q_out = np.where(rot, np.rad2deg(q), q)
+    write_table(out / "motion.mot", time=t, columns=model.coordinate_names, data=q_out, in_degrees=True,
+                name=f"{model.name}_walk")
+    (out / "model.xml").write_text(model.mjcf, encoding="utf-8")
+    _plot(out / "inverse_dynamics.png", model, t, tau)
+    return summary
+
+
+# ------------------------------------------------------------------------------------------------
+# Steps 2-5: data-driven inverse dynamics on the synthetic database
+# ------------------------------------------------------------------------------------------------
+def first_frames(trial, n: int):
+    """The trial's first ``n`` frames (every per-frame array, ``derived`` included)."""
+    import dataclasses
+
+    T = trial.n_frames
+    cut = lambda x: x[:n] if np.ndim(x) and np.shape(x)[0] == T else x  # noqa: E731
+    fields = ("time", "q", "qd", "qdd", "chi", "contact", "measured")
+    return dataclasses.replace(
+        trial, **{f: cut(getattr(trial, f)) for f in fields}, derived={k: cut(v) for k, v in trial.derived.items()}
+    )
+
+
+def leave_subject_out(db_path: str | Path, test_trial: str):
+    """The prior rows without the test trial's subject, and that trial, its subject and model.
+
+    Returns ``(prior_data, trial, subject, model, prior_database)``.
+    """
+    from ddid_jax.io.database import MotionDatabase
+    from ddid_jax.prior import PriorDatabase, shared_layout
+
+    pdb = PriorDatabase.from_database(db_path)
+    with MotionDatabase(db_path) as db:
+        trial = db.trial(test_trial)
+        subject = db.subject(trial.subject)
+    layout = shared_layout(list(pdb.models.values()))
+    data = pdb.select(layout, keep=lambda r: r.subject != trial.subject)
+    return data, trial, subject, pdb.models[trial.subject], pdb
+
+
+def solve_both(model: BodyModel, trial, subject, data) -> dict:
+    """ddid and Ko & Badler on one database trial with its ground-truth labels; per method
+    ``(chi, tau, root_residual, wall seconds of the first call)`` and the ddid SolveResult."""
+    from ddid_jax.baselines import solve_ko_badler
+    from ddid_jax.solver import solve_clip
+
+    t0 = time.perf_counter()
+    res = solve_clip(model, trial.q, trial.qd, trial.qdd, trial.fps, trial.contact, trial.cop_height, data,
+                     height_m=subject.height_m, method="ddid")
+    t_ddid = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    kb = jax.block_until_ready(solve_ko_badler(model, trial.q, trial.qd, trial.qdd, trial.contact, trial.cop_height))
+    t_kb = time.perf_counter() - t0
+    return {
+        "ddid": (res.chi, res.tau, res.root_residual, t_ddid),
+        "ko-badler": (np.asarray(kb.chi), np.asarray(kb.tau), np.asarray(kb.root_residual), t_kb),
+        "solve_result": res,
+    }
+
+
+def score_methods(model: BodyModel, trial, subject, estimates: dict) -> dict[str, dict]:
+    """DESIGN.md metrics of every method in ``estimates`` against the trial's ground truth."""
+    from ddid_jax.evaluation.metrics import score_trial
+    from ddid_jax.prior.database import scored_mask
+
+    gt = np.asarray(trial.derived["chi_aligned"])
+    tau_gt = np.asarray(trial.derived["tau"])[:, list(model.actuated_index)]
+    mask = scored_mask(trial)
+    return {
+        name: score_trial(chi, tau, gt, tau_gt, mask, subject.mass_kg, model, root, seconds)
+        for name, (chi, tau, root, seconds) in estimates.items()
+    }
+
+
+def _shade_double_support(ax, t, contact) -> None:
+    both = np.concatenate([[0], contact.all(1).astype(int), [0]])
+    d = np.flatnonzero(np.diff(both))
+    for a, b in zip(d[0::2], d[1::2]):
+        ax.axvspan(t[a], t[min(b, t.size - 1)], color="0.92", lw=0)
+
+
+def plot_comparison(path: str | Path, model: BodyModel, trial, subject, estimates: dict) -> Path:
+    """Vertical force per foot, fore-aft COP (relative to the pelvis) and right knee torque:
+    ground truth against every method; grey bands mark double support."""
+    plt = _pyplot()
+    t, c = trial.time, np.asarray(trial.contact, bool)
+    bw = subject.mass_kg * float(np.linalg.norm(model.gravity))
+    pelvis_x = trial.q[:, list(model.coordinate_names).index("pelvis_tx")]
+    knee = [model.coordinate_names[i] for i in model.actuated_index].index("knee_angle_r")
+    series = {"ground truth": (trial.derived["chi_aligned"], trial.derived["tau"][:, list(model.actuated_index)])}
+    series.update({k: (v[0], v[1]) for k, v in estimates.items()})
+    style = {"ground truth": dict(color="k", lw=2.2), "ddid": dict(color="tab:blue", lw=1.4),
+             "ko-badler": dict(color="tab:orange", lw=1.2, ls="--")}
+    fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True, constrained_layout=True)
+    for ax in axes:
+        _shade_double_support(ax, t, c)
+        ax.grid(alpha=0.3)
+    for name, (chi, tau) in series.items():
+        kw = style.get(name, {})
+        for k, side in enumerate(("right", "left")):
+            axes[k].plot(t, chi[:, k, 1] / bw, label=name, **kw)
+        for k, ls in ((0, "-"), (1, ":")):
+            cop = np.where(c[:, k], chi[:, k, 3] - pelvis_x, np.nan)
+            axes[2].plot(t, cop, **{**kw, "ls": ls if name != "ko-badler" else "--"})
+        axes[3].plot(t, tau[:, knee] / subject.mass_kg, **kw)
+    axes[0].set_ylabel("right vertical GRF [BW]")
+    axes[1].set_ylabel("left vertical GRF [BW]")
+    axes[2].set_ylabel("COP x - pelvis x [m]\n(solid right, dotted left)")
+    axes[3].set_ylabel("right knee torque [N m/kg]")
+    axes[3].set_xlabel("time [s]")
+    axes[0].legend(loc="upper right", fontsize="small", ncol=3)
+    axes[0].set_title(f"{trial.name} (held out with its subject): grey = double support")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def _database_summary(db_path: Path, models: dict[str, BodyModel]) -> dict:
+    from ddid_jax.contact import PRIMITIVES, primitive_codes
+    from ddid_jax.io.database import MotionDatabase
+
+    with MotionDatabase(db_path) as db:
+        trials = db.trials()
+    counts = np.zeros(4, int)
+    for tr in trials:
+        counts += np.bincount(primitive_codes(tr.contact), minlength=4)
+    return {
+        "path": str(db_path),
+        "subjects": {k: {"height_m": float(m.spec.height_m or model_height(m)), "mass_kg": float(m.mass)}
+                     for k, m in models.items()},
+        "trials": {tr.name: {"frames": tr.n_frames, "speed_m_s": float(tr.attrs["speed_m_s"]),
+                             "stride_scale": float(tr.attrs["stride_scale"])} for tr in trials},
+        "frames": int(sum(tr.n_frames for tr in trials)),
+        "primitive_frames": {p: int(n) for p, n in zip(PRIMITIVES, counts)},
+        "gt_cop_off_foot_max_m": max(float(tr.attrs["gt_cop_off_foot_max_m"]) for tr in trials),
+        "gt_cop_off_foot_frac": float(np.mean([tr.attrs["gt_cop_off_foot_frac"] for tr in trials])),
+    }
+
+
+def _solver_summary(res) -> dict:
+    converged = getattr(res, "stage1_converged", ~res.stage1_failed)
+    return {
+        "stage1_converged_frames": int(np.sum(converged)),
+        "stage1_failed_frames": int(np.sum(res.stage1_failed)),
+        "frames": int(res.stage1_failed.size),
+        "stage1_mean_steps": float(np.mean(res.stage1_steps)),
+        "stage2_result": res.stage2_result,
+        "stage2_steps": int(res.stage2_steps),
+        "nonfinite_frames": int(res.nonfinite_frames.sum()),
+        "subspace_dim_range": [int(res.subspace_dim.min()), int(res.subspace_dim.max())],
+        "gmm_components_range": [int(res.gmm_components.min()), int(res.gmm_components.max())],
+        "seconds": {k: float(v) for k, v in res.seconds.items()},
+    }
+
+
+def _data_driven(stage, out: Path, test_trial: str) -> dict:
+    """Steps 2-5 (module docstring): returns the summary and writes the database, figure, scores."""
+    db_path = out / "synthetic_walks.h5"
+    with stage("synthetic database"):
+        models = write_synthetic_database(db_path, DEMO_WALKS, on_trial=lambda n: stage.log(f"  synthesizing {n}"))
+    with stage("prior (leave subject out)"):
+        data, trial, subject, model, _ = leave_subject_out(db_path, test_trial)
+        trial = first_frames(trial, DEMO_SOLVE_FRAMES)
+        stage.log(f"  {data.n_rows} database frames from the other subjects: {data.counts()}")
+    with stage("ddid + ko-badler solve"):
+        solved = solve_both(model, trial, subject, data)
+    with stage("score + figure"):
+        estimates = {k: solved[k] for k in ("ddid", "ko-badler")}
+        scores = score_methods(model, trial, subject, estimates)
+        plot_comparison(out / "ddid_vs_ko_badler.png", model, trial, subject, estimates)
+    summary = {
+        "database": _database_summary(db_path, models),
+        "test_trial": test_trial,
+        "test_subject": {"key": subject.key, "height_m": subject.height_m, "mass_kg": subject.mass_kg},
+        "prior_rows": data.n_rows,
+        "prior_rows_per_primitive": data.counts(),
+        "solver": _solver_summary(solved["solve_result"]),
+        "wall_s": {k: float(v[3]) for k, v in estimates.items()},
+        "scores": scores,
+    }
+    (out / "scores.json").write_text(json.dumps(summary, indent=1, default=float), encoding="utf-8")
+    return summary
+
+
+# ------------------------------------------------------------------------------------------------
+# Report
+# ------------------------------------------------------------------------------------------------
+def _report_walk(s: dict) -> list[str]:
+    return [
+        "## 1. Inverse dynamics of one synthetic walk",
         "",
-        "## Model",
-        f"- mass {s['mass_kg']:.2f} kg, height {s['height_m']:.3f} m",
-        f"- {s['n_dofs']} DOFs, {s['n_bodies']} bodies (de Leva 1996 segments as uniform cuboids)",
-        "",
-        "## Motion (synthesized, periodic)",
-        f"- {s['n_frames']} frames at {s['fps']:.0f} fps ({s['duration_s']:.2f} s), speed {s['speed_m_s']:.2f} m/s,"
-        f" distance {s['distance_m']:.2f} m",
-        f"- pelvis height {s['pelvis_height_range_m'][0]:.3f}-{s['pelvis_height_range_m'][1]:.3f} m",
-        "",
-        "## Inverse dynamics (no contact: root rows = required external wrench)",
+        f"- model {s['model']}: mass {s['mass_kg']:.2f} kg, height {s['height_m']:.3f} m,"
+        f" {s['n_dofs']} DOFs, {s['n_bodies']} bodies (de Leva 1996 segments as uniform cuboids)",
+        f"- motion (synthesized, periodic): {s['n_frames']} frames at {s['fps']:.0f} fps ({s['duration_s']:.2f} s),"
+        f" speed {s['speed_m_s']:.2f} m/s, distance {s['distance_m']:.2f} m,"
+        f" pelvis height {s['pelvis_height_range_m'][0]:.3f}-{s['pelvis_height_range_m'][1]:.3f} m",
+        "- inverse dynamics without contact: the root rows are the external wrench the motion requires",
         "",
         "| coordinate | peak abs generalized force [N m] |",
         "|---|---|",
@@ -298,18 +382,101 @@ def _report(path: Path, summary: dict) -> None:
         f"- root vertical force / body weight: min {s['root_vertical_force_bw']['min']:.3f}, "
         f"max {s['root_vertical_force_bw']['max']:.3f}, mean {s['root_vertical_force_bw']['mean']:.3f}",
         f"- largest horizontal root force: {s['root_horizontal_force_max_n']:.1f} N",
-        "",
-        "## Timing",
-        f"- model build {s['build_s']:.2f} s, motion synthesis {s['synthesize_s']:.2f} s",
-        f"- inverse dynamics: compile {s['compile_s']:.2f} s, run {s['run_s'] * 1e3:.1f} ms"
+        f"- model build {s['build_s']:.2f} s, motion synthesis {s['synthesize_s']:.2f} s;"
+        f" inverse dynamics compile {s['compile_s']:.2f} s, run {s['run_s'] * 1e3:.1f} ms"
         f" ({s['run_s'] / s['n_frames'] * 1e6:.1f} us/frame)",
-        "",
-        "Files: motion.mot (coordinates, degrees), model.xml (MJCF), inverse_dynamics.png.",
+        "- figure: `inverse_dynamics.png`; files `motion.mot` (coordinates, degrees), `model.xml` (MJCF)",
         "",
     ]
+
+
+def _fmt(v) -> str:
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return "n/a"
+    return f"{v:.4g}" if abs(v) < 1e4 else f"{v:.3e}"
+
+
+def _result_text(result: str) -> str:
+    """``optimistix.RESULTS<long message>`` -> its first sentence."""
+    return result.split("<")[-1].rstrip(">").split(".")[0]
+
+
+def _report_ddid(d: dict) -> list[str]:
+    db, sv, sc = d["database"], d["solver"], d["scores"]
+    subjects = ", ".join(f"{k.split('/')[-1]} {v['height_m']:.2f} m / {v['mass_kg']:.0f} kg" for k, v in db["subjects"].items())
+    speeds = sorted({v["speed_m_s"] for v in db["trials"].values()})
+    methods = list(sc)
+    return [
+        "## 2. Data-driven inverse dynamics on a synthetic database",
+        "",
+        "### Data",
+        f"- `synthetic_walks.h5`: {len(db['trials'])} walks, {db['frames']} frames at 100 fps, subjects {subjects};"
+        f" speeds {speeds[0]:.2f}-{speeds[-1]:.2f} m/s, step lengths 0.95-1.05 of nominal, different start phases",
+        f"- contact states (frames): {db['primitive_frames']}",
+        "- **Ground truth is a constructed split, not measured or simulated contact.** The motion is",
+        "  kinematic; the root rows of inverse dynamics without contact give the wrench it requires,",
+        "  single support carries all of it, and in double support the load moves from the trailing",
+        "  to the leading foot along a smoothstep with the COPs pulled toward the leading heel and the",
+        "  trailing toe (`ddid_jax/synthetic.py`). The root residual is 0 by construction; friction",
+        "  cones and COP-under-the-foot are not enforced. A physically valid generator (issue 5) will",
+        "  replace it. The split is deliberately not Ko & Badler's, so the baseline is not scored",
+        "  against itself; in single support the contact is unique, so every method that satisfies",
+        "  Eq. 3 gets it right there, and the differences come from double support.",
+        "- **The motion itself is not dynamically valid.** The pelvis moves forward at constant speed",
+        "  and nothing regulates the whole-body angular momentum, so the moment the motion requires",
+        "  puts the ground-truth COP more than 5 cm from the foot's heel-toe segment in"
+        f" {100 * db['gt_cop_off_foot_frac']:.0f} % of the loaded foot-frames (up to"
+        f" {100 * db['gt_cop_off_foot_max_m']:.0f} cm); horizontal forces stay well inside the friction cone.",
+        "",
+        "### Protocol",
+        f"- test trial `{d['test_trial']}` (its first {sv['frames']} frames), leave-subject-out: the prior learns from the"
+        f" {d['prior_rows']} frames of the other three subjects ({d['prior_rows_per_primitive']})",
+        "- contact labels: the ground truth's (the paper's protocol), the same for both methods",
+        f"- ddid solver on frames 0-{sv['frames'] - 1}: stage 1 met its tolerance on"
+        f" {sv['stage1_converged_frames']}/{sv['frames']} frames (mean {sv['stage1_mean_steps']:.1f} steps),"
+        f" failed on {sv['stage1_failed_frames']}; stage 2: {_result_text(sv['stage2_result'])} after"
+        f" {sv['stage2_steps']} steps; non-finite frames {sv['nonfinite_frames']}; local PCA dimensions"
+        f" {sv['subspace_dim_range']}, GMM components {sv['gmm_components_range']}",
+        "",
+        "### Scores against the ground truth",
+        "",
+        "| metric | " + " | ".join(methods) + " |",
+        "|---|" + "---|" * len(methods),
+        *[f"| {title} | " + " | ".join(_fmt(sc[m][key]) for m in methods) + " |" for key, title in DEMO_METRICS],
+        "",
+        "Per joint (N m/kg), hip / knee / ankle right: "
+        + "; ".join(
+            f"{m} " + " / ".join(_fmt(sc[m]["tau_rmse_per_joint"].get(j)) for j in RIGHT_LEG) for m in methods
+        ),
+        "",
+        "### Timing (wall clock, first call: XLA compilation included)",
+        f"- ddid {d['wall_s']['ddid']:.1f} s (prior {sv['seconds'].get('prior_s', float('nan')):.1f} s,"
+        f" setup {sv['seconds'].get('setup_s', float('nan')):.1f} s, solve {sv['seconds'].get('solve_s', float('nan')):.1f} s);"
+        f" ko-badler {d['wall_s']['ko-badler']:.1f} s. `experiments/bench_solve.py` measures compile and"
+        " steady-state solve time apart.",
+        "",
+        "### Caveats",
+        "- one held-out trial, synthetic data, a ground truth of our own construction: these numbers",
+        "  show the pipeline runs end to end and that the prior transfers a double-support pattern",
+        "  between subjects; they are not evidence about real motion (see the issue 4 notes for the",
+        "  real-data evaluation).",
+        "- figure: `ddid_vs_ko_badler.png`; all numbers: `scores.json`",
+        "",
+    ]
+
+
+def _report(path: Path, summary: dict) -> None:
+    lines = [f"# ddid_jax demo: {summary['model']}, data the project makes itself", ""]
+    lines += _report_walk(summary)
+    if "ddid" in summary:
+        lines += _report_ddid(summary["ddid"])
+    lines += ["## Stage times", "", *[f"- {k}: {v:.1f} s" for k, v in summary["stage_s"].items()], ""]
     path.write_text("\n".join(lines), encoding="utf-8")
 
 
+# ------------------------------------------------------------------------------------------------
+# Entry point
+# ------------------------------------------------------------------------------------------------
 def run_demo(
     out_dir: str | Path,
     *,
@@ -318,52 +485,43 @@ def run_demo(
     fps: float = DEMO_FPS,
     speed: float = DEMO_SPEED_M_S,
     method: str = "paper",
+    ddid: bool = True,
+    test_trial: str = DEMO_TEST_TRIAL,
     quiet: bool = False,
 ) -> dict:
-    """Build the skeleton, synthesize a walk, run inverse dynamics and write the outputs.
+    """Runs the demo (module docstring) and writes its outputs to ``out_dir``.
 
-    Writes ``motion.mot``, ``model.xml``, ``inverse_dynamics.png`` and ``report.md`` to
-    ``out_dir`` and returns the summary (model, motion, peak torques, root force / body weight,
-    ``build_s``, ``synthesize_s``, ``compile_s``, ``run_s``, ``files``). ``model`` defaults to
-    :func:`~ddid_jax.model.skeleton.skeleton44` at its default height and mass.
+    Step 1 uses ``model`` (default :func:`~ddid_jax.model.skeleton.skeleton44` at its default
+    height and mass), ``duration_s``, ``fps``, ``speed`` and the derivative ``method``; steps 2-5
+    run when ``ddid`` is True and solve ``test_trial`` of the synthetic database. Returns the
+    summary: model, motion, peak torques, root force / body weight, ``build_s``,
+    ``synthesize_s``, ``compile_s``, ``run_s``, ``stage_s``, ``files`` and, with ``ddid``, the
+    ``ddid`` sub-summary (database, protocol, solver status, scores per method, wall times).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with _stages(quiet) as stage:
-        with stage("build model"):
-            if model is None:
-                from ddid_jax.model.skeleton import skeleton44
-
-                model = skeleton44()
-        with stage("synthesize motion"):
-            t, q = synthesize_walk(model, duration_s, fps, speed)
-        with stage("derivatives"):
-            qd, qdd = derivatives(t, q, method=method)  # type: ignore[arg-type]
-        with stage("inverse dynamics"):
-            result, compile_s, run_s = _timed_inverse_dynamics(model, q, qd, qdd)
-            tau = np.asarray(result.generalized)
-        with stage("write outputs"):
-            summary = _summarize(model, t, q, tau, speed)
-            summary.update(
-                build_s=stage.times["build model"],
-                synthesize_s=stage.times["synthesize motion"],
-                compile_s=compile_s,
-                run_s=run_s,
-            )
-            rot = np.array([k == "rotational" for k in model.coordinate_kinds])
-            q_out = np.where(rot, np.rad2deg(q), q)
-            files = {
-                "motion": write_table(out / "motion.mot", time=t, columns=model.coordinate_names, data=q_out,
-                                      in_degrees=True, name=f"{model.name}_walk"),
-                "model": out / "model.xml",
-                "figure": out / "inverse_dynamics.png",
-                "report": out / "report.md",
-            }
-            files["model"].write_text(model.mjcf, encoding="utf-8")
-            _plot(files["figure"], model, t, tau)
-            _report(files["report"], summary)
-            summary["files"] = {k: str(v) for k, v in files.items()}
+        summary = _walk_inverse_dynamics(stage, out, model, duration_s, fps, speed, method)
+        files = {"motion": out / "motion.mot", "model": out / "model.xml", "figure": out / "inverse_dynamics.png"}
+        if ddid:
+            summary["ddid"] = _data_driven(stage, out, test_trial)
+            files.update(database=out / "synthetic_walks.h5", comparison=out / "ddid_vs_ko_badler.png",
+                         scores=out / "scores.json")
+        files["report"] = out / "report.md"
+        summary["stage_s"] = dict(stage.times)
+        _report(files["report"], summary)
+        summary["files"] = {k: str(v) for k, v in files.items()}
     return summary
 
 
-__all__ = ["run_demo", "synthesize_walk"]
+__all__ = [
+    "DEMO_SOLVE_FRAMES",
+    "DEMO_TEST_TRIAL",
+    "first_frames",
+    "leave_subject_out",
+    "plot_comparison",
+    "run_demo",
+    "score_methods",
+    "solve_both",
+    "synthesize_walk",
+]

@@ -51,7 +51,7 @@ def model():
 @pytest.fixture(scope="module")
 def demo(model, tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
-    return out, run_demo(out, model=model, quiet=True)
+    return out, run_demo(out, model=model, ddid=False, quiet=True)  # step 1 only; the notebook test runs the ddid part
 
 
 def _c_kinematics(model, q):

@@ -1,0 +1,520 @@
+"""The MAP solver (ddid_jax.solver): banded normal equations, gradients of the objective, and
+recovery of a known contact on a synthetic clip of the 44-DOF skeleton.
+
+References: dense ``jax.jacfwd`` Jacobians and ``numpy.linalg.solve`` for the banded solver,
+optimistix's dense Levenberg-Marquardt for the banded one, central differences
+(``jax.test_util.check_grads``) for the gradients, and MuJoCo's C engine (``mj_inverse``,
+``mj_jac``, ``mj_fullM``) for the synthetic ground truth, independently of the MJX code that the
+solver precomputes per clip.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import mujoco
+import numpy as np
+import optimistix as optx
+import pytest
+from jax.flatten_util import ravel_pytree
+from jax.test_util import check_grads
+
+from ddid_jax.contact import friction_basis
+from ddid_jax.errors import InputError
+from ddid_jax.prior import features as ft
+from ddid_jax.prior import gmm as gmm_mod
+from ddid_jax.prior import pca as pca_mod
+from ddid_jax.prior.database import PriorData
+from ddid_jax.prior.local import PriorConfig
+from ddid_jax.solver import solve as solve_mod
+from ddid_jax.solver import terms
+from ddid_jax.solver.banded import BandedLeastSquares, banded_cholesky_solve, normal_blocks
+from ddid_jax.solver.terms import Clip, Frame, FrameUnknowns, SolverConfig
+
+#: Banded against dense linear algebra on O(1) entries (float64; measured ~1e-14).
+LINALG_TOL = 1e-10
+#: Banded against dense Levenberg-Marquardt, same start and tolerances (measured ~1e-12).
+LM_TOL = 1e-8
+
+
+# ------------------------------------------------------------------------------------------------
+# The banded solver
+# ------------------------------------------------------------------------------------------------
+def banded_problem(n_frames: int, n: int, bandwidth: int, seed: int = 0):
+    """Residuals ``(per-frame, window bandwidth+1)`` of a ``(T, n)`` unknown, and a start."""
+    rng = np.random.default_rng(seed)
+    a = jnp.asarray(rng.normal(size=(n_frames, 4, n)))
+    c = jnp.asarray(rng.normal(size=(3, n)))
+    stencil = {1: [1.0, -1.0], 2: [1.0, -2.0, 1.0], 3: [1.0, -3.0, 3.0, -1.0]}[bandwidth]
+    length = n_frames - bandwidth
+
+    def res(y, args):
+        del args
+        per = jnp.einsum("tri,ti->tr", a, y) + jnp.sin(y[:, :1])
+        diff = sum(s * y[k : k + length] for k, s in enumerate(stencil))
+        return per, diff @ c.T
+
+    return res, jnp.asarray(rng.normal(size=(n_frames, n)))
+
+
+def dense_normal(res, y):
+    flat = lambda x: jnp.concatenate([leaf.ravel() for leaf in res(x, None)])  # noqa: E731
+    jac = jax.jacfwd(flat)(y).reshape(-1, y.size)
+    return jac.T @ jac, jac.T @ flat(y)
+
+
+@functools.lru_cache(maxsize=None)
+def banded_case(n_frames: int, n: int, bandwidth: int):
+    """Banded and dense normal equations of :func:`banded_problem` at its start (numpy)."""
+    res, y0 = banded_problem(n_frames, n, bandwidth)
+
+    @jax.jit
+    def both(y):
+        op = lx.JacobianLinearOperator(res, y, None)
+        return normal_blocks(op, res(y, None), n_frames, bandwidth), dense_normal(res, y)
+
+    (blocks, rhs), (dense_n, dense_rhs) = both(y0)
+    return tuple(np.asarray(x) for x in (blocks, rhs, dense_n, dense_rhs))
+
+
+def banded_to_dense(blocks: np.ndarray) -> np.ndarray:
+    n_frames, period, n, _ = blocks.shape
+    out = np.zeros((n_frames * n, n_frames * n))
+    for t in range(n_frames):
+        for d in range(period):
+            if t + d < n_frames:
+                out[t * n : (t + 1) * n, (t + d) * n : (t + d + 1) * n] = blocks[t, d]
+                out[(t + d) * n : (t + d + 1) * n, t * n : (t + 1) * n] = blocks[t, d].T
+    return out
+
+
+BANDED_CASES = [(7, 3, 2), (6, 2, 1), (8, 2, 3)]
+
+
+@pytest.mark.parametrize("n_frames,n,bandwidth", BANDED_CASES)
+def test_normal_blocks_equal_dense_jacobian(n_frames, n, bandwidth):
+    blocks, rhs, dense_n, dense_rhs = banded_case(n_frames, n, bandwidth)
+    np.testing.assert_allclose(banded_to_dense(blocks), dense_n, rtol=0, atol=LINALG_TOL)
+    np.testing.assert_allclose(rhs.ravel(), dense_rhs, rtol=0, atol=LINALG_TOL)
+
+
+@pytest.mark.parametrize("n_frames,n,bandwidth", BANDED_CASES)
+def test_banded_cholesky_equals_dense_solve(n_frames, n, bandwidth):
+    blocks, rhs, dense_n, dense_rhs = banded_case(n_frames, n, bandwidth)
+    damping = 0.1
+    blocks = blocks.copy()
+    blocks[:, 0] += damping * np.eye(n)
+    # entries past the end of the band (t + d >= T) are documented as ignored: fill them with junk
+    rng = np.random.default_rng(1)
+    for t in range(n_frames):
+        for d in range(bandwidth + 1):
+            if t + d >= n_frames:
+                blocks[t, d] = 1e3 * rng.normal(size=(n, n))
+    x = np.asarray(jax.jit(banded_cholesky_solve)(jnp.asarray(blocks), jnp.asarray(rhs)))
+    ref = np.linalg.solve(dense_n + damping * np.eye(n_frames * n), dense_rhs)
+    np.testing.assert_allclose(x.ravel(), ref, rtol=0, atol=LINALG_TOL * max(1.0, np.abs(ref).max()))
+
+
+def test_banded_lm_equals_dense_lm():
+    n_frames = 7
+    res, y0 = banded_problem(n_frames, 3, 2)
+    banded = optx.LevenbergMarquardt(1e-10, 1e-10, linear_solver=BandedLeastSquares(n_frames, 2))
+    dense = optx.LevenbergMarquardt(1e-10, 1e-10)
+    solve = eqx.filter_jit(lambda solver, y: optx.least_squares(res, solver, y, max_steps=100))
+    sol_b, sol_d = solve(banded, y0), solve(dense, y0)
+    assert sol_b.result == optx.RESULTS.successful
+    np.testing.assert_allclose(np.asarray(sol_b.value), np.asarray(sol_d.value), rtol=0, atol=LM_TOL)
+    # and it moved: the start is far from the answer
+    assert float(jnp.abs(sol_b.value - y0).max()) > 0.1
+
+
+def test_banded_rejects_what_it_cannot_solve():
+    res, y0 = banded_problem(7, 3, 2)
+    op = lx.JacobianLinearOperator(res, y0, None)
+    with pytest.raises(ValueError, match="window 3 > bandwidth"):
+        jax.eval_shape(lambda: normal_blocks(op, res(y0, None), 7, 1))
+    with pytest.raises(ValueError, match=r"needs a \(5, n\) unknown"):
+        BandedLeastSquares(5, 2).init(op, {})
+
+
+# ------------------------------------------------------------------------------------------------
+# Gradients of the objective (a hand-made frame of the right shapes)
+# ------------------------------------------------------------------------------------------------
+NC, NA, M_PTS, D_KIN, TAU_FEATURES, D_SUB = 9, 5, 3, 6, (0, 2, 4), 4
+# jitted once: every check below differentiates these with frames of one shape
+frame_residuals = eqx.filter_jit(terms.frame_residuals)
+stage2_fn = eqx.filter_jit(solve_mod._stage2_fn)
+
+
+@functools.lru_cache(maxsize=None)
+def small_clip(seed: int = 0) -> Clip:
+    rng = np.random.default_rng(seed)
+    d_dyn = len(TAU_FEATURES) + 2 * ft.N_CONTACT
+    mass, height, leg, g = 70.0, 1.75, 0.93, 9.81
+    return Clip(
+        row_scale=jnp.asarray(np.r_[[mass * g * height] * 3, [mass * g] * 3, [mass * g * height] * (NC - 6)]),
+        actuated=jnp.arange(NC - NA, NC),
+        tau_features=jnp.asarray(TAU_FEATURES),
+        cop_height=jnp.asarray([0.01, 0.02]),
+        scales=ft.BodyScales(*(jnp.asarray(v) for v in (mass, height, leg, g))),
+        basis=friction_basis(0.8),
+        dyn_mean=jnp.asarray(0.1 * rng.normal(size=d_dyn)),
+        dyn_std=jnp.asarray(rng.uniform(0.5, 2.0, d_dyn)),
+        weight_scale=jnp.asarray(mass * g / (4 * M_PTS)),
+    )
+
+
+@functools.lru_cache(maxsize=None)
+def small_frame(seed: int, contact=(1.0, 0.0), components: int = 1) -> Frame:
+    """One frame with a PCA fitted to random data and a hand-made GMM of ``components``."""
+    rng = np.random.default_rng(100 + seed)
+    d_all = D_KIN + len(TAU_FEATURES) + 2 * ft.N_CONTACT
+    x = rng.normal(size=(40, d_all)) * np.geomspace(3.0, 0.1, d_all)
+    pca = jax.jit(pca_mod.fit_pca, static_argnums=(2, 3))(jnp.asarray(x), jnp.ones(40), 0.95, D_SUB)
+    mask = np.asarray(pca.mask)
+    chol = np.tile(np.eye(D_SUB), (2, 1, 1))
+    keep = np.outer(mask, mask)
+    for c in range(2):
+        lower = np.tril(0.3 * rng.normal(size=(D_SUB, D_SUB)), -1) + np.diag(rng.uniform(0.5, 2.0, D_SUB))
+        chol[c] = np.where(keep, lower, chol[c])
+    log_weight = np.log([0.6, 0.4]) if components == 2 else np.array([0.0, -np.inf])
+    gmm = gmm_mod.GMM(jnp.asarray(log_weight), jnp.asarray(rng.normal(size=(2, D_SUB))), jnp.asarray(chol), pca.mask)
+    origin = rng.normal(size=(2, 3)) * [0.3, 0.05, 0.3] + [0.0, 0.08, 0.0]
+    psi = rng.uniform(-np.pi, np.pi)
+    return Frame(
+        bias=jnp.asarray(rng.normal(0.0, 300.0, NC)),
+        origin=jnp.asarray(origin),
+        jac=jnp.asarray(rng.normal(size=(2, NC, 6))),
+        points=jnp.asarray(origin[:, None, :] + 0.08 * rng.normal(size=(2, M_PTS, 3))),
+        contact=jnp.asarray(contact, float),
+        heading=jnp.asarray([np.cos(psi), np.sin(psi)]),
+        hip=jnp.asarray(origin + [0.0, 0.85, 0.0]),
+        kin=jnp.asarray(rng.normal(size=D_KIN)),
+        pca=pca,
+        gmm=gmm,
+    )
+
+
+def small_unknowns(seed: int, frame: Frame) -> FrameUnknowns:
+    rng = np.random.default_rng(200 + seed)
+    return FrameUnknowns(
+        v=jnp.asarray(rng.normal(size=(2, M_PTS, 4))),
+        cop=frame.hip[:, [0, 2]] + jnp.asarray(0.05 * rng.normal(size=(2, 2))),
+        tz=jnp.asarray(3.0 * rng.normal(size=2)),
+        tau=jnp.asarray(20.0 * rng.normal(size=NA)),
+        u=jnp.asarray(rng.normal(size=D_SUB)),
+    )
+
+
+@pytest.mark.parametrize("contact", [(1.0, 0.0), (1.0, 1.0)], ids=["single", "double"])
+@pytest.mark.parametrize("term", ["physical", "prior", "data", "friction"])
+def test_frame_terms_gradients(term, contact):
+    """Every named per-frame term, differentiated with respect to all unknowns.
+
+    The GMM has one active component: with several, ``majorizer_residual`` holds the
+    responsibilities fixed (``stop_gradient``) on purpose, so its Jacobian is the majoriser's
+    and not the residual's (its gradient property is tested in test_prior.py).
+    """
+    clip, frame = small_clip(), small_frame(0, contact)
+    y = small_unknowns(0, frame)
+    cfg = SolverConfig()
+    fn = lambda yy: frame_residuals(yy, frame, clip, cfg)[term]  # noqa: E731
+    assert np.all(np.isfinite(np.asarray(fn(y))))
+    check_grads(fn, (y,), order=1, modes=("fwd", "rev"))
+
+
+def test_physical_term_is_eq3_by_hand():
+    """``generalized_residual`` against Eq. 3 written out with numpy for the same unknowns."""
+    clip, frame = small_clip(), small_frame(2, (1.0, 1.0))
+    y = small_unknowns(2, frame)
+    w = np.asarray(clip.weight_scale) * np.log1p(np.exp(np.asarray(y.v)))  # softplus
+    f_pts = np.einsum("fmk,kx->fmx", w, np.asarray(clip.basis))
+    expect = np.asarray(frame.bias).copy()
+    for k in range(2):
+        force = f_pts[k].sum(0)
+        cop = np.array([y.cop[k, 0], clip.cop_height[k], y.cop[k, 1]])
+        moment = np.cross(cop - np.asarray(frame.origin[k]), force) + np.array([0.0, y.tz[k], 0.0])
+        expect -= np.asarray(frame.jac[k]) @ np.r_[force, moment]
+    expect[np.asarray(clip.actuated)] -= np.asarray(y.tau)
+    got = np.asarray(terms.generalized_residual(y, frame, clip))
+    np.testing.assert_allclose(got, expect, rtol=1e-12, atol=1e-9)
+    # and every estimated force lies in the friction pyramid (hence the cone) by construction
+    chi = np.asarray(terms.chi_of(y, frame, clip))
+    assert np.all(np.hypot(chi[:, 0], chi[:, 2]) <= 0.8 * chi[:, 1] + 1e-9)
+
+
+def test_whole_sequence_objective_gradients():
+    """Stage 2's objective (all frames, smoothness, a padded last frame) by central differences."""
+    n_frames = 5
+    clip = small_clip()
+    frames = [small_frame(t, (1.0, float(t >= 2)), components=1) for t in range(n_frames)]
+    stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *frames)
+    ys = [small_unknowns(t, f) for t, f in enumerate(frames)]
+    _, unravel = ravel_pytree(ys[0])
+    yflat = jnp.stack([ravel_pytree(y)[0] for y in ys])
+    valid = jnp.asarray([1.0, 1.0, 1.0, 1.0, 0.0])
+    args = solve_mod._StageTwoArgs(
+        frames=stacked, clip=clip, cfg=SolverConfig(), valid=valid, anchor=yflat + 0.1, unravel=unravel
+    )
+    fn = lambda yf: stage2_fn(yf, args)  # noqa: E731
+    per, smooth, anchor = fn(yflat)
+    smooth = np.asarray(smooth)
+    assert smooth.shape[0] == n_frames - 2 and np.any(smooth[:2] != 0)
+    assert np.all(smooth[-1] == 0)  # its window reaches the padded frame: not part of the clip
+    assert np.all(np.asarray(per["physical"])[-1] == 0)
+    check_grads(fn, (yflat,), order=1, modes=("fwd", "rev"))
+
+
+# ------------------------------------------------------------------------------------------------
+# Recovery of a known single-support contact (the 44-DOF skeleton, synthetic walk)
+# ------------------------------------------------------------------------------------------------
+#: Recovered contact against the truth that Eq. 3 holds with exactly: force (N, of ~700 N), COP
+#: (m), free moment and joint torques (N m). Measured: 2e-9 N, 1e-11 m, 1e-9 N m, 8e-9 N m.
+FORCE_TOL_N = 1e-6
+COP_TOL_M = 1e-8
+MOMENT_TOL_N_M = 1e-6
+TORQUE_TOL_N_M = 1e-6
+#: Root rows of Eq. 3 with the estimate, N and N m (measured ~6e-9).
+ROOT_TOL = 1e-6
+
+FPS = 100.0
+FIRST, N_FRAMES = 25, 6  # right mid-stance of synthesize_walk at 1.2 m/s
+BUCKET = 8  # pad the 6 frames to 8 (the padding path), not to 128 (cost)
+COPIES = 24  # database rows per clip frame; PriorConfig(k=20) takes 20 of them
+COP_HEIGHT = 0.0
+
+
+@dataclasses.dataclass
+class Stance:
+    model: object
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    chi: np.ndarray  # (T, 2, 6) truth
+    tau: np.ndarray  # (T, na) truth
+    dyn: np.ndarray  # (T, n_dyn) the truth's prior features
+    kin: np.ndarray  # (T, n_kin)
+    layout: ft.FeatureLayout
+    contact: np.ndarray
+
+
+def _host_generalized(model, q, qd, qdd, chi):
+    """Coordinate-level ``M qdd + C + G - J_F^T F - J_tz^T tau_z`` by MuJoCo C, and the root block
+    of the coordinate mass matrix (the coordinate map lifts q to MuJoCo's qpos, qvel, qacc)."""
+    mj = model.mj_model
+    d = mujoco.MjData(mj)
+    qpos, qvel, qacc, jac = (np.asarray(a) for a in _lift(model.cmap, *(jnp.asarray(x) for x in (q, qd, qdd))))
+    d.qpos[:], d.qvel[:], d.qacc[:] = qpos, qvel, qacc
+    mujoco.mj_inverse(mj, d)
+    qfrc = d.qfrc_inverse.copy()
+    for k, foot in enumerate(model.feet):
+        jacp, jacr = np.zeros((3, mj.nv)), np.zeros((3, mj.nv))
+        mujoco.mj_jac(mj, d, jacp, jacr, np.array([chi[k, 3], COP_HEIGHT, chi[k, 4]]), foot.body_id)
+        qfrc -= jacp.T @ chi[k, :3] + jacr.T @ np.array([0.0, chi[k, 5], 0.0])
+    mass = np.zeros((mj.nv, mj.nv))
+    mujoco.mj_fullM(mj, d, mass)
+    root = list(model.root_index)
+    return jac.T @ qfrc, (jac.T @ mass @ jac[:, root])[root]
+
+
+@eqx.filter_jit
+def _lift(cmap, q, qd, qdd):
+    return (*cmap.lift(q, qd, qdd), cmap.jacobian(q))
+
+
+_qpos = eqx.filter_jit(lambda cmap, q: cmap.qpos(q))
+
+
+def _right_points(model, q):
+    mj = model.mj_model
+    d = mujoco.MjData(mj)
+    d.qpos[:] = np.asarray(_qpos(model.cmap, jnp.asarray(q)))
+    mujoco.mj_kinematics(mj, d)
+    return np.array([d.xpos[b] + d.xmat[b].reshape(3, 3) @ np.asarray(p) for b, p in model.feet[0].contact_points])
+
+
+def _stance_case() -> Stance:
+    """A right single-support clip whose contact is consistent with Eq. 3.
+
+    The contact is chosen (force, COP and free moment linear in time, so Eq. 22's second
+    differences vanish; the COP inside the foot and realisable by non-negative friction-pyramid
+    weights at the contact points) and the root accelerations are then changed so that the root
+    rows of Eq. 3 vanish (MuJoCo C); the joint torques are the remaining rows.
+    """
+    from ddid_jax.demo import synthesize_walk
+    from ddid_jax.model.skeleton import skeleton44
+
+    model = skeleton44(1.75, 70.0)
+    _, q_all = synthesize_walk(model, duration_s=0.6, fps=FPS)
+    qd_all = np.gradient(q_all, 1.0 / FPS, axis=0)
+    qdd_all = np.gradient(qd_all, 1.0 / FPS, axis=0)
+    sl = slice(FIRST, FIRST + N_FRAMES)
+    q, qd, qdd = q_all[sl].copy(), qd_all[sl].copy(), qdd_all[sl].copy()
+
+    s = np.linspace(0.0, 1.0, N_FRAMES)
+    pts = np.stack([_right_points(model, x) for x in q])  # (T, M, 3)
+    centre = pts[:, :, [0, 2]].mean(1)
+    mg = model.mass * float(np.linalg.norm(model.gravity))
+    chi = np.zeros((N_FRAMES, 2, 6))
+    chi[:, 0, 0:3] = np.stack([0.05 + 0.05 * s, 1.0 + 0.1 * s, -0.03 + 0.02 * s], -1) * mg
+    chi[:, 0, 3:5] = centre[0] + np.outer(s, centre[-1] - centre[0]) + [0.02, 0.005]
+    chi[:, 0, 5] = 1.0 + 2.0 * s
+    basis = np.asarray(friction_basis(0.8))
+    for t in range(N_FRAMES):  # the truth is reachable: positive pyramid weights reproduce it
+        flat = pts[t].copy()
+        flat[:, 1] = COP_HEIGHT
+        cop3 = np.array([chi[t, 0, 3], COP_HEIGHT, chi[t, 0, 4]])
+
+        def wrench(w, flat=flat, cop3=cop3):
+            f = w.reshape(-1, 4) @ basis
+            return np.r_[f.sum(0), np.cross(flat - cop3, f).sum(0)]
+
+        a = np.stack([wrench(e) for e in np.eye(flat.shape[0] * 4)], 1)
+        b = np.r_[chi[t, 0, :3], 0.0, chi[t, 0, 5], 0.0]
+        w0 = np.full(a.shape[1], chi[t, 0, 1] / (a.shape[1] * basis[0, 1]))
+        w = w0 + np.linalg.lstsq(a, b - a @ w0, rcond=None)[0]
+        assert w.min() > 0.3 * w.mean() and np.abs(a @ w - b).max() < 1e-9
+
+    root, act = list(model.root_index), list(model.actuated_index)
+    tau = np.zeros((N_FRAMES, len(act)))
+    for t in range(N_FRAMES):
+        gen, a_root = _host_generalized(model, q[t], qd[t], qdd[t], chi[t])
+        qdd[t, root] += np.linalg.solve(a_root, -gen[root])
+        gen, _ = _host_generalized(model, q[t], qd[t], qdd[t], chi[t])
+        assert np.abs(gen[root]).max() < 1e-9
+        tau[t] = gen[act]
+
+    layout = ft.shared_layout([model])
+    scales = ft.body_scales(model, None)
+    tf = ft.trial_features(model, q, qd, qdd, FPS, scales)
+    kin = ft.kinematic_features(tf, layout, q, qd, qdd)
+    tidx = [[model.coordinate_names[i] for i in act].index(n) for n in layout.joints]
+    contact_f = jax.vmap(ft.contact_features, in_axes=(0, 0, 0, None))(
+        jnp.asarray(chi), jnp.asarray(tf.geometry.heading), jnp.asarray(tf.geometry.hip), scales
+    )
+    dyn = np.concatenate([np.asarray(ft.torque_features(jnp.asarray(tau[:, tidx]), scales)), np.asarray(contact_f)], -1)
+    contact = np.zeros((N_FRAMES, 2), bool)
+    contact[:, 0] = True
+    return Stance(model, q, qd, qdd, chi, tau, dyn, kin, layout, contact)
+
+
+def stance_prior(case: Stance, dyn: np.ndarray, seed: int = 0) -> PriorData:
+    """``COPIES`` right-stance rows per clip frame (kinematics jittered, dynamics ``dyn``), plus
+    left-stance decoys with the clip's exact kinematics and wrong dynamics (kNN must skip them)."""
+    rng = np.random.default_rng(seed)
+    scale = case.kin.std(0) + 1e-3
+    kin = np.repeat(case.kin, COPIES, 0) + 1e-3 * scale * rng.normal(size=(N_FRAMES * COPIES, case.kin.shape[1]))
+    kin = np.concatenate([kin, case.kin])
+    dyn = np.concatenate([np.repeat(dyn, COPIES, 0), 3.0 * dyn[::-1] + 1.0])
+    prim = np.r_[np.full(N_FRAMES * COPIES, 1), np.full(N_FRAMES, 2)]  # right, left
+    z = np.concatenate([kin, dyn], -1)
+    mean, std = z.mean(0), z.std(0)
+    std = np.where(std > 1e-6 * np.maximum(np.abs(mean), 1.0), std, 1.0)
+    return PriorData(
+        layout=case.layout, kin=kin, dyn=dyn, primitive=prim, trial=("synthetic",) * len(prim), mean=mean, std=std
+    )
+
+
+def perturbed(case: Stance) -> np.ndarray:
+    """The truth's features with the contact and torques wrong by 20-30 %, COP by ~5 cm."""
+    nt = len(case.layout.joints)
+    out = case.dyn.copy()
+    out[:, :nt] *= 0.7
+    out[:, nt : nt + 3] *= 0.8
+    out[:, nt + 3 : nt + 5] += 0.05
+    out[:, nt + 5] += 0.01
+    return out
+
+
+@pytest.fixture(scope="module")
+def stance():
+    return _stance_case()
+
+
+@pytest.fixture(scope="module")
+def solved(stance):
+    """The full solve twice, one compilation.
+
+    (a) The paper's method with a prior whose examples hold the true contact: each frame's 20
+    neighbours share its true dynamic features, so the local subspace has no dynamic directions,
+    its mean is the truth, and the prior term vanishes there whatever u is; the truth is then the
+    exact MAP estimate (every other term is zero at it too). (b) The physics alone
+    (lambda_prior = 0) started from a database whose nearest examples are wrong by 20-30 %, so
+    the solver has to move. The weights are passed as arrays, so (b) reuses (a)'s compilation.
+    """
+    out = {}
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(solve_mod, "FRAME_BUCKET", BUCKET)
+        for name, dyn, lam in (("prior_consistent", stance.dyn, 2.0), ("wrong_start", perturbed(stance), 0.0)):
+            out[name] = solve_mod.solve_clip(
+                stance.model, stance.q, stance.qd, stance.qdd, FPS, stance.contact,
+                np.full(2, COP_HEIGHT), stance_prior(stance, dyn),
+                config=SolverConfig(lambda_prior=jnp.asarray(lam)), prior_config=PriorConfig(k=20),
+            )
+    return out
+
+
+#: every test that needs the synthetic clip runs on one xdist worker (one compilation)
+synthetic = pytest.mark.xdist_group(name="solver_synthetic")
+
+
+@synthetic
+@pytest.mark.parametrize("case", ["prior_consistent", "wrong_start"])
+def test_solve_clip_recovers_single_support(stance, solved, case):
+    res = solved[case]
+    err = np.abs(res.chi - stance.chi)
+    assert err[:, 0, 0:3].max() < FORCE_TOL_N, err[:, 0, 0:3].max(0)
+    assert err[:, 0, 3:5].max() < COP_TOL_M, err[:, 0, 3:5].max(0)
+    assert err[:, 0, 5].max() < MOMENT_TOL_N_M
+    assert np.abs(res.chi[:, 1, [0, 1, 2, 5]]).max() == 0.0  # the swing foot carries nothing
+    assert np.abs(res.tau - stance.tau).max() < TORQUE_TOL_N_M
+    assert np.abs(res.root_residual).max() < ROOT_TOL
+    assert res.stage2_result == "successful"
+    assert not res.stage1_failed.any() and not res.nonfinite_frames.any()
+    assert np.all(np.isfinite(res.chi)) and np.all(np.isfinite(res.tau))
+
+
+# ------------------------------------------------------------------------------------------------
+# Bad input: clear errors before anything is traced
+# ------------------------------------------------------------------------------------------------
+def _solve(stance, **kw):
+    args = dict(
+        q=stance.q, qd=stance.qd, qdd=stance.qdd, contact=stance.contact, prior=stance_prior(stance, stance.dyn)
+    )
+    args.update(kw)
+    return solve_mod.solve_clip(
+        stance.model, args["q"], args["qd"], args["qdd"], FPS, args["contact"], np.full(2, COP_HEIGHT), args["prior"]
+    )
+
+
+@synthetic
+def test_primitive_without_examples(stance):
+    contact = stance.contact.copy()
+    contact[3:] = [False, True]  # left stance: only 6 decoy rows in the database
+    with pytest.raises(InputError, match=r"'left' \(frames 3\.\.5, 3 frames\) has 6 examples"):
+        _solve(stance, contact=contact)
+    contact[3:] = True  # double support: none at all
+    with pytest.raises(InputError, match=r"'double' .* has 0 examples"):
+        _solve(stance, contact=contact)
+
+
+@synthetic
+@pytest.mark.parametrize("which", ["q", "qd", "qdd"])
+def test_nan_frames_are_named(stance, which):
+    bad = getattr(stance, which).copy()
+    bad[[1, 4], 7] = np.nan
+    with pytest.raises(InputError, match=rf"kinematics {which} are not finite at 2 frame\(s\) \(first \[1, 4\]\)"):
+        _solve(stance, **{which: bad})
+
+
+@synthetic
+def test_prior_coordinates_missing_from_model(stance):
+    prior = stance_prior(stance, stance.dyn)
+    prior = dataclasses.replace(prior, layout=ft.FeatureLayout(prior.layout.joints + ("mtp_angle_r",)))
+    with pytest.raises(InputError, match=r"lacks the prior's coordinates \['mtp_angle_r'\]"):
+        _solve(stance, prior=prior)

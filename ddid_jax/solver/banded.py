@@ -185,7 +185,12 @@ class BandedLeastSquares(lx.AbstractLinearSolver):
         return jnp.where(ok, x, 0.0), result, {}
 
     def transpose(self, state, options):
-        raise NotImplementedError("BandedLeastSquares is not differentiated through")
+        # Transposed solves arise only when differentiating through a linear solve; the LM step
+        # never is, and the transposed operator (residual -> (T, n)) has no frame-banded input.
+        raise ValueError(
+            "BandedLeastSquares solves LM steps only; differentiating through it (a transposed "
+            "solve) is not supported: use lineax.QR() for that"
+        )
 
     def conj(self, state, options):
         return state, options

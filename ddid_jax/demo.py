@@ -50,9 +50,9 @@ from ddid_jax.synthetic import (
 RIGHT_LEG = ("hip_flexion_r", "knee_angle_r", "ankle_angle_r")
 DEMO_TEST_TRIAL = "SyntheticWalk/s2/walk1"
 """The held-out walk of the demo (the 1.70 m, 65 kg subject: inside the database's range)."""
-DEMO_SOLVE_FRAMES = 128
-"""Frames of the held-out walk that are solved (1.28 s, one stride; the solver pads clips to
-multiples of ``solver.solve.FRAME_BUCKET`` = 128 frames, and its cost grows with them)."""
+DEMO_SOLVE_FRAMES = 100
+"""Frames of the held-out walk that are solved (1.0 s, most of a stride; the solver pads clips
+to multiples of ``solver.solve.FRAME_BUCKET`` = 100 frames, and its cost grows with them)."""
 DEMO_METRICS = (
     ("grf_err_n_per_kg", "GRF error [N/kg]"),
     ("vgrf_rmse_pct_bw", "vertical GRF RMSE [% BW]"),

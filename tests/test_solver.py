@@ -133,6 +133,34 @@ def test_banded_lm_equals_dense_lm():
     assert float(jnp.abs(sol_b.value - y0).max()) > 0.1
 
 
+def test_normal_blocks_with_frame_local_columns():
+    """``banded_columns``: the trailing unknowns reach per-frame residuals only and are probed on
+    all frames at once; the blocks still equal the dense normal equations."""
+    n_frames, n, nb = 7, 4, 2
+    rng = np.random.default_rng(5)
+    a = jnp.asarray(rng.normal(size=(n_frames, 5, n)))
+    c = jnp.asarray(rng.normal(size=(3, nb)))
+
+    def res(y, args):
+        del args
+        per = jnp.einsum("tri,ti->tr", a, y) + jnp.sin(y[:, :1]) * y[:, -1:]
+        diff = y[2:, :nb] - 2.0 * y[1:-1, :nb] + y[:-2, :nb]
+        return per, jnp.cos(diff) @ c.T
+
+    y0 = jnp.asarray(rng.normal(size=(n_frames, n)))
+
+    @jax.jit
+    def both(y):
+        op = lx.JacobianLinearOperator(res, y, None)
+        return normal_blocks(op, res(y, None), n_frames, 2, banded_columns=nb), dense_normal(res, y)
+
+    (blocks, rhs), (dense_n, dense_rhs) = both(y0)
+    np.testing.assert_allclose(banded_to_dense(np.asarray(blocks)), np.asarray(dense_n), rtol=0, atol=LINALG_TOL)
+    np.testing.assert_allclose(np.asarray(rhs).ravel(), np.asarray(dense_rhs), rtol=0, atol=LINALG_TOL)
+    with pytest.raises(ValueError, match="banded_columns must be in 0..4"):
+        jax.eval_shape(lambda: normal_blocks(lx.JacobianLinearOperator(res, y0, None), res(y0, None), n_frames, 2, 5))
+
+
 def test_banded_rejects_what_it_cannot_solve():
     res, y0 = banded_problem(7, 3, 2)
     op = lx.JacobianLinearOperator(res, y0, None)
@@ -159,6 +187,7 @@ def small_clip(seed: int = 0) -> Clip:
     return Clip(
         row_scale=jnp.asarray(np.r_[[mass * g * height] * 3, [mass * g] * 3, [mass * g * height] * (NC - 6)]),
         actuated=jnp.arange(NC - NA, NC),
+        unactuated=jnp.arange(NC - NA),
         tau_features=jnp.asarray(TAU_FEATURES),
         cop_height=jnp.asarray([0.01, 0.02]),
         scales=ft.BodyScales(*(jnp.asarray(v) for v in (mass, height, leg, g))),
@@ -202,17 +231,11 @@ def small_frame(seed: int, contact=(1.0, 0.0), components: int = 1) -> Frame:
 
 def small_unknowns(seed: int, frame: Frame) -> FrameUnknowns:
     rng = np.random.default_rng(200 + seed)
-    return FrameUnknowns(
-        v=jnp.asarray(rng.normal(size=(2, M_PTS, 4))),
-        cop=frame.hip[:, [0, 2]] + jnp.asarray(0.05 * rng.normal(size=(2, 2))),
-        tz=jnp.asarray(3.0 * rng.normal(size=2)),
-        tau=jnp.asarray(20.0 * rng.normal(size=NA)),
-        u=jnp.asarray(rng.normal(size=D_SUB)),
-    )
+    return FrameUnknowns(v=jnp.asarray(rng.normal(size=(2, M_PTS, 4))), u=jnp.asarray(rng.normal(size=D_SUB)))
 
 
 @pytest.mark.parametrize("contact", [(1.0, 0.0), (1.0, 1.0)], ids=["single", "double"])
-@pytest.mark.parametrize("term", ["physical", "prior", "data", "friction"])
+@pytest.mark.parametrize("term", ["physical", "prior", "data"])
 def test_frame_terms_gradients(term, contact):
     """Every named per-frame term, differentiated with respect to all unknowns.
 
@@ -229,23 +252,45 @@ def test_frame_terms_gradients(term, contact):
 
 
 def test_physical_term_is_eq3_by_hand():
-    """``generalized_residual`` against Eq. 3 written out with numpy for the same unknowns."""
+    """Contact, torques and the root rows of Eq. 3 against numpy written out for the same unknowns:
+    the COP is where the point forces' horizontal moment vanishes, the free moment their vertical
+    moment about it, the torques the actuated rows, the physical residual the root rows."""
     clip, frame = small_clip(), small_frame(2, (1.0, 1.0))
     y = small_unknowns(2, frame)
     w = np.asarray(clip.weight_scale) * np.log1p(np.exp(np.asarray(y.v)))  # softplus
     f_pts = np.einsum("fmk,kx->fmx", w, np.asarray(clip.basis))
-    expect = np.asarray(frame.bias).copy()
+    gen = np.asarray(frame.bias).copy()
+    chi = np.zeros((2, 6))
     for k in range(2):
+        pts = np.asarray(frame.points[k]).copy()
+        pts[:, 1] = float(clip.cop_height[k])
         force = f_pts[k].sum(0)
-        cop = np.array([y.cop[k, 0], clip.cop_height[k], y.cop[k, 1]])
-        moment = np.cross(cop - np.asarray(frame.origin[k]), force) + np.array([0.0, y.tz[k], 0.0])
-        expect -= np.asarray(frame.jac[k]) @ np.r_[force, moment]
-    expect[np.asarray(clip.actuated)] -= np.asarray(y.tau)
+        cop = (f_pts[k][:, 1:2] * pts).sum(0) / f_pts[k][:, 1].sum()
+        lever = np.cross(pts - cop, f_pts[k]).sum(0)
+        np.testing.assert_allclose(lever[[0, 2]], 0.0, atol=1e-9)  # cop is the centre of pressure
+        moment = np.cross(cop - np.asarray(frame.origin[k]), force) + np.array([0.0, lever[1], 0.0])
+        gen -= np.asarray(frame.jac[k]) @ np.r_[force, moment]
+        chi[k] = np.r_[force, cop[[0, 2]], lever[1]]
+    act, root = np.asarray(clip.actuated), np.asarray(clip.unactuated)
+    np.testing.assert_allclose(np.asarray(terms.chi_of(y, frame, clip)), chi, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(terms.joint_torques(y, frame, clip)), gen[act], rtol=1e-12, atol=1e-9)
     got = np.asarray(terms.generalized_residual(y, frame, clip))
-    np.testing.assert_allclose(got, expect, rtol=1e-12, atol=1e-9)
-    # and every estimated force lies in the friction pyramid (hence the cone) by construction
-    chi = np.asarray(terms.chi_of(y, frame, clip))
+    np.testing.assert_allclose(got[root], gen[root], rtol=1e-12, atol=1e-9)
+    assert np.all(got[act] == 0.0)
+    cfg = SolverConfig()
+    phys = np.asarray(terms.physical_residual(y, frame, clip, cfg))
+    scale = np.sqrt(cfg.lambda_physical) / cfg.sigma_physics / np.asarray(clip.row_scale)[root]
+    np.testing.assert_allclose(phys, gen[root] * scale, rtol=1e-12)
+    # every estimated force lies in the friction pyramid (hence the cone) by construction, and
+    # Eq. 21 holds exactly: the friction term is zero on the unknowns' own contact ...
     assert np.all(np.hypot(chi[:, 0], chi[:, 2]) <= 0.8 * chi[:, 1] + 1e-9)
+    f_m, _, cop3, tz = terms.contact_state(y, frame, clip)
+    assert np.abs(np.asarray(terms.friction_residual(f_m, cop3, tz, frame, clip))).max() < 1e-12
+    # ... and not on a contact that breaks it (a shifted COP, a wrong free moment, a pulling point)
+    shifted = np.asarray(terms.friction_residual(f_m, cop3 + jnp.asarray([0.05, 0.0, 0.0]), tz + 5.0, frame, clip))
+    assert np.abs(shifted).max() > 1e-3
+    pulling = np.asarray(terms.friction_residual(f_m.at[0, 0, 1].set(-10.0), cop3, tz, frame, clip))
+    assert pulling.max() > 1e-3
 
 
 def test_whole_sequence_objective_gradients():
@@ -518,3 +563,48 @@ def test_prior_coordinates_missing_from_model(stance):
     prior = dataclasses.replace(prior, layout=ft.FeatureLayout(prior.layout.joints + ("mtp_angle_r",)))
     with pytest.raises(InputError, match=r"lacks the prior's coordinates \['mtp_angle_r'\]"):
         _solve(stance, prior=prior)
+
+
+# ------------------------------------------------------------------------------------------------
+# Long clips: overlapping windows, each frame from the window where it is most interior
+# ------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("n", [1, 150, 200, 201, 377, 566, 997])
+def test_windows_cover_the_clip(n):
+    starts = solve_mod.window_starts(n)
+    w = solve_mod.WINDOW_FRAMES
+    if n <= w:
+        assert starts == [0]
+        return
+    assert starts[0] == 0 and starts[-1] == n - w
+    assert all(b - a <= w - solve_mod.WINDOW_OVERLAP for a, b in zip(starts, starts[1:]))
+    assert all(b > a for a, b in zip(starts, starts[1:]))
+
+
+def test_stitch_takes_each_frame_from_its_most_interior_window():
+    n, w = 566, solve_mod.WINDOW_FRAMES
+    starts = solve_mod.window_starts(n)
+
+    def part(k, s):
+        frames = np.arange(s, s + w, dtype=float)
+        chi = np.zeros((w, 2, 6))
+        chi[:, 0, 0] = frames  # the frame index, so that a wrong pick shows
+        chi[:, 0, 1] = k  # which window it came from
+        z = np.zeros(w, bool)
+        return solve_mod.SolveResult(
+            chi=chi, tau=frames[:, None], root_residual=np.zeros((w, 6)), contact=np.zeros((w, 2), bool),
+            stage1_failed=z, stage1_converged=~z, stage2_result="successful" if k else "nonlinear_max_steps_reached",
+            stage1_steps=np.full(w, 3), stage2_steps=4 + k, nonfinite_frames=z, subspace_dim=np.full(w, 5),
+            gmm_components=np.ones(w, int), seconds={"prior_s": 1.0, "solve_s": 2.0}, method="ddid",
+        )
+
+    res = solve_mod._stitch([part(k, s) for k, s in enumerate(starts)], starts, n)
+    np.testing.assert_array_equal(res.chi[:, 0, 0], np.arange(n))
+    np.testing.assert_array_equal(res.tau[:, 0], np.arange(n))
+    window = res.chi[:, 0, 1].astype(int)
+    margin = np.array([min(t - starts[k], starts[k] + w - 1 - t) for t, k in enumerate(window)])
+    for t in range(n):  # no other window holds frame t farther from its edges
+        others = [min(t - s, s + w - 1 - t) for s in starts if s <= t < s + w]
+        assert margin[t] == max(others)
+    assert margin[solve_mod.WINDOW_OVERLAP // 2 : n - solve_mod.WINDOW_OVERLAP // 2].min() >= solve_mod.WINDOW_OVERLAP // 2 - 1
+    assert res.stage2_result == "nonlinear_max_steps_reached" and res.stage2_steps == 4 + len(starts) - 1
+    assert res.seconds == {"prior_s": float(len(starts)), "solve_s": 2.0 * len(starts)}

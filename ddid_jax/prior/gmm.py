@@ -5,11 +5,12 @@ parameters come from Expectation–Maximisation (Bishop 1995). Choices the paper
 
 * **Number of components**: 1..``max_components`` (default 3), chosen per local model by the
   Bayesian information criterion ``BIC = -2 log L + p ln N`` with full covariances. With K = 200
-  examples and 10-15 dimensions a second full-covariance component costs more parameters than
-  the data support, so BIC picks one Gaussian there; several components are picked where the
-  subspace is small or the examples form clusters.
+  examples the neighbours come from a few trials and lie along their trajectories, so they
+  form clusters: BIC picks three components for most frames of the dev walks.
 * **Initialisation**: deterministic: component means at equally spaced quantiles of the first
-  principal coefficient, covariances the pooled covariance; ``EM_ITERATIONS`` (50) iterations.
+  principal coefficient (one component: the sample mean), covariances the pooled covariance;
+  ``EM_ITERATIONS`` (20) iterations, for speed (on a 200-frame dev walk, 256 padded frames,
+  BIC chose three components for 249 frames after 20 iterations and for 242 after 50).
 * **Regularisation**: ``REG`` x (mean variance) added to each covariance diagonal.
 * Dropped subspace directions (the PCA mask) are held at zero with unit variance, so they add
   nothing; :func:`log_density` counts kept directions only.
@@ -28,7 +29,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
 MAX_COMPONENTS = 3
-EM_ITERATIONS = 50
+EM_ITERATIONS = 20
 REG = 1e-3
 _LOG2PI = float(jnp.log(2.0 * jnp.pi))
 
@@ -104,7 +105,8 @@ def _fit_fixed(u, weight, mask, n_active, n_max: int, iterations: int):
     cumw = jnp.cumsum(weight[order]) / wsum
     targets = (jnp.arange(n_max) + 0.5) / n_active
     pick = order[jnp.clip(jnp.searchsorted(cumw, targets), 0, k - 1)]
-    means = u[pick]
+    # one component starts at the sample mean (with the pooled covariance: EM's fixed point)
+    means = jnp.where(n_active == 1, mean0[None, :], u[pick])
     covs = jnp.tile(cov0[None], (n_max, 1, 1))
     logw = jnp.where(active, -jnp.log(n_active), -jnp.inf)
     eye = jnp.eye(d, dtype=u.dtype)
@@ -127,7 +129,7 @@ def _fit_fixed(u, weight, mask, n_active, n_max: int, iterations: int):
         nk = jnp.maximum(r.sum(0), 1e-10)
         means = (r.T @ u) / nk[:, None]
         diff = u[None, :, :] - means[:, None, :]
-        covs = jnp.einsum("kc,cki,ckj->cij", r, diff, diff) / nk[:, None, None]
+        covs = jnp.einsum("cki,ckj->cij", diff * r.T[:, :, None], diff) / nk[:, None, None]
         covs = jax.vmap(lambda c: _masked_cov(c, mask, reg))(covs)
         covs = jnp.where(active[:, None, None], covs, cov0[None])
         logw = jnp.where(active, jnp.log(nk / jnp.where(active, nk, 0.0).sum()), -jnp.inf)
@@ -150,7 +152,12 @@ def fit_gmm(
     max_components: int = MAX_COMPONENTS,
     iterations: int = EM_ITERATIONS,
 ) -> GMM:
-    """EM fits with 1..``max_components`` components; the one with the lowest BIC."""
+    """EM fits with 1..``max_components`` components; the one with the lowest BIC.
+
+    All counts run in one vmapped computation (separately scheduled EM loops have wedged XLA's
+    CPU runtime here). One component starts at the weighted sample Gaussian, EM's fixed point,
+    so it is that Gaussian exactly.
+    """
     n = jnp.maximum(weight.sum(), 1.0)
     dim = mask.sum()
     counts = jnp.arange(1, max_components + 1)

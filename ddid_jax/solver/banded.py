@@ -17,6 +17,10 @@ linear operator (the linearised residual, with the damping rows appended). With 
 ``i``" probes recover every non-zero block (Curtis–Powell–Reid colouring). Each output leaf must
 carry the frame index on its leading axis; a leaf of length ``T - w + 1`` has window ``w``. The
 optimistix damping leaf (shape ``(T, n)``) is window 1 and contributes ``lambda I`` by itself.
+
+When only the first ``banded_columns`` unknowns of a frame reach the multi-frame leaves (the
+caller's promise), the remaining columns are probed once on all frames at the same time, so a
+solve costs ``(bandwidth + 1) * banded_columns + (n - banded_columns)`` products.
 """
 
 from __future__ import annotations
@@ -45,39 +49,57 @@ def _leaves_with_windows(tree: PyTree, n_frames: int) -> list[tuple[Array, int]]
 
 
 def normal_blocks(
-    operator: lx.AbstractLinearOperator, vector: PyTree[Array], n_frames: int, bandwidth: int
+    operator: lx.AbstractLinearOperator,
+    vector: PyTree[Array],
+    n_frames: int,
+    bandwidth: int,
+    banded_columns: int | None = None,
 ) -> tuple[Float[Array, "T b1 n n"], Float[Array, "T n"]]:
     """Banded ``J^T J`` (``blocks[t, d] = N[t, t + d]``) and ``J^T r`` of a frame-banded operator.
 
     ``operator`` maps ``(T, n)`` arrays to a pytree of leaves with the frame axis first.
     ``bandwidth`` is the largest window minus one (2 for second differences).
+    ``banded_columns`` (default: all ``n``): the leading unknowns that multi-frame leaves may
+    depend on; the others must reach window-1 leaves only.
     """
     struct = operator.in_structure()
     n = struct.shape[1]
+    nb = n if banded_columns is None else int(banded_columns)
+    if not 0 <= nb <= n:
+        raise ValueError(f"banded solve: banded_columns must be in 0..{n}, got {banded_columns}")
     period = bandwidth + 1
     frames = jnp.arange(n_frames)
     eye = jnp.eye(n, dtype=struct.dtype)
 
-    def probe(c, i):
-        return (frames % period == c)[:, None].astype(struct.dtype) * eye[i][None, :]
-
-    colour_unknown = jax.vmap(jax.vmap(lambda c, i: operator.mv(probe(c, i)), (None, 0)), (0, None))
-    responses = colour_unknown(jnp.arange(period), jnp.arange(n))  # leaves (P, n, L, ...)
-    resp_leaves = _leaves_with_windows(
-        jax.tree_util.tree_map(lambda x: x[0, 0], responses), n_frames
-    )
-    flat_resp = [x.reshape(period, n, x.shape[2], -1) for x in jax.tree_util.tree_leaves(responses)]
+    # one batch of probes (one computation: separately scheduled ones have wedged XLA's CPU
+    # runtime): colour c on banded column i for every (c, i), then each other column on all frames
+    colour = (frames[None, :] % period == jnp.arange(period)[:, None]).astype(struct.dtype)  # (P, T)
+    coloured_probes = colour[:, None, :, None] * eye[:nb][None, :, None, :]  # (P, nb, T, n)
+    local_probes = jnp.broadcast_to(eye[nb:][:, None, :], (n - nb, n_frames, n))
+    probes = jnp.concatenate([coloured_probes.reshape(period * nb, n_frames, n), local_probes], 0)
+    responses = jax.vmap(operator.mv)(probes)  # leaves (P nb + n - nb, L, ...)
+    leaves = jax.tree_util.tree_leaves(responses)
+    resp_leaves = _leaves_with_windows(jax.tree_util.tree_map(lambda x: x[0], responses), n_frames)
+    flat_col = [x[: period * nb].reshape(period, nb, x.shape[1], -1) for x in leaves]
+    flat_loc = [x[period * nb :].reshape(n - nb, x.shape[1], -1) if nb < n else None for x in leaves]
     vec_leaves = [v.reshape(v.shape[0], -1) for v in jax.tree_util.tree_leaves(vector)]
 
     blocks = jnp.zeros((n_frames, period, n, n), struct.dtype)
     rhs = jnp.zeros((n_frames, n), struct.dtype)
-    for (_, window), resp, vec in zip(resp_leaves, flat_resp, vec_leaves):
+    for (_, window), resp, loc, vec in zip(resp_leaves, flat_col, flat_loc, vec_leaves):
         if window > period:
             raise ValueError(f"banded solve: a residual with window {window} > bandwidth + 1 = {period}")
         length = resp.shape[2]
         rows = jnp.arange(length)
         # jac[o][k] = d r_k / d y_{k+o}, shape (L, n, r)
         jac = [resp[(rows + o) % period, :, rows, :] for o in range(window)]
+        if nb == n:
+            pass
+        elif window == 1:
+            jac = [jnp.concatenate([jac[0], jnp.swapaxes(loc, 0, 1)], axis=1)]
+        else:
+            pad = jnp.zeros((length, n - nb, resp.shape[3]), resp.dtype)
+            jac = [jnp.concatenate([j, pad], axis=1) for j in jac]
         for o in range(window):
             rhs = rhs.at[rows + o].add(jnp.einsum("lir,lr->li", jac[o], vec))
             for o2 in range(o, window):
@@ -163,11 +185,13 @@ class BandedLeastSquares(lx.AbstractLinearSolver):
     """Least-squares solve of a frame-banded operator through its banded normal equations.
 
     For use as ``optimistix.LevenbergMarquardt(linear_solver=BandedLeastSquares(T, 2))``; the
-    unknown must be one ``(T, n)`` array. ``bandwidth`` = the largest residual window minus one.
+    unknown must be one ``(T, n)`` array. ``bandwidth`` = the largest residual window minus one;
+    ``banded_columns`` as in :func:`normal_blocks`.
     """
 
     n_frames: int = eqx.field(static=True)
     bandwidth: int = eqx.field(static=True, default=2)
+    banded_columns: int | None = eqx.field(static=True, default=None)
 
     def init(self, operator: lx.AbstractLinearOperator, options: dict[str, Any]):
         del options
@@ -178,7 +202,7 @@ class BandedLeastSquares(lx.AbstractLinearSolver):
 
     def compute(self, state, vector, options):
         del options
-        blocks, rhs = normal_blocks(state, vector, self.n_frames, self.bandwidth)
+        blocks, rhs = normal_blocks(state, vector, self.n_frames, self.bandwidth, self.banded_columns)
         x = banded_cholesky_solve(blocks, rhs)
         ok = jnp.all(jnp.isfinite(x))
         result = lx.RESULTS.where(ok, lx.RESULTS.successful, lx.RESULTS.singular)

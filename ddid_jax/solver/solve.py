@@ -43,7 +43,9 @@ from ddid_jax.solver import terms
 from ddid_jax.solver.banded import BandedLeastSquares
 from ddid_jax.solver.terms import Clip, Frame, FrameUnknowns, SolverConfig
 
-FRAME_BUCKET = 128
+FRAME_BUCKET = 100
+"""Clips are padded to a multiple of this many frames (1 s at the paper's 100 Hz), so that
+trials of similar length share a compilation."""
 Method = Literal["ddid", "physics-only", "prior-only", "global-pca"]
 METHODS: tuple[str, ...] = ("ddid", "physics-only", "prior-only", "global-pca")
 
@@ -97,7 +99,8 @@ def _pad(x: np.ndarray, n: int) -> np.ndarray:
 
 
 def _init_unknowns(frame: Frame, clip: Clip, nearest_dyn: Array, d: int, m_pts: int) -> FrameUnknowns:
-    """Stage-1 start: the nearest example's contact, this motion's ID torques, projected u."""
+    """Stage-1 start: the nearest example's foot forces, shared over the contact points so that
+    their centre of pressure is near the example's COP; ``u`` the projection of the result."""
     s = clip.scales
     dyn = nearest_dyn * clip.dyn_std + clip.dyn_mean
     nt = clip.tau_features.shape[0]
@@ -106,23 +109,22 @@ def _init_unknowns(frame: Frame, clip: Clip, nearest_dyn: Array, d: int, m_pts: 
     force = (c[:, 0:3] @ rot.T) * (s.gravity * s.mass) * frame.contact[:, None]
     rel = jnp.stack([c[:, 3], jnp.zeros(2), c[:, 4]], -1) @ rot.T * s.leg_length
     cop = (frame.hip + rel)[:, [0, 2]]
-    # points on the floor: keep the COP at the hip projection when the example had no contact
-    tz = c[:, 5] * (s.gravity * s.mass * s.height)
-    # split each foot's force equally over its points and over the 4 pyramid edges
+    # shares of the points: a kernel around the example's COP, at least 5 % each
+    pts = frame.points[..., [0, 2]]  # (2, M, 2)
+    span = jnp.maximum(jnp.linalg.norm(pts - pts.mean(1, keepdims=True), axis=-1).max(1), 0.02)
+    d2 = ((pts - cop[:, None, :]) ** 2).sum(-1) / (0.5 * span[:, None]) ** 2
+    share = jax.nn.softmax(-0.5 * d2, axis=1)
+    share = (share + 0.05) / (1.0 + 0.05 * m_pts)
+    f = force[:, None, :] * share[..., None]  # (2, M, 3)
     mu = clip.basis[0, 0] / clip.basis[0, 1]
     cb = clip.basis[0, 1]
-    f = force / m_pts
-    sy = jnp.maximum(f[:, 1], 0.02 * s.gravity * s.mass / m_pts) / (4 * cb)
-    hx = f[:, 0] / (2 * cb * mu)
-    hz = f[:, 2] / (2 * cb * mu)
-    w = jnp.stack([sy + hx, sy + hz, sy - hx, sy - hz], -1)  # (2, 4)
-    w = jnp.maximum(w, 0.05 * sy[:, None])
-    w = jnp.repeat(w[:, None, :], m_pts, axis=1) / clip.weight_scale
+    sy = jnp.maximum(f[..., 1], 0.02 * s.gravity * s.mass / m_pts) / (4 * cb)
+    hx = f[..., 0] / (2 * cb * mu)
+    hz = f[..., 2] / (2 * cb * mu)
+    w = jnp.stack([sy + hx, sy + hz, sy - hx, sy - hz], -1)  # (2, M, 4)
+    w = jnp.maximum(w, 0.05 * sy[..., None]) / clip.weight_scale
     v = jnp.log(jnp.expm1(w))  # softplus^-1
-    y = FrameUnknowns(v=v, cop=cop, tz=tz, tau=jnp.zeros(clip.actuated.shape[0]), u=jnp.zeros(d))
-    # ID torques of the motion with this contact; u from the full feature vector
-    gen = terms.generalized_residual(y, frame, clip)
-    y = y._replace(tau=gen[clip.actuated])
+    y = FrameUnknowns(v=v, u=jnp.zeros(d))
     z = jnp.concatenate([frame.kin, terms.dynamic_features(y, frame, clip)])
     return y._replace(u=pca_mod.project(frame.pca, z))
 
@@ -181,8 +183,11 @@ def solve_stages(frames: Frame, clip: Clip, y0: FrameUnknowns, valid: Array, cfg
     _, unravel = ravel_pytree(jax.tree_util.tree_map(lambda x: x[0], y1))
     flat1 = jax.vmap(lambda y: ravel_pytree(y)[0])(y1)
     args = _StageTwoArgs(frames=frames, clip=clip, cfg=cfg, valid=valid.astype(flat1.dtype), anchor=flat1, unravel=unravel)
+    # only the contact unknowns (v, raveled first) reach the multi-frame smoothness residual
+    n_banded = int(np.prod(y1.v.shape[1:]))
     lm2 = optx.LevenbergMarquardt(
-        rtol=cfg.rtol, atol=cfg.atol, linear_solver=BandedLeastSquares(n_frames=n_frames, bandwidth=2)
+        rtol=cfg.rtol, atol=cfg.atol,
+        linear_solver=BandedLeastSquares(n_frames=n_frames, bandwidth=2, banded_columns=n_banded),
     )
     sol2 = optx.least_squares(_stage2_fn, lm2, flat1, args=args, max_steps=cfg.stage2_steps, throw=False)
     flat2 = sol2.value
@@ -190,7 +195,7 @@ def solve_stages(frames: Frame, clip: Clip, y0: FrameUnknowns, valid: Array, cfg
     flat2 = jnp.where(finite2[:, None], flat2, flat1)
     y2 = jax.vmap(unravel)(flat2)
     chi = jax.vmap(lambda y, f: terms.chi_of(y, f, clip))(y2, frames)
-    gen = jax.vmap(lambda y, f: terms.generalized_residual(y, f, clip))(y2, frames)
+    gen = jax.vmap(lambda y, f: terms.contact_generalized_force(y, f, clip))(y2, frames)
     return y2, chi, gen, ok1[:, 0] & finite1, ok1[:, 1], steps1, sol2.result, sol2.stats["num_steps"], ~finite2
 
 
@@ -208,6 +213,60 @@ def _check_kinematics(model: BodyModel, q, qd, qdd, contact) -> None:
             )
     if np.asarray(contact).shape != (np.asarray(q).shape[0], 2):
         raise InputError(f"contact labels must be (T, 2), got {np.asarray(contact).shape}")
+
+
+WINDOW_FRAMES = 200
+"""Clips longer than this are solved in overlapping windows of this many frames (2 s at
+100 Hz): memory and the cost per LM step stay bounded, every window shares one compilation,
+and it keeps XLA's CPU runtime out of a hang that whole-trial solves of 500+ frames ran into
+(the stage-2 executable waited forever with every worker idle, reproducibly on a 566-frame
+walk)."""
+WINDOW_OVERLAP = 40
+"""Frames shared by consecutive windows; each frame is taken from the window in which it lies
+farthest from an edge (the cut is in the middle of the overlap), so that no frame is near an
+edge of the window it comes from (the smoothness term and the second differences of the
+features are one-sided at a window's ends)."""
+
+
+def window_starts(n: int, window: int = WINDOW_FRAMES, overlap: int = WINDOW_OVERLAP) -> list[int]:
+    """First frames of the windows that cover ``n`` frames (one window when ``n <= window``)."""
+    if n <= window:
+        return [0]
+    step = window - overlap
+    starts = list(range(0, n - window, step))
+    starts.append(n - window)
+    return starts
+
+
+def _stitch(parts: list[SolveResult], starts: list[int], n: int) -> SolveResult:
+    if len(parts) == 1:
+        return parts[0]
+    owner = np.zeros(n, int)
+    local = np.zeros(n, int)
+    best = np.full(n, -1)
+    for k, (p, s) in enumerate(zip(parts, starts)):
+        m = p.chi.shape[0]
+        idx = np.arange(m)
+        margin = np.minimum(idx, m - 1 - idx)
+        take = margin > best[s : s + m]
+        owner[s : s + m][take] = k
+        local[s : s + m][take] = idx[take]
+        best[s : s + m] = np.maximum(best[s : s + m], margin)
+
+    def pick(field):
+        return np.stack([getattr(parts[o], field)[i] for o, i in zip(owner, local)])
+
+    results = [p.stage2_result for p in parts]
+    worst = next((r for r in results if r != "successful"), "successful")
+    seconds = {k: float(sum(p.seconds[k] for p in parts)) for k in parts[0].seconds}
+    return SolveResult(
+        chi=pick("chi"), tau=pick("tau"), root_residual=pick("root_residual"), contact=pick("contact"),
+        stage1_failed=pick("stage1_failed"), stage1_converged=pick("stage1_converged"),
+        stage2_result=worst, stage1_steps=pick("stage1_steps"),
+        stage2_steps=max(p.stage2_steps for p in parts), nonfinite_frames=pick("nonfinite_frames"),
+        subspace_dim=pick("subspace_dim"), gmm_components=pick("gmm_components"),
+        seconds=seconds, method=parts[0].method,
+    )
 
 
 def solve_clip(
@@ -240,6 +299,7 @@ def solve_clip(
         raise InputError(f"model {model.name!r} lacks the prior's coordinates {missing}")
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
+    q, qd, qdd = (np.asarray(x, float) for x in (q, qd, qdd))
     contact = np.asarray(contact, bool)
     prim = np.asarray(primitive_codes(contact))
     check_primitives(prior, prim)
@@ -250,7 +310,30 @@ def solve_clip(
     kin_std = (kin - prior.mean[:n_kin]) / prior.std[:n_kin]
     z_db = prior.standardized()
 
+    timings["features_s"] = time.perf_counter() - t0
     n = q.shape[0]
+    windows = window_starts(n)
+    parts = []
+    for start in windows:
+        sl = slice(start, start + min(n, WINDOW_FRAMES))
+        parts.append(_solve_window(
+            model, q[sl], qd[sl], qdd[sl], contact[sl], cop_height, prior, kin[sl], kin_std[sl], prim[sl],
+            tf.geometry.heading[sl], tf.geometry.hip[sl], scales, z_db, method, config, prior_config,
+        ))
+    res = _stitch(parts, windows, n)
+    res.seconds["prior_s"] += timings["features_s"]
+    return res
+
+
+def _solve_window(
+    model: BodyModel, q, qd, qdd, contact, cop_height, prior: PriorData, kin, kin_std, prim, heading, hip,
+    scales: ft.BodyScales, z_db, method: str, config: SolverConfig, prior_config: PriorConfig,
+) -> SolveResult:
+    """One window of frames (features already computed over the whole clip)."""
+    n_kin = prior.layout.n_kin
+    n = q.shape[0]
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
     n_pad = int(np.ceil(n / FRAME_BUCKET) * FRAME_BUCKET)
     valid = np.arange(n_pad) < n
     P = lambda x: jnp.asarray(_pad(np.asarray(x), n_pad))  # noqa: E731
@@ -270,6 +353,7 @@ def solve_clip(
     clip = Clip(
         row_scale=jnp.asarray(row_scales(model, scales)),
         actuated=jnp.asarray(model.actuated_index, dtype=int),
+        unactuated=jnp.asarray(model.root_index, dtype=int),
         tau_features=jnp.asarray([act_names.index(j) for j in prior.layout.joints], dtype=int),
         cop_height=jnp.asarray(cop_height, float),
         scales=ft.BodyScales(*[jnp.asarray(float(x)) for x in scales]),
@@ -281,27 +365,28 @@ def solve_clip(
     frames = Frame(
         bias=bias, origin=origin, jac=jac, points=points,
         contact=P(contact.astype(float)) * jnp.asarray(valid, float)[:, None],
-        heading=P(tf.geometry.heading), hip=P(tf.geometry.hip), kin=P(kin_std),
+        heading=P(heading), hip=P(hip), kin=P(kin_std),
         pca=priors.pca, gmm=priors.gmm,
     )
     d = priors.pca.mask.shape[1]
     nearest_dyn = jnp.asarray(z_db[:, n_kin:])[priors.nearest]
     y0 = _initial_unknowns(frames, clip, nearest_dyn, d, points.shape[2])
-    cfg = config
+    cfg = config.as_arrays()
     if method == "physics-only":
-        cfg = eqx.tree_at(lambda c: c.lambda_prior, cfg, 0.0)
+        cfg = eqx.tree_at(lambda c: c.lambda_prior, cfg, jnp.asarray(0.0))
     elif method == "prior-only":
-        cfg = eqx.tree_at(lambda c: c.lambda_physical, cfg, 0.0)
+        cfg = eqx.tree_at(lambda c: c.lambda_physical, cfg, jnp.asarray(0.0))
     timings["setup_s"] = time.perf_counter() - t1
     t2 = time.perf_counter()
     out = solve_stages(frames, clip, y0, jnp.asarray(valid), cfg)
     out = jax.block_until_ready(out)
     timings["solve_s"] = time.perf_counter() - t2
     y2, chi, gen, ok1, conv1, steps1, res2, steps2, nonfinite = out
-    root = np.asarray(gen)[:n][:, list(model.root_index)]
+    gen = np.asarray(gen)[:n]
+    root = gen[:, list(model.root_index)]
     return SolveResult(
         chi=np.asarray(chi)[:n],
-        tau=np.asarray(y2.tau)[:n],
+        tau=gen[:, list(model.actuated_index)],
         root_residual=root,
         contact=contact,
         stage1_failed=~np.asarray(ok1)[:n],

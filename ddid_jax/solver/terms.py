@@ -1,31 +1,42 @@
 """The objective of Eq. 8 as named residual functions ``term(y, frame, clip, config)``.
 
 Unknowns of one frame (:class:`FrameUnknowns`): per foot and contact point the 4 non-negative
-friction-pyramid weights (``w = scale * softplus(v)``), the COP on the floor, the free moment,
-the joint torques, and the local subspace coefficients ``u`` of Eq. 18. The foot force is
-``F = sum_m B_m w_m`` (Eq. 20), so the first part of Eq. 21 holds exactly and every estimated
-force lies inside the friction pyramid (hence the cone) by construction; the friction term keeps
-the free moment and the COP consistent with the point forces.
+friction-pyramid weights (``w = scale * softplus(v)``) and the local subspace coefficients ``u``
+of Eq. 18. Everything else the paper lists as an unknown is a function of these:
+
+* **Foot force** ``F = sum_m B_m w_m`` (Eq. 20): inside the friction pyramid (hence the cone,
+  ``mu = 0.8``) by construction.
+* **Centre of pressure and free moment** from the point forces (Eq. 21): the COP is where the
+  horizontal moment of the point forces (on the floor plane) vanishes, ``c = sum fy_m p_m /
+  sum fy_m``, and ``tau_z = (sum (p_m - c) x f_m)_up``. The paper's friction term (weight 100)
+  penalises the violation of exactly these two relations; here they hold exactly, so that term's
+  energy is identically zero and the COP stays on the foot's support polygon. The paper's
+  wording allows either; the hard version has fewer unknowns and no weight to tune.
+* **Joint torques** by inverse dynamics of the motion with that contact:
+  ``tau = S (M qdd + C + G - J_F^T F - J_tz^T tau_z)``. The paper's physical term (Eq. 9-11) on
+  the actuated rows is then zero, and it acts on the root (unactuated) rows only, where the
+  contact must supply what the motion needs. (The soft actuated rows of the paper pull the
+  torques to the same values at its small ``sigma``; eliminating them halves the unknowns.)
 
 Energies (``0.5 |r|^2`` of the residual vectors below equals ``lambda_i E_i``):
 
-* physical (Eq. 9-11): ``E = |M qdd + C + G - J_F^T F - J_tz^T tau_z - S^T tau|^2 / (2 sigma^2)``
-  on every coordinate of the test model, rows divided by ``m g`` (translations) or ``m g h``
-  (rotations), ``sigma`` in those units (``SolverConfig.sigma_physics``).
+* physical (Eq. 9-11): ``E = |(M qdd + C + G - J_F^T F - J_tz^T tau_z)_root|^2 / (2 sigma^2)``,
+  rows divided by ``m g`` (translations) or ``m g h`` (rotations), ``sigma`` in those units
+  (``SolverConfig.sigma_physics``).
 * prior (Eq. 12, 18): ``E = -ln GMM(u) + |Q(p + B u) - z_dyn|^2 / (2 s^2)``, the second part the
   probabilistic-PCA distance of the unknowns' features ``z_dyn`` from the local subspace, ``s^2``
   the mean discarded eigenvalue. The paper keeps ``z`` exactly in the subspace; this is its soft
   version, which lets the physical term act inside the prior's uncertainty.
 * data (Eq. 19): ``E = |P(p + B u) - z_kin|^2`` in standardised units.
-* friction (Eq. 21): ``E = alpha |tau_z - (sum (pos_m - cop) x f_m)_up|^2 + |(sum (pos_m - cop) x f_m)_horizontal|^2``
-  in units of ``m g h`` and ``m g len``, the contact points projected on the floor.
+* friction (Eq. 20-21): exact by construction (above); :func:`friction_residual` evaluates the
+  relations on any point forces, COP and free moment, and is zero on the unknowns' own.
 * smooth (Eq. 22): ``|F''|^2 + alpha |tau_z''|^2 + beta |cop''|^2`` (second differences over
   frames) in units of ``m g``, ``m g h``, ``len`` divided by ``SolverConfig.smooth_scale``; the
   COP and free moment terms only where the foot is in contact at all three frames, the force
   term where it is in contact at the centre frame (so forces ramp up from zero at touch-down).
 
-A foot without contact carries no force; its COP and free moment get a tiny pull to the hip
-projection and zero so the damped normal equations stay well conditioned.
+A foot without contact carries no force; its pyramid weights then touch no residual, and the
+damping of Levenberg–Marquardt holds them where they are.
 """
 
 from __future__ import annotations
@@ -45,32 +56,34 @@ UP = 1
 
 
 class SolverConfig(eqx.Module):
-    """Weights and solver settings (defaults: the paper's numbers where it gives them)."""
+    """Weights and solver settings (defaults: the paper's numbers where it gives them).
+
+    The weights are array leaves (not static), so changing them, as the ablations do, does not
+    recompile the solver.
+    """
 
     lambda_physical: float = 2.0
     lambda_prior: float = 2.0
     lambda_data: float = 100.0
-    lambda_friction: float = 100.0
     lambda_smooth: float = 1.0
     sigma_physics: float = 0.005
-    friction_alpha: float = 100.0
     smooth_alpha: float = 5.0
     smooth_beta: float = 100.0
     smooth_scale: float = 0.01
     mu: float = 0.8
-    stage1_steps: int = eqx.field(static=True, default=30)
-    stage2_steps: int = eqx.field(static=True, default=20)
+    stage1_steps: int = eqx.field(static=True, default=15)
+    stage2_steps: int = eqx.field(static=True, default=10)
     rtol: float = eqx.field(static=True, default=1e-4)
     atol: float = eqx.field(static=True, default=1e-6)
-    free_regulariser: float = 1e-2
+
+    def as_arrays(self) -> "SolverConfig":
+        """The same config with every weight a float64 array (one compilation for all values)."""
+        return jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), self)
 
 
 class FrameUnknowns(NamedTuple):
-    v: Float[Array, "2 M 4"]
-    cop: Float[Array, "2 2"]
-    tz: Float[Array, " 2"]
-    tau: Float[Array, " na"]
-    u: Float[Array, " d"]
+    v: Float[Array, "2 M 4"]  # softplus^-1 of the friction-pyramid weights / weight_scale
+    u: Float[Array, " d"]  # local subspace coefficients
 
 
 class Frame(NamedTuple):
@@ -93,6 +106,7 @@ class Clip(NamedTuple):
 
     row_scale: Float[Array, " nc"]
     actuated: jax.Array  # (na,) int
+    unactuated: jax.Array  # (nu,) int, the root rows
     tau_features: jax.Array  # (nt,) int positions within the actuated vector
     cop_height: Float[Array, " 2"]
     scales: ft.BodyScales
@@ -106,12 +120,26 @@ def point_weights(y: FrameUnknowns, clip: Clip) -> Float[Array, "2 M 4"]:
     return clip.weight_scale * jax.nn.softplus(y.v)
 
 
+def floor_points(frame: Frame, clip: Clip) -> Float[Array, "2 M 3"]:
+    """The contact points projected on each foot's floor plane."""
+    return frame.points.at[..., UP].set(jnp.broadcast_to(clip.cop_height[:, None], frame.points.shape[:2]))
+
+
 def contact_state(y: FrameUnknowns, frame: Frame, clip: Clip):
-    """Per-foot point forces (2, M, 3), force (2, 3), COP (2, 3), free moment (2,)."""
-    f_pts = jnp.einsum("fmk,kx->fmx", point_weights(y, clip), clip.basis) * frame.contact[:, None, None]
+    """Per-foot point forces (2, M, 3), force (2, 3), COP (2, 3), free moment (2,).
+
+    The COP is the vertical-force-weighted mean of the floor points (where the horizontal moment
+    of the point forces vanishes); it is computed from the unmasked weights, so a foot without
+    contact still has a defined (unused) COP.
+    """
+    f_raw = jnp.einsum("fmk,kx->fmx", point_weights(y, clip), clip.basis)
+    pts = floor_points(frame, clip)
+    fy = f_raw[..., UP]
+    cop3 = jnp.einsum("fm,fmx->fx", fy, pts) / fy.sum(1)[:, None]
+    f_pts = f_raw * frame.contact[:, None, None]
     force = f_pts.sum(1)
-    cop3 = jnp.stack([y.cop[:, 0], clip.cop_height, y.cop[:, 1]], -1)
-    return f_pts, force, cop3, y.tz * frame.contact
+    tz = jnp.cross(pts - cop3[:, None, :], f_pts)[..., UP].sum(1)
+    return f_pts, force, cop3, tz
 
 
 def chi_of(y: FrameUnknowns, frame: Frame, clip: Clip) -> Float[Array, "2 6"]:
@@ -120,24 +148,36 @@ def chi_of(y: FrameUnknowns, frame: Frame, clip: Clip) -> Float[Array, "2 6"]:
     return jnp.concatenate([force, cop3[:, [0, 2]], tz[:, None]], -1)
 
 
-def generalized_residual(y: FrameUnknowns, frame: Frame, clip: Clip) -> Float[Array, " nc"]:
-    """``M qdd + C + G - J_F^T F - J_tz^T tau_z - S^T tau`` in N / N m (Eq. 3 / 11)."""
+def contact_generalized_force(y: FrameUnknowns, frame: Frame, clip: Clip) -> Float[Array, " nc"]:
+    """``M qdd + C + G - J_F^T F - J_tz^T tau_z`` in N / N m (Eq. 3 / 11 without the torques)."""
     _, force, cop3, tz = contact_state(y, frame, clip)
     up = jnp.zeros(3).at[UP].set(1.0)
     moment = jnp.cross(cop3 - frame.origin, force) + tz[:, None] * up
     wrench = jnp.concatenate([force, moment], -1)  # (2, 6)
-    q_contact = jnp.einsum("fcw,fw->c", frame.jac, wrench)
-    return (frame.bias - q_contact).at[clip.actuated].add(-y.tau)
+    return frame.bias - jnp.einsum("fcw,fw->c", frame.jac, wrench)
+
+
+def joint_torques(y: FrameUnknowns, frame: Frame, clip: Clip) -> Float[Array, " na"]:
+    """The actuated coordinates' torques: inverse dynamics of the motion with this contact."""
+    return contact_generalized_force(y, frame, clip)[clip.actuated]
+
+
+def generalized_residual(y: FrameUnknowns, frame: Frame, clip: Clip) -> Float[Array, " nc"]:
+    """Eq. 3's residual with the torques of :func:`joint_torques`: zero on the actuated rows,
+    what the contact fails to supply on the root rows (N, N m)."""
+    return contact_generalized_force(y, frame, clip).at[clip.actuated].set(0.0)
 
 
 def physical_residual(y, frame: Frame, clip: Clip, cfg: SolverConfig):
-    r = generalized_residual(y, frame, clip) / clip.row_scale
+    root = contact_generalized_force(y, frame, clip)[clip.unactuated]
+    r = root / clip.row_scale[clip.unactuated]
     return jnp.sqrt(cfg.lambda_physical) / cfg.sigma_physics * r
 
 
 def dynamic_features(y: FrameUnknowns, frame: Frame, clip: Clip) -> Float[Array, " Dd"]:
     """Standardised (tau, chi) features of the unknowns (Eq. 14-17)."""
-    tau = ft.torque_features(y.tau[clip.tau_features], clip.scales)
+    gen = contact_generalized_force(y, frame, clip)
+    tau = ft.torque_features(gen[clip.actuated][clip.tau_features], clip.scales)
     chi = ft.contact_features(chi_of(y, frame, clip), frame.heading, frame.hip, clip.scales)
     return (jnp.concatenate([tau, chi]) - clip.dyn_mean) / clip.dyn_std
 
@@ -155,21 +195,33 @@ def data_residual(y, frame: Frame, clip: Clip, cfg: SolverConfig):
     return jnp.sqrt(2.0 * cfg.lambda_data) * (z[:n_kin] - frame.kin)
 
 
-def friction_residual(y, frame: Frame, clip: Clip, cfg: SolverConfig):
-    f_pts, _, cop3, tz = contact_state(y, frame, clip)
-    pts = frame.points.at[..., UP].set(clip.cop_height[:, None])
-    moment = jnp.cross(pts - cop3[:, None, :], f_pts).sum(1)  # (2, 3)
+def friction_residual(
+    f_pts: Float[Array, "2 M 3"],
+    cop3: Float[Array, "2 3"],
+    tz: Float[Array, " 2"],
+    frame: Frame,
+    clip: Clip,
+    mu: float = 0.8,
+) -> Float[Array, " R"]:
+    """Eq. 20-21 on given point forces, COP and free moment (dimensionless; zero when they hold).
+
+    Per foot: the free moment minus the vertical moment of the point forces about the COP, the
+    horizontal moment about the COP (zero at the centre of pressure), and per point how far the
+    force leaves the friction cone (``max(0, |f_t| - mu f_n)``, and ``max(0, -f_n)``). The
+    unknowns' own contact (:func:`contact_state`) satisfies all of it exactly, which is why the
+    objective does not carry this term; it checks any other contact (tests, diagnostics).
+    """
     s = clip.scales
     fs, ms = s.gravity * s.mass, s.gravity * s.mass * s.height
-    free = jnp.sqrt(cfg.friction_alpha) * (tz - moment[:, UP]) / ms
+    pts = floor_points(frame, clip)
+    moment = jnp.cross(pts - cop3[:, None, :], f_pts).sum(1)  # (2, 3)
+    free = (tz - moment[:, UP]) / ms
     centre = moment[:, [0, 2]] / (fs * s.leg_length)
+    fn = f_pts[..., UP]
+    ft_ = jnp.sqrt(f_pts[..., 0] ** 2 + f_pts[..., 2] ** 2 + 1e-30)
+    cone = jnp.concatenate([jnp.maximum(ft_ - mu * fn, 0.0), jnp.maximum(-fn, 0.0)], -1) / fs
     c = frame.contact
-    r = jnp.concatenate([free * c, (centre * c[:, None]).reshape(-1)])
-    # feet without contact: keep COP and free moment defined
-    rel = (y.cop - frame.hip[:, [0, 2]]) / s.leg_length
-    idle = cfg.free_regulariser * (1.0 - c)
-    reg = jnp.concatenate([(rel * idle[:, None]).reshape(-1), y.tz / ms * idle])
-    return jnp.concatenate([jnp.sqrt(2.0 * cfg.lambda_friction) * r, reg])
+    return jnp.concatenate([free * c, (centre * c[:, None]).reshape(-1), (cone * c[:, None]).reshape(-1)])
 
 
 def frame_residuals(y: FrameUnknowns, frame: Frame, clip: Clip, cfg: SolverConfig) -> dict[str, Array]:
@@ -178,7 +230,6 @@ def frame_residuals(y: FrameUnknowns, frame: Frame, clip: Clip, cfg: SolverConfi
         "physical": physical_residual(y, frame, clip, cfg),
         "prior": prior_residual(y, frame, clip, cfg),
         "data": data_residual(y, frame, clip, cfg),
-        "friction": friction_residual(y, frame, clip, cfg),
     }
 
 
@@ -199,7 +250,8 @@ def smooth_residual(
 
 
 __all__ = [
-    "Clip", "Frame", "FrameUnknowns", "SolverConfig", "chi_of", "contact_state", "data_residual",
-    "dynamic_features", "frame_residuals", "friction_residual", "generalized_residual",
-    "physical_residual", "point_weights", "prior_residual", "smooth_residual",
+    "Clip", "Frame", "FrameUnknowns", "SolverConfig", "chi_of", "contact_generalized_force",
+    "contact_state", "data_residual", "dynamic_features", "floor_points", "frame_residuals",
+    "friction_residual", "generalized_residual", "joint_torques", "physical_residual",
+    "point_weights", "prior_residual", "smooth_residual",
 ]

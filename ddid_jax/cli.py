@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -207,6 +208,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         result = evaluate(
             args.db, protocol, methods, test_db=args.test_db, trials=trials, labels=args.labels,
             on_event=show, json_path=args.json, report_dir=args.report,
+            command=getattr(args, "command_line", None),
         )
     for m, d in result["methods"].items():
         o = d["overall"]
@@ -293,6 +295,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.command_line = "ddid " + " ".join(shlex.quote(a) for a in (sys.argv[1:] if argv is None else argv))
     try:
         return int(args.func(args) or 0)
     except (DDIDError, FileNotFoundError, PermissionError) as exc:

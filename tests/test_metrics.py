@@ -139,6 +139,13 @@ def test_score_trial_combines_the_metrics():
     assert out["seconds_per_frame"] == pytest.approx(0.1)
     assert out["compile_s"] == 2.5
     assert (out["frames"], out["scored_frames"], out["scored_foot_frames"]) == (3, 2, 5)
+    # both scored frames load a foot: the support-frame residual is the same here ...
+    assert out["root_residual_support_pct_bw"] == pytest.approx(out["root_residual_pct_bw"])
+    # ... and leaves out a scored frame in which the estimate loads no foot (flight)
+    flight = EST.copy()
+    flight[1] = 0.0
+    out = M.score_trial(flight, tau_est, GT, tau_gt, MASK, MASS, _model(), root, 0.3)
+    assert out["root_residual_support_pct_bw"] == pytest.approx(100 * 5.0 / BW)
 
 
 def test_score_trial_rejects_bad_shapes():

@@ -33,6 +33,8 @@ Choices the definitions leave open (stated once, used everywhere)
 * ``root_residual_pct_bw``: ``sqrt(mean_t ||r_F(t)||^2) / BW`` in %, ``r_F`` the root rows of
   Eq. 3 that belong to translational root coordinates (``model.coordinate_kinds``), i.e. the
   residual *force* of the root (the root rotations carry moments).
+* ``root_residual_support_pct_bw`` (beyond DESIGN.md): the same over the frames where the
+  estimate loads a foot, i.e. without the flight frames whose residual no contact can remove.
 * ``friction_violation_frac``: among scored foot-frames whose estimated force is nonzero
   (``||F_est|| > contact_eps_n``), the fraction with ``|F_horizontal| > mu F_vertical + tol_n``
   or ``F_vertical < -tol_n`` (mu = 0.8, ``tol_n`` = 1e-6 N for round-off).
@@ -367,6 +369,9 @@ def score_trial(
     mass = _positive(mass_kg, "mass_kg")
     bw = body_weight(mass, model.gravity)
     fm = m.all(axis=1)
+    # frames where the estimate puts weight on a foot: in flight no contact can act, so the root
+    # residual there is the kinematics' own disagreement with free fall, whatever the method
+    support = (np.linalg.norm(e[..., FORCE], axis=-1) > 1e-6).any(axis=1)
     out: dict[str, Any] = {
         "grf_err_n_per_kg": grf_err_n_per_kg(e, g, m, mass),
         "vgrf_rmse_pct_bw": vgrf_rmse_pct_bw(e, g, m, bw),
@@ -375,6 +380,7 @@ def score_trial(
         "tau_rmse_n_m_per_kg": tau_rmse_n_m_per_kg(te, tg, fm, mass),
         "tau_hka_rmse_n_m_per_kg": tau_rmse_n_m_per_kg(te, tg, fm, mass, hka_columns(names)),
         "root_residual_pct_bw": root_residual_pct_bw(r, fm, root_force_rows(model), bw),
+        "root_residual_support_pct_bw": root_residual_pct_bw(r, fm & support, root_force_rows(model), bw),
         "friction_violation_frac": friction_violation_frac(e, m, mu),
         "seconds_per_frame": seconds_per_frame(solve_seconds, T),
         "tau_rmse_per_joint": tau_rmse_per_joint(te, tg, fm, mass, names),

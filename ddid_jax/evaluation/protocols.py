@@ -484,7 +484,7 @@ def _finite(v: Any) -> bool:
 def _means(records: list[dict]) -> dict[str, Any]:
     ok = [r for r in records if "error" not in r]
     out: dict[str, Any] = {}
-    for k in METRIC_KEYS + ("compile_s", "solve_s"):
+    for k in METRIC_KEYS + ("root_residual_support_pct_bw", "compile_s", "solve_s"):
         vals = [r[k] for r in ok if _finite(r.get(k))]
         out[k] = float(np.mean(vals)) if vals else None
     out["trials"] = len(ok)
@@ -555,6 +555,7 @@ def evaluate(
     on_event: Callable[[EvalEvent], None] | None = None,
     *,
     json_path: str | os.PathLike | None = None,
+    command: str | None = None,
     report_dir: str | os.PathLike | None = None,
 ) -> dict[str, Any]:
     """Every method on every test trial under ``protocol``; the DESIGN.md JSON dict.
@@ -577,6 +578,7 @@ def evaluate(
         tests = ev.test_trials(trials)
         result: dict[str, Any] = {
             "protocol": protocol,
+            "command": command,
             "labels": labels,
             "db": str(db_path),
             "test_db": None if test_db is None else str(test_db),

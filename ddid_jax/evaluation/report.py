@@ -150,13 +150,14 @@ def write_markdown(result: dict, folder: str | Path) -> Path:
     lines = [
         f"# Evaluation: {result['protocol']}",
         "",
+        *([f"Command: `{result['command']}`", ""] if result.get("command") else []),
         f"- database: `{result['db']}`" + (f", test database: `{result['test_db']}`" if result.get("test_db") else ""),
         f"- contact labels: {result['labels']}; scores against the measured plates (DESIGN.md)",
         f"- trials: {len(result['trials'])}" + ("" if result.get("complete") else " (partial: the run has not finished)"),
         "",
         "## Overall (mean over trials)",
         "",
-        *_table([(m, d.get("overall", {})) for m, d in methods.items()], "method", extra=("trials", "failed", "compile_s", "solve_s")),
+        *_table([(m, d.get("overall", {})) for m, d in methods.items()], "method", extra=("root_residual_support_pct_bw", "trials", "failed", "compile_s", "solve_s")),
         "",
     ]
     if "ddid" in methods and "ko-badler" in methods:

@@ -5,10 +5,9 @@ The public surface is re-exported here; submodules hold the rest (see the README
 
 import os as _os
 
-# XLA's CPU runtime can wedge its multi-threaded Eigen pool on the vmapped solver graphs (all
-# threads parked in futex waits, reproduced here on 2 cores; also jax-ml reports such as
-# PyAutoFit#1528). Single-threaded Eigen avoids it; our matrices are small, so little is lost.
-# Set before the first computation creates the CPU backend; a user's own setting wins.
+# XLA's CPU runtime can wedge its multi-threaded Eigen pool on vmapped graphs (reported e.g. in
+# PyAutoFit#1528, where single-threaded Eigen avoided it); our matrices are small, so little is
+# lost. Set before the first computation creates the CPU backend; a user's own setting wins.
 if "xla_cpu_multi_thread_eigen" not in _os.environ.get("XLA_FLAGS", ""):
     _os.environ["XLA_FLAGS"] = (_os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()
 
@@ -16,9 +15,10 @@ import jax as _jax  # noqa: E402
 
 # The solvers and the comparisons against MuJoCo C / OpenSim need float64.
 _jax.config.update("jax_enable_x64", True)
-# Run CPU computations inline on the calling thread: with asynchronous dispatch, XLA's CPU
-# runtime here left the vmapped solver computations waiting forever (main thread blocked on
-# the result, every worker idle; cf. jax-ml/jax#25861). Must precede the backend's creation.
+# Run CPU computations inline on the calling thread (cf. jax-ml/jax#25861, a CPU hang under
+# asynchronous dispatch). Neither this nor the Eigen flag above stopped the hang of whole-trial
+# solves of 500+ frames here (solve_clip's windows do); both stay as cheap insurance. Must
+# precede the backend's creation.
 _jax.config.update("jax_cpu_enable_async_dispatch", False)
 
 __version__ = "0.1.0"

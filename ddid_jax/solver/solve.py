@@ -13,6 +13,9 @@ contact's generalized force is bilinear in (COP, force) and the solver never cal
 iteration. Clips are padded to a multiple of :data:`FRAME_BUCKET` frames (masked out) so that a
 batch of trials shares a few compilations.
 
+Clips longer than :data:`WINDOW_FRAMES` are solved in overlapping windows (one compilation
+for all of them), each frame taken from the window where it lies farthest from an edge.
+
 Failures come back as data: per-frame stage-1 results, the stage-2 result, and frames whose
 output is not finite (never silently NaN: they are reported and the stage-1 value is kept).
 """

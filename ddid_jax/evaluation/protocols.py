@@ -156,16 +156,13 @@ def _solve_clip_method(name: str) -> Callable[[SolveInput], Estimate]:
     return run
 
 
-def _pad_frames(x: np.ndarray, n: int) -> np.ndarray:
-    return x if x.shape[0] == n else np.concatenate([x, np.repeat(x[-1:], n - x.shape[0], axis=0)], 0)
-
-
 def _ko_badler(x: SolveInput) -> Estimate:
     from ddid_jax.baselines import solve_ko_badler
+    from ddid_jax.solver.solve import pad_frames
 
     n = x.q.shape[0]
     n_pad = int(math.ceil(n / KO_BADLER_BUCKET) * KO_BADLER_BUCKET)
-    P = lambda a: _pad_frames(np.asarray(a), n_pad)  # noqa: E731
+    P = lambda a: pad_frames(np.asarray(a), n_pad)  # noqa: E731
     res = solve_ko_badler(x.model, P(x.q), P(x.qd), P(x.qdd), P(np.asarray(x.contact, bool)), x.cop_height)
     return Estimate(
         chi=np.asarray(res.chi)[:n],

@@ -95,7 +95,8 @@ def row_scales(model: BodyModel, scales: ft.BodyScales) -> np.ndarray:
     )
 
 
-def _pad(x: np.ndarray, n: int) -> np.ndarray:
+def pad_frames(x: np.ndarray, n: int) -> np.ndarray:
+    """``x`` extended to ``n`` frames by repeating its last frame (the padding is masked out)."""
     if x.shape[0] == n:
         return x
     return np.concatenate([x, np.repeat(x[-1:], n - x.shape[0], axis=0)], 0)
@@ -339,7 +340,7 @@ def _solve_window(
     t0 = time.perf_counter()
     n_pad = int(np.ceil(n / FRAME_BUCKET) * FRAME_BUCKET)
     valid = np.arange(n_pad) < n
-    P = lambda x: jnp.asarray(_pad(np.asarray(x), n_pad))  # noqa: E731
+    P = lambda x: jnp.asarray(pad_frames(np.asarray(x), n_pad))  # noqa: E731
     builder = global_models if method == "global-pca" else local_models
     priors: PriorModels = builder(
         P(kin), P(prim), jnp.asarray(prior.kin),
@@ -412,4 +413,4 @@ def _result_name(result) -> str:
     return str(result)
 
 
-__all__ = ["FRAME_BUCKET", "METHODS", "SolveResult", "clip_dynamics", "solve_clip", "solve_stages"]
+__all__ = ["FRAME_BUCKET", "METHODS", "pad_frames", "SolveResult", "clip_dynamics", "solve_clip", "solve_stages"]

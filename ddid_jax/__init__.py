@@ -11,6 +11,16 @@ import os as _os
 if "xla_cpu_multi_thread_eigen" not in _os.environ.get("XLA_FLAGS", ""):
     _os.environ["XLA_FLAGS"] = (_os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()
 
+# The real fix for that hang (jax 0.10.2): XLA's concurrency-optimised scheduler. With it, the
+# stage-2 executable of a whole-trial solve (566 frames, no windows) waited forever on a
+# thunk that never completed, 4 of 4 runs (gdb: main thread in tsl::BlockUntilReady under
+# CpuPjRtRawLoadedExecutable::Execute, every worker idle); with it off the same solve
+# completed, and the 200-frame solve is as fast (bench_solve 2.57 s against 2.50-2.72 s).
+if "xla_cpu_enable_concurrency_optimized_scheduler" not in _os.environ.get("XLA_FLAGS", ""):
+    _os.environ["XLA_FLAGS"] = (
+        _os.environ.get("XLA_FLAGS", "") + " --xla_cpu_enable_concurrency_optimized_scheduler=false"
+    ).strip()
+
 import jax as _jax  # noqa: E402
 
 # The solvers and the comparisons against MuJoCo C / OpenSim need float64.

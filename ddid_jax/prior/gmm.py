@@ -7,8 +7,9 @@ parameters come from Expectation–Maximisation (Bishop 1995). Choices the paper
   Bayesian information criterion ``BIC = -2 log L + p ln N`` with full covariances. With K = 200
   examples the neighbours come from a few trials and lie along their trajectories, so they
   form clusters: BIC picks three components for most frames of the dev walks.
-* **Initialisation**: deterministic: component means at equally spaced quantiles of the first
-  principal coefficient (one component: the sample mean), covariances the pooled covariance;
+* **Initialisation**: one component is the weighted sample Gaussian in closed form (EM's fixed
+  point); for two or more, deterministic: component means at equally spaced quantiles of the
+  first principal coefficient, covariances the pooled covariance;
   ``EM_ITERATIONS`` (20) iterations, for speed (on a 200-frame dev walk, 256 padded frames,
   BIC chose three components for 249 frames after 20 iterations and for 242 after 50).
 * **Regularisation**: ``REG`` x (mean variance) added to each covariance diagonal.
@@ -31,6 +32,8 @@ from jaxtyping import Array, Bool, Float
 MAX_COMPONENTS = 3
 EM_ITERATIONS = 20
 REG = 1e-3
+#: Precision of the EM iterations (the returned mixture and its likelihood are float64).
+EM_DTYPE = jnp.float32
 _LOG2PI = float(jnp.log(2.0 * jnp.pi))
 
 
@@ -85,59 +88,66 @@ def _masked_cov(cov, mask, reg):
     return 0.5 * (cov + cov.T)
 
 
-def _fit_fixed(u, weight, mask, n_active, n_max: int, iterations: int):
-    """EM with the first ``n_active`` (traced) of ``n_max`` components; (GMM, log likelihood).
-
-    Inactive components have weight zero throughout, so every component count shares one
-    computation (vmapped over ``n_active``), with no concurrently scheduled solver loops.
-    """
+def _sample_gaussian(u, weight, mask):
+    """Masked coefficients, the weighted sample mean and (regularised) covariance, and ``reg``."""
     u = jnp.where(mask, u, 0.0)
-    k, d = u.shape
+    wsum = jnp.maximum(weight.sum(), 1e-12)
+    mean = weight @ u / wsum
+    cov = ((u - mean) * weight[:, None]).T @ (u - mean) / wsum
+    mm = mask[:, None] & mask[None, :]
+    reg = REG * jnp.maximum(jnp.trace(jnp.where(mm, cov, 0.0)) / jnp.maximum(mask.sum(), 1), 1e-12)
+    return u, mean, _masked_cov(cov, mask, reg), reg
+
+
+def _estep(logw, means, covs, u, weight, mask):
+    """Responsibilities (K, C), weighted log likelihood and Cholesky factors of one mixture."""
+    d = u.shape[1]
+    eye = jnp.eye(d, dtype=u.dtype)
+    chols = jnp.linalg.cholesky(covs)  # (C, d, d)
+    linv = jax.vmap(lambda c: jax.scipy.linalg.solve_triangular(c, eye, lower=True))(chols)
+    diff = jnp.where(mask, u[None, :, :] - means[:, None, :], 0.0)  # (C, K, d)
+    sol = jnp.einsum("cij,ckj->cki", linv, diff)
+    logdet = 2.0 * jnp.where(mask, jnp.log(jnp.diagonal(chols, axis1=1, axis2=2)), 0.0).sum(-1)
+    lp = -0.5 * ((sol * sol).sum(-1) + logdet[:, None] + mask.sum().astype(u.dtype) * _LOG2PI)  # (C, K)
+    lp = jnp.where(jnp.isfinite(logw)[:, None], lp + logw[:, None], -jnp.inf).T  # (K, C)
+    norm = jax.scipy.special.logsumexp(lp, axis=1)
+    return jnp.exp(lp - norm[:, None]), (weight * norm).sum(), chols
+
+
+def _em(u, weight, mask, mean0, cov0, reg, n_active, n_max: int, iterations: int, em_dtype):
+    """EM iterations with the first ``n_active`` (traced) of ``n_max`` components, from means at
+    equally spaced weighted quantiles of the first coefficient and the pooled covariance
+    ``cov0``; returns (log weights, means, covariances) in the input's precision."""
+    dtype = u.dtype
+    k = u.shape[0]
     active = jnp.arange(n_max) < n_active
     wsum = jnp.maximum(weight.sum(), 1e-12)
-    mean0 = weight @ u / wsum
-    cov0 = ((u - mean0) * weight[:, None]).T @ (u - mean0) / wsum
-    mm = mask[:, None] & mask[None, :]
-    reg = REG * jnp.maximum(jnp.trace(jnp.where(mm, cov0, 0.0)) / jnp.maximum(mask.sum(), 1), 1e-12)
-    cov0 = _masked_cov(cov0, mask, reg)
-    # means at equally spaced weighted quantiles of the first coefficient
     order = jnp.argsort(jnp.where(weight > 0, u[:, 0], jnp.inf))
     cumw = jnp.cumsum(weight[order]) / wsum
     targets = (jnp.arange(n_max) + 0.5) / n_active
     pick = order[jnp.clip(jnp.searchsorted(cumw, targets), 0, k - 1)]
-    # one component starts at the sample mean (with the pooled covariance: EM's fixed point)
     means = jnp.where(n_active == 1, mean0[None, :], u[pick])
     covs = jnp.tile(cov0[None], (n_max, 1, 1))
-    logw = jnp.where(active, -jnp.log(n_active), -jnp.inf)
-    eye = jnp.eye(d, dtype=u.dtype)
-
-    def estep(logw, means, covs):
-        chols = jnp.linalg.cholesky(covs)  # (C, d, d)
-        linv = jax.vmap(lambda c: jax.scipy.linalg.solve_triangular(c, eye, lower=True))(chols)
-        diff = jnp.where(mask, u[None, :, :] - means[:, None, :], 0.0)  # (C, K, d)
-        sol = jnp.einsum("cij,ckj->cki", linv, diff)
-        logdet = 2.0 * jnp.where(mask, jnp.log(jnp.diagonal(chols, axis1=1, axis2=2)), 0.0).sum(-1)
-        lp = -0.5 * ((sol * sol).sum(-1) + logdet[:, None] + mask.sum() * _LOG2PI)  # (C, K)
-        lp = jnp.where(active[:, None], lp + logw[:, None], -jnp.inf).T  # (K, C)
-        norm = jax.scipy.special.logsumexp(lp, axis=1)
-        return jnp.exp(lp - norm[:, None]), (weight * norm).sum(), chols
+    logw = jnp.where(active, -jnp.log(n_active.astype(dtype)), -jnp.inf)
+    ue, we, reg_e, cov0_e = (x.astype(em_dtype) for x in (u, weight, reg, cov0))
 
     def body(carry, _):
         logw, means, covs = carry
-        resp, _, _ = estep(logw, means, covs)
-        r = resp * weight[:, None]
+        resp, _, _ = _estep(logw, means, covs, ue, we, mask)
+        r = resp * we[:, None]
         nk = jnp.maximum(r.sum(0), 1e-10)
-        means = (r.T @ u) / nk[:, None]
-        diff = u[None, :, :] - means[:, None, :]
+        means = (r.T @ ue) / nk[:, None]
+        diff = ue[None, :, :] - means[:, None, :]
         covs = jnp.einsum("cki,ckj->cij", diff * r.T[:, :, None], diff) / nk[:, None, None]
-        covs = jax.vmap(lambda c: _masked_cov(c, mask, reg))(covs)
-        covs = jnp.where(active[:, None, None], covs, cov0[None])
+        covs = jax.vmap(lambda c: _masked_cov(c, mask, reg_e))(covs)
+        covs = jnp.where(active[:, None, None], covs, cov0_e[None])
         logw = jnp.where(active, jnp.log(nk / jnp.where(active, nk, 0.0).sum()), -jnp.inf)
         return (logw, means, covs), None
 
-    (logw, means, covs), _ = jax.lax.scan(body, (logw, means, covs), None, length=iterations)
-    _, loglik, chols = estep(logw, means, covs)
-    return GMM(log_weight=logw, mean=jnp.where(active[:, None], means, 0.0), chol=chols, mask=mask), loglik
+    carry = tuple(x.astype(em_dtype) for x in (logw, means, covs))
+    (logw, means, covs), _ = jax.lax.scan(body, carry, None, length=iterations)
+    covs = jax.vmap(lambda c: _masked_cov(c, mask, 0.0))(covs.astype(dtype))  # re-symmetrised
+    return logw.astype(dtype), jnp.where(active[:, None], means.astype(dtype), 0.0), covs
 
 
 def n_parameters(n_components, dim: Float[Array, ""]) -> Float[Array, ""]:
@@ -151,20 +161,39 @@ def fit_gmm(
     mask: Bool[Array, " d"],
     max_components: int = MAX_COMPONENTS,
     iterations: int = EM_ITERATIONS,
+    em_dtype=EM_DTYPE,
 ) -> GMM:
     """EM fits with 1..``max_components`` components; the one with the lowest BIC.
 
-    All counts run in one vmapped computation (separately scheduled EM loops have wedged XLA's
-    CPU runtime here). One component starts at the weighted sample Gaussian, EM's fixed point,
-    so it is that Gaussian exactly.
+    One component is the weighted sample Gaussian (EM's fixed point) in closed form. The counts
+    2..``max_components`` run their EM iterations in ``em_dtype`` in one vmapped loop. All counts
+    are then scored in the input's precision by one batched E-step. The computation is one
+    chain (statistics -> loop -> scoring): graphs in which an EM loop ran beside independent
+    work have wedged XLA's CPU runtime here.
     """
     n = jnp.maximum(weight.sum(), 1.0)
     dim = mask.sum()
-    counts = jnp.arange(1, max_components + 1)
-    fits, loglik = jax.vmap(lambda c: _fit_fixed(u, weight, mask, c, max_components, iterations))(counts)
+    u, mean0, cov0, reg = _sample_gaussian(u, weight, mask)
+    d = u.shape[1]
+    c = max_components
+    first = jnp.arange(c) == 0
+    single = (
+        jnp.where(first, 0.0, -jnp.inf),
+        jnp.where(first[:, None], mean0[None, :], 0.0),
+        jnp.where(first[:, None, None], cov0[None], jnp.eye(d, dtype=u.dtype)[None]),
+    )
+    if c > 1:
+        fits = jax.vmap(lambda k: _em(u, weight, mask, mean0, cov0, reg, k, c, iterations, em_dtype))(
+            jnp.arange(2, c + 1)
+        )
+        logw, means, covs = (jnp.concatenate([a[None], b]) for a, b in zip(single, fits))
+    else:
+        logw, means, covs = (a[None] for a in single)
+    _, loglik, chols = jax.vmap(lambda lw, m, cv: _estep(lw, m, cv, u, weight, mask))(logw, means, covs)
+    counts = jnp.arange(1, c + 1)
     bic = -2 * loglik + n_parameters(counts, dim) * jnp.log(n)
     best = jnp.argmin(bic)
-    return jax.tree_util.tree_map(lambda x: x[best], fits)
+    return GMM(log_weight=logw[best], mean=means[best], chol=chols[best], mask=mask)
 
 
 fit_gmm_batch = jax.vmap(fit_gmm, in_axes=(0, 0, 0, None, None))

@@ -11,11 +11,12 @@ import os as _os
 if "xla_cpu_multi_thread_eigen" not in _os.environ.get("XLA_FLAGS", ""):
     _os.environ["XLA_FLAGS"] = (_os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()
 
-# The real fix for that hang (jax 0.10.2): XLA's concurrency-optimised scheduler. With it, the
-# stage-2 executable of a whole-trial solve (566 frames, no windows) waited forever on a
-# thunk that never completed, 4 of 4 runs (gdb: main thread in tsl::BlockUntilReady under
-# CpuPjRtRawLoadedExecutable::Execute, every worker idle); with it off the same solve
-# completed, and the 200-frame solve is as fast (bench_solve 2.57 s against 2.50-2.72 s).
+# XLA's concurrency-optimised scheduler (jax 0.10.2): with it on, the stage-2 executable of a
+# whole-trial solve (566 frames, no windows) waited forever on a thunk that never completed,
+# 3 of 3 runs (gdb: main thread in tsl::BlockUntilReady under CpuPjRtRawLoadedExecutable::
+# Execute, every worker idle); with it off the same solve completed, 2 of 2 runs, and the
+# 200-frame solve is as fast. It is not the whole story: a prior graph in which an EM loop ran
+# beside independent work hung with it off too, so prior.gmm.fit_gmm is written as one chain.
 if "xla_cpu_enable_concurrency_optimized_scheduler" not in _os.environ.get("XLA_FLAGS", ""):
     _os.environ["XLA_FLAGS"] = (
         _os.environ.get("XLA_FLAGS", "") + " --xla_cpu_enable_concurrency_optimized_scheduler=false"
@@ -27,7 +28,7 @@ import jax as _jax  # noqa: E402
 _jax.config.update("jax_enable_x64", True)
 # Run CPU computations inline on the calling thread (cf. jax-ml/jax#25861, a CPU hang under
 # asynchronous dispatch). Neither this nor the Eigen flag above stopped the hang of whole-trial
-# solves of 500+ frames here (solve_clip's windows do); both stay as cheap insurance. Must
+# solves of 500+ frames here (the scheduler flag above did); both stay as cheap insurance. Must
 # precede the backend's creation.
 _jax.config.update("jax_cpu_enable_async_dispatch", False)
 

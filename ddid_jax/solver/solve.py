@@ -229,9 +229,9 @@ def _check_kinematics(model: BodyModel, q, qd, qdd, contact) -> None:
 WINDOW_FRAMES = 200
 """Clips longer than this are solved in overlapping windows of this many frames (2 s at
 100 Hz): memory and the cost per LM step stay bounded, every window shares one compilation,
-and it keeps XLA's CPU runtime out of a hang that whole-trial solves of 500+ frames ran into
-(the stage-2 executable waited forever with every worker idle, reproducibly on a 566-frame
-walk)."""
+and it is a second guard against the XLA CPU hang that whole-trial solves of 500+ frames ran
+into before the scheduler flag in ``ddid_jax/__init__.py`` (the stage-2 executable waited
+forever with every worker idle, reproducibly on a 566-frame walk)."""
 WINDOW_OVERLAP = 40
 """Frames shared by consecutive windows; each frame is taken from the window in which it lies
 farthest from an edge (the cut is in the middle of the overlap), so that no frame is near an

@@ -33,7 +33,7 @@ from ddid_jax.prior.database import PriorData
 from ddid_jax.prior.local import PriorConfig
 from ddid_jax.solver import solve as solve_mod
 from ddid_jax.solver import terms
-from ddid_jax.solver.banded import BandedLeastSquares, banded_cholesky_solve, normal_blocks
+from ddid_jax.solver.banded import BandedLeastSquares, banded_cholesky_solve, normal_blocks, schur_banded_solve
 from ddid_jax.solver.terms import Clip, Frame, FrameUnknowns, SolverConfig
 
 #: Banded against dense linear algebra on O(1) entries (float64; measured ~1e-14).
@@ -117,6 +117,26 @@ def test_banded_cholesky_equals_dense_solve(n_frames, n, bandwidth):
                 blocks[t, d] = 1e3 * rng.normal(size=(n, n))
     x = np.asarray(jax.jit(banded_cholesky_solve)(jnp.asarray(blocks), jnp.asarray(rhs)))
     ref = np.linalg.solve(dense_n + damping * np.eye(n_frames * n), dense_rhs)
+    np.testing.assert_allclose(x.ravel(), ref, rtol=0, atol=LINALG_TOL * max(1.0, np.abs(ref).max()))
+
+
+@pytest.mark.parametrize("n_frames,n,nb,bandwidth", [(7, 5, 2, 2), (6, 4, 1, 1), (5, 3, 3, 2)])
+def test_schur_banded_solve_equals_dense_solve(n_frames, n, nb, bandwidth):
+    """Frame-local columns (past nb) eliminated first: the same solution as the dense solve."""
+    rng = np.random.default_rng(n_frames + n + nb)
+    blocks = np.zeros((n_frames, bandwidth + 1, n, n))
+    for t in range(n_frames):
+        for d in range(bandwidth + 1):
+            if t + d < n_frames:
+                m = rng.normal(size=(n, n))
+                if d == 0:
+                    blocks[t, 0] = m @ m.T + n * np.eye(n)
+                else:
+                    blocks[t, d, :nb, :nb] = 0.3 * m[:nb, :nb]  # local columns couple no frames
+    dense = banded_to_dense(blocks)
+    rhs = rng.normal(size=(n_frames, n))
+    x = np.asarray(jax.jit(schur_banded_solve, static_argnums=2)(jnp.asarray(blocks), jnp.asarray(rhs), nb))
+    ref = np.linalg.solve(dense, rhs.ravel())
     np.testing.assert_allclose(x.ravel(), ref, rtol=0, atol=LINALG_TOL * max(1.0, np.abs(ref).max()))
 
 

@@ -20,7 +20,9 @@ optimistix damping leaf (shape ``(T, n)``) is window 1 and contributes ``lambda 
 
 When only the first ``banded_columns`` unknowns of a frame reach the multi-frame leaves (the
 caller's promise), the remaining columns are probed once on all frames at the same time, so a
-solve costs ``(bandwidth + 1) * banded_columns + (n - banded_columns)`` products.
+solve costs ``(bandwidth + 1) * banded_columns + (n - banded_columns)`` products, and those
+columns are eliminated frame by frame before the banded factorisation
+(:func:`schur_banded_solve`).
 """
 
 from __future__ import annotations
@@ -181,6 +183,33 @@ def banded_cholesky_solve(
     return x
 
 
+def schur_banded_solve(
+    blocks: Float[Array, "T b1 n n"], rhs: Float[Array, "T n"], banded_columns: int
+) -> Float[Array, "T n"]:
+    """:func:`banded_cholesky_solve` with the frame-local columns eliminated first.
+
+    The columns past ``banded_columns`` reach window-1 residuals only, so they couple nothing
+    but their own frame: each frame's block is ``[[A, B], [B^T, D]]`` and the off-diagonal
+    blocks are zero outside ``A``'s rows and columns. Eliminating them frame by frame (the
+    Schur complement ``A - B D^-1 B^T``, vmapped) leaves a banded system in the banded columns
+    alone, whose sequential factorisation costs ``(nb / n)^3`` of the full one.
+    """
+    n = blocks.shape[-1]
+    nb = int(banded_columns)
+    if nb >= n:
+        return banded_cholesky_solve(blocks, rhs)
+    diag = blocks[:, 0]
+    a, b, dd = diag[:, :nb, :nb], diag[:, :nb, nb:], diag[:, nb:, nb:]
+    chol = jnp.linalg.cholesky(0.5 * (dd + jnp.swapaxes(dd, 1, 2)))
+    solve_d = jax.vmap(lambda c, m: jax.scipy.linalg.cho_solve((c, True), m))
+    dinv_bt = solve_d(chol, jnp.swapaxes(b, 1, 2))  # (T, n - nb, nb)
+    dinv_g = solve_d(chol, rhs[:, nb:, None])[..., 0]  # (T, n - nb)
+    reduced = blocks[:, :, :nb, :nb].at[:, 0].set(a - b @ dinv_bt)
+    x_a = banded_cholesky_solve(reduced, rhs[:, :nb] - jnp.einsum("tij,tj->ti", b, dinv_g))
+    x_b = dinv_g - jnp.einsum("tij,tj->ti", dinv_bt, x_a)
+    return jnp.concatenate([x_a, x_b], axis=1)
+
+
 class BandedLeastSquares(lx.AbstractLinearSolver):
     """Least-squares solve of a frame-banded operator through its banded normal equations.
 
@@ -203,7 +232,8 @@ class BandedLeastSquares(lx.AbstractLinearSolver):
     def compute(self, state, vector, options):
         del options
         blocks, rhs = normal_blocks(state, vector, self.n_frames, self.bandwidth, self.banded_columns)
-        x = banded_cholesky_solve(blocks, rhs)
+        nb = blocks.shape[-1] if self.banded_columns is None else int(self.banded_columns)
+        x = schur_banded_solve(blocks, rhs, nb)
         ok = jnp.all(jnp.isfinite(x))
         result = lx.RESULTS.where(ok, lx.RESULTS.successful, lx.RESULTS.singular)
         return jnp.where(ok, x, 0.0), result, {}
@@ -223,4 +253,4 @@ class BandedLeastSquares(lx.AbstractLinearSolver):
         return True
 
 
-__all__ = ["BandedLeastSquares", "banded_cholesky_solve", "normal_blocks"]
+__all__ = ["BandedLeastSquares", "banded_cholesky_solve", "normal_blocks", "schur_banded_solve"]

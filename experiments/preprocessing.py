@@ -104,7 +104,9 @@ def run_identifiability(db: MotionDatabase, cfg: Config) -> list[dict]:
         wrench = bsp.consistent_wrench(model, trial)
         pert = bsp.perturbed_masses(truth, cfg.ident_fraction, seed=cfg.ident_seed)
         start = bsp.with_segments(model, truth, bsp.Segments(np.asarray(pert), truth.com, truth.inertia))
-        fit = bsp.fit_trial(start, trial, cfg.ident_config, wrench=wrench)
+        # the subject's own masses stay admissible (in the pipeline the ranges come from the imported model)
+        init = bsp.segment_init(start, reference_mass=np.asarray(truth.mass))
+        fit = bsp.fit_trial(start, trial, cfg.ident_config, wrench=wrench, init=init)
         names = [model.body_names[int(i)] for i in truth.body_ids]
         m_true = np.asarray(truth.mass)
         err = {n: float(fit.mass[names.index(n)] / m_true[names.index(n)] - 1) for n in KEY_BODIES if n in names}
@@ -208,9 +210,20 @@ def write_markdown(cfg: Config, command: str, summary: dict, plaus: dict, sync_r
 
     # subjects
     L += ["## Segment masses (Eq. 4, averaged over each subject's trials)", "",
-          "Masses in kg; plausibility against de Leva (1996) Table 4 (male) mass fractions, "
-          f"band +-{100 * bsp.BSPConfig.plausibility_band:.0f} % of the table value "
-          "(segments a model lacks add their fraction to the trunk).", ""]
+          "Masses in kg. Plausible range of a segment's mass fraction: from "
+          f"{100 * (1 - bsp.BSPConfig.plausibility_band):.0f} % of the lower to "
+          f"{100 * (1 + bsp.BSPConfig.plausibility_band):.0f} % of the higher of de Leva (1996, Table 4, male) "
+          "and Dempster (1955, via Winter 2009, Table 4.1) (segments a model lacks add their fractions "
+          "to the trunk). The fit keeps every body but the heaviest (the sink, which takes the rest of the "
+          "total) inside that range, widened to include the model's own value, by its parametrisation "
+          "(`bsp.mass_ranges`). *stays*: in the range after the fit, or, for a model already outside it, "
+          "no farther out than the model's own value.", ""]
+    n_rows = sum(len(v) for v in plaus.values())
+    n_within = sum(r["within"] for v in plaus.values() for r in v)
+    n_stays = sum(r["stays"] for v in plaus.values() for r in v)
+    n_init = sum(r["init_within"] for v in plaus.values() for r in v)
+    L += [f"Over {len(plaus)} subjects, {n_rows} segment groups: {n_init} in the range with the model's own "
+          f"masses, {n_within} after the fit; {n_stays} / {n_rows} stay.", ""]
     for key, s in summary["subjects"].items():
         corr = s.get("mass_correction")
         head = f"**{key}**: stated {f(s['mass_kg'])} kg, model {f(s['model_mass_kg'])} kg"
@@ -223,9 +236,11 @@ def write_markdown(cfg: Config, command: str, summary: dict, plaus: dict, sync_r
         rows = []
         for r in plaus.get(key, []):
             rows.append([r["segment"], ", ".join(r["bodies"]), f(r["mass_init_kg"]), f(r["mass_kg"]),
-                         f(100 * r["table_fraction"], 1), f(100 * r["init_fraction"], 1), f(100 * r["fitted_fraction"], 1),
-                         "yes" if r["within"] else "**no**"])
-        L += [""] + table(["segment", "bodies", "init kg", "fitted kg", "de Leva %", "init %", "fitted %", "within band"], rows) + [""]
+                         f"{100 * r['low']:.1f}-{100 * r['high']:.1f}", f(100 * r["init_fraction"], 1),
+                         f(100 * r["fitted_fraction"], 1), "yes" if r["within"] else "**no**",
+                         "yes" if r["stays"] else "**no**"])
+        L += [""] + table(["segment", "bodies", "init kg", "fitted kg", "range %", "init %", "fitted %", "in range",
+                           "stays"], rows) + [""]
 
     # trials: checks
     L += ["## Time alignment, mass check, unmeasured support (per trial)", "",
@@ -361,7 +376,8 @@ def plausibility_rows(db: MotionDatabase) -> dict:
         rows = []
         for r in bsp.plausibility(fit):
             idx = [fit.body_names.index(b) for b in r.bodies]
-            rows.append({**dataclasses.asdict(r), "within": r.within, "mass_kg": float(fit.mass[idx].sum()),
+            rows.append({**dataclasses.asdict(r), "within": r.within, "init_within": r.init_within,
+                         "stays": r.stays, "low": r.low, "high": r.high, "mass_kg": float(fit.mass[idx].sum()),
                          "mass_init_kg": float(fit.mass_init[idx].sum())})
         out[key] = rows
     return out

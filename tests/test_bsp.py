@@ -62,7 +62,8 @@ def synthetic_case(name: str):
         wrench = bsp.consistent_wrench(model, trial)
         pert = bsp.perturbed_masses(truth, 0.2, seed=0)
         start = bsp.with_segments(model, truth, bsp.Segments(jnp.asarray(pert), truth.com, truth.inertia))
-        fit = bsp.fit_trial(start, trial, IDENT, wrench=wrench)
+        init = bsp.segment_init(start, reference_mass=np.asarray(truth.mass))
+        fit = bsp.fit_trial(start, trial, IDENT, wrench=wrench, init=init)
         _CACHE[key] = (model, trial, truth, wrench, pert, fit)
     return _CACHE[key]
 

@@ -14,10 +14,20 @@ subject are the average over its trials. The paper's weights are w1..w4 = 0.1, 1
 
 Parametrisation (every body with mass, ``SegmentInit.body_ids``)
 ----------------------------------------------------------------
-* masses ``m = m_total * softmax(theta)``: positive, and the total is held *exactly* (the
-  equality constraint of Eq. 4 holds by construction, no penalty). ``theta`` starts at
-  ``log(m_init / m_total)``; it has one gauge direction (adding a constant), which the damping of
-  Levenberg-Marquardt handles.
+* masses: body ``j``'s mass fraction is ``lo_j + (hi_j - lo_j) sigmoid(theta_j + t)``, with
+  the scalar ``t`` that makes the fractions sum to 1 (the sum is increasing in ``t``; found by
+  bisection, differentiated by the implicit function theorem). The total is held *exactly*
+  (the equality constraint of Eq. 4 holds by construction, no penalty) and every body stays
+  within its anatomically plausible range by the parametrisation, not by clipping: ``[lo, hi]``
+  is its share of its segment group's range in :func:`plausibility` (de Leva 1996 and
+  Dempster 1955, +-35 %), widened to include the model's own value (:func:`mass_ranges`).
+  ``theta`` has one gauge direction (adding a constant), which the damping handles.
+  ``theta`` starts where the model's masses are. Without the bound the real-data fit of
+  Arnold2013 subject02 moved 11.7 kg from the torso to the pelvis (torso 35.6 -> 20.3 % of body
+  mass, pelvis 15.6 -> 22.4 %), outside both tables: the root rows alone barely separate
+  segments near the root, and the Eq. 4 mass prior is too weak to stop it. A weak pull
+  ``MASS_BOUND_PRIOR (theta - theta_init)^2`` keeps the optimum finite when the data push a
+  mass against its bound (else Levenberg-Marquardt creeps toward an infinite ``theta``).
 * centre of mass ``com = com_init + delta`` in the MuJoCo body frame (``mjx_model.body_ipos``).
 * inertia in the body's *initial* principal frame (``mjx_model.body_iquat``, kept fixed):
   second moments ``Sigma = exp(s)`` (``Sigma_x = int x^2 dm`` ...) and principal moments
@@ -123,7 +133,8 @@ class BSPConfig:
             1 by more than this.
         spread_tol: a subject is flagged when a segment mass of a per-trial fit differs from the
             subject average by more than this fraction of it (segments of >= 2 % body mass).
-        plausibility_band: relative band around de Leva's mass fraction for the anatomical check.
+        plausibility_band: relative band around the anatomical tables' mass fractions
+            (:func:`plausibility`).
     """
 
     w_residual: float = PAPER_WEIGHTS[0]
@@ -164,18 +175,32 @@ class SegmentInit(eqx.Module):
     ancestors: Float[Array, "nbody nbody"]  # ancestors[a, b] = 1 if a is b or an ancestor of b
     radius: Float[Array, " n"]  # radius of gyration sqrt(sum Sigma / m) [m], the COM length scale
     inertia_mean: Float[Array, " n"]  # mean initial principal moment [kg m^2]
+    frac_lo: Float[Array, " n"]  # plausible mass fraction range of each body (mass_ranges)
+    frac_hi: Float[Array, " n"]
+
+
+MASS_RANGE_MARGIN = 1.001
+"""A body's mass range always includes the model's own value times / divided by this (a model
+already outside the anatomical range may stay where it is, not move farther out)."""
+MASS_BOUND_PRIOR = 1e-6
+"""Weight of the pull of ``theta`` toward its start (module docstring)."""
 
 
 class BSPParams(eqx.Module):
     """Unconstrained optimisation variables (module docstring)."""
 
-    theta: Float[Array, " n"]  # m = m_total softmax(theta)
+    theta: Float[Array, " n"]  # m = m_total (lo + (hi - lo) sigmoid(theta + t)), sum(m) = m_total
     u_com: Float[Array, "n 3"]  # com = com_init + radius * u_com (radius of gyration units)
     log_sigma: Float[Array, "n 3"]  # second moments Sigma = exp(log_sigma)
 
 
-def segment_init(model: BodyModel) -> SegmentInit:
-    """The model's current segment parameters (every body with mass > 0)."""
+def segment_init(model: BodyModel, reference_mass: np.ndarray | None = None) -> SegmentInit:
+    """The model's current segment parameters (every body with mass > 0).
+
+    The mass ranges (:func:`mass_ranges`) are built around the model's masses, and around
+    ``reference_mass`` (same bodies) too when given: the identifiability check starts from
+    perturbed masses of a subject whose own (unperturbed) masses must stay admissible.
+    """
     mj = model.mj_model
     ids = np.array([i for i in range(1, mj.nbody) if mj.body_mass[i] > 0.0], dtype=np.int32)
     mx = model.mjx_model
@@ -205,7 +230,36 @@ def segment_init(model: BodyModel) -> SegmentInit:
         ancestors=jnp.asarray(anc),
         radius=jnp.asarray(np.sqrt(sigma.sum(axis=1) / mass)),
         inertia_mean=jnp.asarray(_principal(sigma).mean(axis=1)),
+        **dict(zip(("frac_lo", "frac_hi"), map(jnp.asarray, _ranges([model.body_names[i] for i in ids], mass, reference_mass)))),
     )
+
+
+def _ranges(names, mass, reference_mass):
+    lo, hi = mass_ranges(names, mass)
+    if reference_mass is not None:
+        lo2, hi2 = mass_ranges(names, np.asarray(reference_mass, float))
+        lo, hi = np.minimum(lo, lo2), np.maximum(hi, hi2)
+    return lo, hi
+
+
+def mass_ranges(names: Sequence[str], mass: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per body, the plausible range ``(lo, hi)`` of its mass fraction.
+
+    A body's range is its share (by the given masses) of its segment group's range in
+    :func:`plausibility`, widened to include the given value with the margin
+    :data:`MASS_RANGE_MARGIN`; a body in no group gets ``[1/1.5, 1.5]`` times its value.
+    """
+    names = list(names)
+    mass = np.asarray(mass, float)
+    frac = mass / mass.sum()
+    lo, hi = frac / 1.5, frac * 1.5
+    for row in _group_rows(names, frac, frac):
+        idx = [names.index(b) for b in row.bodies]
+        g = frac[idx].sum()
+        share = frac[idx] / g
+        lo[idx] = min(row.low, g / MASS_RANGE_MARGIN) * share
+        hi[idx] = max(row.high, g * MASS_RANGE_MARGIN) * share
+    return lo, hi
 
 
 def _principal(sigma):
@@ -217,19 +271,28 @@ def _principal(sigma):
 def initial_params(init: SegmentInit) -> BSPParams:
     """The parameters that reproduce ``init`` exactly."""
     return BSPParams(
-        theta=jnp.log(init.mass / init.m_total),
+        theta=_theta_of(init, init.mass / init.m_total),
         u_com=jnp.zeros_like(init.com),
         log_sigma=jnp.log(init.sigma),
     )
 
 
 def params_from_segments(init: SegmentInit, mass, com, inertia) -> BSPParams:
-    """Parameters for given segment masses (summing to ``m_total``), COMs and principal moments."""
+    """Parameters for given segment masses (summing to ``m_total``), COMs and principal moments.
+
+    The masses must lie inside their ranges (``init.frac_lo``, ``frac_hi``).
+    """
     mass = jnp.asarray(mass)
     inertia = jnp.asarray(inertia)
     sigma = 0.5 * (jnp.sum(inertia, axis=-1, keepdims=True) - 2.0 * inertia)
+    frac = mass / jnp.sum(mass)
+    out = (frac <= init.frac_lo) | (frac >= init.frac_hi)
+    if bool(jnp.any(out)):
+        raise InputError(
+            f"segment masses out of the fit's plausible ranges at body indices {np.flatnonzero(np.asarray(out)).tolist()}"
+        )
     return BSPParams(
-        theta=jnp.log(mass / jnp.sum(mass)),
+        theta=_theta_of(init, frac),
         u_com=(jnp.asarray(com) - init.com) / init.radius[:, None],
         log_sigma=jnp.log(jnp.maximum(sigma, 1e-300)),
     )
@@ -243,9 +306,38 @@ class Segments(NamedTuple):
     inertia: Float[Array, "n 3"]  # principal moments, body_iquat frame
 
 
+def _theta_of(init: SegmentInit, frac):
+    """``theta`` (with ``t = 0``) for mass fractions inside the ranges."""
+    r = (frac - init.frac_lo) / (init.frac_hi - init.frac_lo)
+    return jnp.log(r) - jnp.log1p(-r)
+
+
+def _fractions(init: SegmentInit, theta):
+    """Mass fractions in their ranges, summing to 1 (module docstring)."""
+    lo, span = init.frac_lo, init.frac_hi - init.frac_lo
+
+    def excess(t, th):
+        return jnp.sum(lo + span * jax.nn.sigmoid(th + t)) - 1.0
+
+    th = jax.lax.stop_gradient(theta)
+
+    def bisect(_, ab):
+        a, b = ab
+        mid = 0.5 * (a + b)
+        up = excess(mid, th) > 0
+        return jnp.where(up, a, mid), jnp.where(up, mid, b)
+
+    a, b = jax.lax.fori_loop(0, 80, bisect, (jnp.asarray(-60.0), jnp.asarray(60.0)))
+    t0 = 0.5 * (a + b)
+    slope = jnp.sum(span * jax.nn.sigmoid(th + t0) * (1.0 - jax.nn.sigmoid(th + t0)))
+    # value t0; derivative -(d excess / d theta) / (d excess / d t) (implicit function theorem)
+    t = t0 - (excess(t0, theta) - excess(t0, th)) / slope
+    return lo + span * jax.nn.sigmoid(theta + t)
+
+
 def segments(y: BSPParams, init: SegmentInit) -> Segments:
     """Masses (kg, summing to ``m_total``), COMs (m, body frame), principal moments (kg m^2)."""
-    mass = init.m_total * jax.nn.softmax(y.theta)
+    mass = init.m_total * _fractions(init, y.theta)
     com = init.com + init.radius[:, None] * y.u_com
     return Segments(mass, com, _principal(jnp.exp(y.log_sigma)))
 
@@ -388,6 +480,12 @@ def mass_prior_term(y: BSPParams, args: BSPArgs) -> Float[Array, " n"]:
     return jnp.sqrt(args.weights[2]) * d * args.scales.mass
 
 
+def bound_prior_term(y: BSPParams, args: BSPArgs) -> Float[Array, " n"]:
+    """sqrt(MASS_BOUND_PRIOR) (theta - theta_init): keeps a mass pushed against its bound finite."""
+    d = y.theta - _theta_of(args.init, args.init.mass / args.init.m_total)
+    return jnp.sqrt(MASS_BOUND_PRIOR) * (d - jnp.mean(d))  # the gauge direction costs nothing
+
+
 def com_prior_term(y: BSPParams, args: BSPArgs) -> Float[Array, "n 3"]:
     """sqrt(w4) (com_j - com_j,init)."""
     d = args.init.radius[:, None] * y.u_com
@@ -401,6 +499,7 @@ def bsp_residuals(y: BSPParams, args: BSPArgs) -> dict[str, jax.Array]:
         "inertia": inertia_prior_term(y, args),
         "mass": mass_prior_term(y, args),
         "com": com_prior_term(y, args),
+        "mass_bound": bound_prior_term(y, args),
     }
 
 
@@ -822,8 +921,17 @@ def perturbed_masses(init: SegmentInit, fraction: float, seed: int) -> np.ndarra
 
 
 # ------------------------------------------------------------------------------------------------
-# Anatomical plausibility (de Leva 1996)
+# Anatomical plausibility (de Leva 1996 and Dempster 1955)
 # ------------------------------------------------------------------------------------------------
+DEMPSTER_WINTER: dict[str, float] = {
+    "pelvis": 0.142, "trunk+head": 0.081 + 0.216 + 0.139, "thigh": 0.100, "shank": 0.0465,
+    "foot": 0.0145, "upper_arm": 0.028, "forearm": 0.016, "hand": 0.006,
+}
+"""Dempster's (1955) segment mass fractions as tabulated by Winter (2009, *Biomechanics and Motor
+Control of Human Movement*, Table 4.1): pelvis (L4-L5 to the greater trochanter), head and neck +
+thorax + abdomen as the trunk, leg as the shank. They sum to 1."""
+
+
 def _de_leva_groups() -> dict[str, tuple[float, tuple[str, ...]]]:
     """Segment group -> (de Leva mass fraction, regexes of body names); limbs per side."""
     from ddid_jax.model.skeleton import DE_LEVA_MALE as t
@@ -843,64 +951,97 @@ def _de_leva_groups() -> dict[str, tuple[float, tuple[str, ...]]]:
 
 @dataclasses.dataclass(frozen=True)
 class PlausibilityRow:
+    """One segment group's mass fraction against two anthropometric tables.
+
+    The plausible range is ``[(1 - band) min(tables), (1 + band) max(tables)]``: the tables
+    define the trunk and pelvis differently (de Leva's pelvis is his lower trunk, 11.2 %;
+    Dempster's reaches L4-L5, 14.2 %), as do the OpenSim models, so the range spans both.
+    """
+
     segment: str  # e.g. "thigh_r", "pelvis"
     bodies: tuple[str, ...]
     table_fraction: float  # de Leva 1996, male; trunk absorbs the missing arms (HAT models)
     init_fraction: float
     fitted_fraction: float
     band: float  # relative tolerance
+    dempster_fraction: float = float("nan")  # Dempster 1955 (Winter 2009); same grouping
+
+    @property
+    def low(self) -> float:
+        return (1.0 - self.band) * float(np.nanmin([self.table_fraction, self.dempster_fraction]))
+
+    @property
+    def high(self) -> float:
+        return (1.0 + self.band) * float(np.nanmax([self.table_fraction, self.dempster_fraction]))
+
+    def _outside(self, x: float) -> float:
+        return max(self.low - x, x - self.high, 0.0)
 
     @property
     def within(self) -> bool:
-        return abs(self.fitted_fraction / self.table_fraction - 1.0) <= self.band
+        return self._outside(self.fitted_fraction) == 0.0
 
     @property
     def init_within(self) -> bool:
-        return abs(self.init_fraction / self.table_fraction - 1.0) <= self.band
+        return self._outside(self.init_fraction) == 0.0
+
+    @property
+    def stays(self) -> bool:
+        """Within the range after the fit, or (a model already outside it) no farther out."""
+        tol = (MASS_RANGE_MARGIN - 1.0) * self.init_fraction + 1e-12
+        return self.within or self._outside(self.fitted_fraction) <= self._outside(self.init_fraction) + tol
 
 
-def plausibility(fit: BSPFit, band: float | None = None) -> list[PlausibilityRow]:
-    """Fitted segment mass fractions vs de Leva (1996) Table 4 (male), relative ``band``.
-
-    Bodies are grouped by name (OpenSim conventions and the 44-DOF skeleton); segment groups a
-    model lacks (a HAT model has no arm bodies) add their table fraction to the trunk. The default
-    band is ``BSPConfig.plausibility_band`` (+-35 % of the table value: de Leva's and Dempster's
-    tables differ by up to ~30 % for the trunk segments, and OpenSim's models by ~40 % for the pelvis).
-    """
+def _group_rows(names: Sequence[str], init_frac: np.ndarray, frac: np.ndarray, band: float | None = None) -> list[PlausibilityRow]:
     band = BSPConfig.plausibility_band if band is None else band
-    total = float(np.sum(fit.mass))
-    names = list(fit.body_names)
-    rows: list[tuple[str, float, list[int]]] = []
-    missing = 0.0
-    for group, (frac, patterns) in _de_leva_groups().items():
+    names = list(names)
+    rows: list[tuple[str, float, float, list[int]]] = []
+    missing = np.zeros(2)
+    for group, (table, patterns) in _de_leva_groups().items():
         sides = ("r", "l") if any("{s}" in p for p in patterns) else ("",)
         for s in sides:
             pats = [re.compile(p.format(s=s)) for p in patterns]
             hit = [j for j, n in enumerate(names) if any(p.match(n) for p in pats)]
             label = f"{group}_{s}" if s else group
             if hit:
-                rows.append((label, frac, hit))
+                rows.append((label, table, DEMPSTER_WINTER[group], hit))
             else:
-                missing += frac
+                missing += (table, DEMPSTER_WINTER[group])
     # skeleton44 naming: forearm "radius_<s>" alone and hands match already; HAT: arms missing.
     out = []
-    for label, frac, hit in rows:
+    for label, table, dem, hit in rows:
         if label == "trunk+head":
-            frac += missing
+            table, dem = table + missing[0], dem + missing[1]
         out.append(
             PlausibilityRow(
                 segment=label,
                 bodies=tuple(names[j] for j in hit),
-                table_fraction=frac,
-                init_fraction=float(np.sum(fit.mass_init[hit]) / total),
-                fitted_fraction=float(np.sum(fit.mass[hit]) / total),
+                table_fraction=float(table),
+                init_fraction=float(np.sum(init_frac[hit])),
+                fitted_fraction=float(np.sum(frac[hit])),
                 band=band,
+                dempster_fraction=float(dem),
             )
         )
     return out
 
 
+def plausibility(fit: BSPFit, band: float | None = None) -> list[PlausibilityRow]:
+    """Fitted segment mass fractions against de Leva (1996) Table 4 (male) and Dempster (1955,
+    via Winter 2009 Table 4.1), relative ``band`` (:class:`PlausibilityRow`).
+
+    Bodies are grouped by name (OpenSim conventions and the 44-DOF skeleton); segment groups a
+    model lacks (a HAT model has no arm bodies) add their table fractions to the trunk. The
+    default band is ``BSPConfig.plausibility_band`` (+-35 %).
+    """
+    total = float(np.sum(fit.mass))
+    return _group_rows(fit.body_names, np.asarray(fit.mass_init) / total, np.asarray(fit.mass) / total, band)
+
+
 __all__ = [
+    "DEMPSTER_WINTER",
+    "MASS_BOUND_PRIOR",
+    "MASS_RANGE_MARGIN",
     "PAPER_WEIGHTS",
     "BSPArgs",
     "BSPConfig",
@@ -922,6 +1063,8 @@ __all__ = [
     "inertia_prior_term",
     "initial_params",
     "mass_prior_term",
+    "mass_ranges",
+    "bound_prior_term",
     "params_from_segments",
     "perturbed_masses",
     "plate_weight_ratio",

@@ -32,6 +32,17 @@ _jax.config.update("jax_enable_x64", True)
 # precede the backend's creation.
 _jax.config.update("jax_cpu_enable_async_dispatch", False)
 
+# A persistent compilation cache: the solver's executables take 10-40 s to compile per body
+# model on a 2-core CPU, and the same model is solved again in every protocol, notebook and
+# session. ``DDID_JAX_CACHE`` names the folder (default ~/.cache/ddid_jax/xla; "off" disables
+# it); a cache the user configured for JAX wins. Only compilations over a second are stored.
+_cache = _os.environ.get("DDID_JAX_CACHE", _os.path.join(_os.path.expanduser("~"), ".cache", "ddid_jax", "xla"))
+if _cache.strip().lower() not in ("", "0", "off", "none", "false") and not (
+    _os.environ.get("JAX_COMPILATION_CACHE_DIR") or _jax.config.jax_compilation_cache_dir
+):
+    _jax.config.update("jax_compilation_cache_dir", _cache)
+    _jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
 __version__ = "0.1.0"
 
 # MJX prints "Failed to import warp" to stdout when its optional GPU backend (NVIDIA Warp) is

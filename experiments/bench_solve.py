@@ -15,6 +15,9 @@ trial with its ground-truth contact labels, and times :func:`ddid_jax.solver.sol
   (Sec. 7) against this solve;
 * ``breakdown_s``: the medians of ``SolveResult.seconds`` (``prior_s``, ``setup_s``, ``solve_s``).
 
+The persistent compilation cache is off here (``DDID_JAX_CACHE=off`` unless set), so that
+``compile_s`` is a real compilation.
+
 The issue's bar on the 2-core CPU: ``solve_s <= 2``, ``compile_s <= 60``.
 """
 
@@ -29,14 +32,17 @@ import statistics
 import time
 from pathlib import Path
 
-import jax
-import numpy as np
+# the compile time is part of what is measured: no persistent compilation cache here
+os.environ.setdefault("DDID_JAX_CACHE", "off")
 
-from ddid_jax.io.database import MotionDatabase
-from ddid_jax.preprocess.pipeline import compile_timer
-from ddid_jax.prior.database import PriorDatabase, contact_labels
-from ddid_jax.prior.features import shared_layout
-from ddid_jax.solver.solve import solve_clip
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+
+from ddid_jax.io.database import MotionDatabase  # noqa: E402
+from ddid_jax.preprocess.pipeline import compile_timer  # noqa: E402
+from ddid_jax.prior.database import PriorDatabase, contact_labels  # noqa: E402
+from ddid_jax.prior.features import shared_layout  # noqa: E402
+from ddid_jax.solver.solve import solve_clip  # noqa: E402
 
 PAPER_S = 300.0
 """The paper's reported solve time for its fastest sequence (5 minutes)."""

@@ -224,6 +224,19 @@ def write_markdown(cfg: Config, command: str, summary: dict, plaus: dict, sync_r
     n_init = sum(r["init_within"] for v in plaus.values() for r in v)
     L += [f"Over {len(plaus)} subjects, {n_rows} segment groups: {n_init} in the range with the model's own "
           f"masses, {n_within} after the fit; {n_stays} / {n_rows} stay.", ""]
+    def pooled(rows, key):  # RMS over every valid frame of the subject's trials
+        n = sum(r["frames"] for r in rows)
+        return (sum(r["frames"] * r[key] ** 2 for r in rows) / max(n, 1)) ** 0.5
+
+    subj = {k: list(s["bsp_root_residual"].values()) for k, s in summary["subjects"].items() if s.get("bsp_root_residual")}
+    if subj:
+        res = [r for rows in subj.values() for r in rows]
+        lower_s = sum(pooled(rows, "force_pct_bw_after") < pooled(rows, "force_pct_bw_before") for rows in subj.values())
+        lower_f = sum(r["force_pct_bw_after"] < r["force_pct_bw_before"] for r in res)
+        lower_m = sum(r["moment_n_m_after"] < r["moment_n_m_before"] for r in res)
+        L += [f"Root residual force with the measured contact, fitted against the model's segments, RMS over every "
+              f"valid frame of a subject's trials: lower on {lower_s} / {len(subj)} subjects; per trial, force lower on "
+              f"{lower_f} / {len(res)} and moment on {lower_m} / {len(res)} (a subject's fit is the average over its trials).", ""]
     for key, s in summary["subjects"].items():
         corr = s.get("mass_correction")
         head = f"**{key}**: stated {f(s['mass_kg'])} kg, model {f(s['model_mass_kg'])} kg"
@@ -233,6 +246,10 @@ def write_markdown(cfg: Config, command: str, summary: dict, plaus: dict, sync_r
         L += [head]
         for fl in s.get("flags", []):
             L += [f"- flag: {fl}"]
+        for tname, r in s.get("bsp_root_residual", {}).items():
+            L += [f"- Eq. 4 root residual of `{tname}` with the measured contact ({r['frames']} frames): force "
+                  f"{f(r['force_pct_bw_before'])} -> {f(r['force_pct_bw_after'])} % BW, moment "
+                  f"{f(r['moment_n_m_before'], 1)} -> {f(r['moment_n_m_after'], 1)} N m (model's segments -> fitted)"]
         rows = []
         for r in plaus.get(key, []):
             rows.append([r["segment"], ", ".join(r["bodies"]), f(r["mass_init_kg"]), f(r["mass_kg"]),

@@ -158,3 +158,23 @@ def test_score_trial_rejects_bad_shapes():
         M.grf_err_n_per_kg(EST[..., :5], GT, MASK, MASS)
     with pytest.raises(InputError, match="mass_kg"):
         M.grf_err_n_per_kg(EST, GT, MASK, 0.0)
+
+
+def test_external_coronal_moment_adduction_positive_both_sides():
+    """Standing, weight passing medial to each hip: an adduction moment, positive on both sides;
+    the value is the vertical force times the lateral lever arm, whatever the heading."""
+    from ddid_jax.evaluation.metrics import external_coronal_moment
+
+    for psi in (0.0, 0.7):
+        c, s = np.cos(psi), np.sin(psi)
+        lateral = np.array([s, 0.0, c])  # +Z (the subject's right) rotated by the heading
+        hip = np.stack([0.1 * lateral, -0.1 * lateral])[None] + np.array([0.0, 0.9, 0.0])  # r, l
+        cop = np.stack([0.02 * lateral, -0.02 * lateral])  # medial of each hip by 8 cm
+        chi = np.zeros((1, 2, 6))
+        chi[0, :, 1] = 400.0
+        chi[0, :, 3], chi[0, :, 4] = cop[:, 0], cop[:, 2]
+        m = external_coronal_moment(chi, hip, np.array([[c, s]]), np.zeros(2))
+        np.testing.assert_allclose(m, [[0.08 * 400.0, 0.08 * 400.0]], rtol=1e-12)
+        # the COP lateral of the hip: abduction, negative
+        chi[0, :, 3], chi[0, :, 4] = 2 * hip[0, :, 0], 2 * hip[0, :, 2]
+        assert np.all(external_coronal_moment(chi, hip, np.array([[c, s]]), np.zeros(2)) < 0)

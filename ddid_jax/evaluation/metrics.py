@@ -52,6 +52,7 @@ from jaxtyping import Bool, Float
 from ddid_jax.errors import InputError
 
 __all__ = [
+    "external_coronal_moment",
     "COP_MIN_LOAD_BW",
     "FRICTION_MU",
     "FRICTION_TOL_N",
@@ -391,3 +392,28 @@ def score_trial(
     if compile_seconds is not None:
         out["compile_s"] = float(compile_seconds)
     return out
+
+
+def external_coronal_moment(
+    chi: Float[np.ndarray, "T 2 6"],
+    hip: Float[np.ndarray, "T 2 3"],
+    heading: Float[np.ndarray, "T 2"],
+    cop_height: Float[np.ndarray, " 2"],
+) -> Float[np.ndarray, "T 2"]:
+    """External coronal-plane (frontal) moment of each foot's ground reaction about its hip, N m.
+
+    The moment of the force at the COP about the same side's hip joint centre ``hip`` (T, 2, 3),
+    component along the walking direction (``heading`` (cos psi, sin psi): forward
+    ``(cos psi, 0, -sin psi)``, as :func:`ddid_jax.prior.features.heading_rotation`), signed so
+    that an *adduction* moment (the force passing medial to the hip) is positive on both sides
+    (right foot first). The free moment is vertical and adds nothing. The quantity of the
+    paper's Fig. 9 (heavy object).
+    """
+    chi = np.asarray(chi, float)
+    force = chi[..., 0:3]
+    cop = np.stack([chi[..., 3], np.broadcast_to(np.asarray(cop_height, float), chi.shape[:2]), chi[..., 4]], -1)
+    heading = np.asarray(heading, float)
+    forward = np.stack([heading[:, 0], np.zeros(len(heading)), -heading[:, 1]], -1)
+    m = np.cross(cop - np.asarray(hip, float), force)
+    return np.einsum("tfi,ti->tf", m, forward) * np.array([1.0, -1.0])[None, :]
+

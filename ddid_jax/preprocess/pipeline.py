@@ -209,6 +209,20 @@ def preprocess_database(
                 "mass_correction": correction,
                 "flags": mass_flags + (list(fit.flags) if fit is not None else []),
             }
+            if fit is not None:
+                # Eq. 4's own check: the measured (aligned) contact, every valid frame, the
+                # subject's averaged segments against the model's
+                res = {}
+                for t in aligned:
+                    every = bsp.trial_frames(t, bsp.valid_frames(t, config.bsp.edge_frames))
+                    b = bsp.residual_stats(base, bsp.root_residuals(base, every, config.bsp.eval_chunk))
+                    a = bsp.residual_stats(fitted, bsp.root_residuals(fitted, every, config.bsp.eval_chunk))
+                    res[t.name] = {"force_pct_bw_before": b.force_rms_pct_bw, "force_pct_bw_after": a.force_rms_pct_bw,
+                                   "moment_n_m_before": b.moment_rms_n_m, "moment_n_m_after": a.moment_rms_n_m,
+                                   "frames": b.frames}
+                    say(f"{t.name}: Eq. 4 root residual (measured contact) {b.force_rms_pct_bw:.2f} -> "
+                        f"{a.force_rms_pct_bw:.2f} % BW, moment {b.moment_rms_n_m:.1f} -> {a.moment_rms_n_m:.1f} N m")
+                out["subjects"][key]["bsp_root_residual"] = res
             # 3. reconciliation with the fitted parameters
             t0 = time.perf_counter()
             for t_raw, t in zip(trials, aligned):

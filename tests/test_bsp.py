@@ -182,7 +182,7 @@ def test_real_data_residual_drops_gait2354():
 @pytest.mark.slow
 @pytest.mark.skipif(
     os.environ.get("DDID_BSP_SECOND_SUBJECT") != "1",
-    reason="second subject (~30 s; its all-frame moment check fails since the regressor change: moment 36.0 -> 39.0 N m); set DDID_BSP_SECOND_SUBJECT=1",
+    reason="second subject (~30 s; its all-frame moment check fails: moment 36.0 -> 36.5 N m on the unaligned trial, while the force falls 17.1 -> 12.4 % BW); set DDID_BSP_SECOND_SUBJECT=1",
 )
 def test_real_data_residual_drops_hamner2013():
     _check_real(HAMNER)

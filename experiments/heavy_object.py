@@ -137,8 +137,6 @@ def run(cfg: Config) -> dict:
         valid = np.asarray(truth.mask, bool)
         out["measured"] = {f"stance_{s}_n_m_per_kg": float(np.mean(truth_mom[single[:, i] & valid[:, i], i]))
                            for i, s in enumerate(SIDES)}
-        # the expected change from mechanics: the load's weight times its lateral offset from
-        # the body's centre line, shared by nothing else in single support
         out["frames"] = int(trial.n_frames)
         out["single_support_frames"] = {s: int(single[:, i].sum()) for i, s in enumerate(SIDES)}
         t = np.asarray(trial.time)

@@ -114,7 +114,7 @@ def _estep(logw, means, covs, u, weight, mask):
     return jnp.exp(lp - norm[:, None]), (weight * norm).sum(), chols
 
 
-def _em(u, weight, mask, mean0, cov0, reg, n_active, n_max: int, iterations: int, em_dtype):
+def _em(u, weight, mask, cov0, reg, n_active, n_max: int, iterations: int, em_dtype):
     """EM iterations with the first ``n_active`` (traced) of ``n_max`` components, from means at
     equally spaced weighted quantiles of the first coefficient and the pooled covariance
     ``cov0``; returns (log weights, means, covariances) in the input's precision."""
@@ -126,7 +126,7 @@ def _em(u, weight, mask, mean0, cov0, reg, n_active, n_max: int, iterations: int
     cumw = jnp.cumsum(weight[order]) / wsum
     targets = (jnp.arange(n_max) + 0.5) / n_active
     pick = order[jnp.clip(jnp.searchsorted(cumw, targets), 0, k - 1)]
-    means = jnp.where(n_active == 1, mean0[None, :], u[pick])
+    means = u[pick]
     covs = jnp.tile(cov0[None], (n_max, 1, 1))
     logw = jnp.where(active, -jnp.log(n_active.astype(dtype)), -jnp.inf)
     ue, we, reg_e, cov0_e = (x.astype(em_dtype) for x in (u, weight, reg, cov0))
@@ -183,7 +183,7 @@ def fit_gmm(
         jnp.where(first[:, None, None], cov0[None], jnp.eye(d, dtype=u.dtype)[None]),
     )
     if c > 1:
-        fits = jax.vmap(lambda k: _em(u, weight, mask, mean0, cov0, reg, k, c, iterations, em_dtype))(
+        fits = jax.vmap(lambda k: _em(u, weight, mask, cov0, reg, k, c, iterations, em_dtype))(
             jnp.arange(2, c + 1)
         )
         logw, means, covs = (jnp.concatenate([a[None], b]) for a, b in zip(single, fits))

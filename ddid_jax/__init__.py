@@ -22,6 +22,39 @@ if "xla_cpu_enable_concurrency_optimized_scheduler" not in _os.environ.get("XLA_
         _os.environ.get("XLA_FLAGS", "") + " --xla_cpu_enable_concurrency_optimized_scheduler=false"
     ).strip()
 
+
+def _pin_to_one_core() -> None:
+    """Run this process (and the XLA threads it creates from now on) on one CPU core.
+
+    XLA's CPU runtime hands the operations of a while loop / scan between its pool threads. When
+    every core is busy (two test workers, or a solve beside another job on this 2-core machine),
+    each hand-off waits for the OS to schedule a sleeping thread on another core: the banded
+    Cholesky of the spacetime solve (a 202-step scan of small matrices) took 3.1 s unpinned and
+    0.014 s pinned to one core with the other core busy; a whole spacetime solve, 57 s against
+    3.7 s. Our graphs are single-threaded anyway (Eigen's pool is off, above). The core is the
+    pytest-xdist worker's number or the process id modulo the cores this process may use, so
+    that parallel processes spread out. ``DDID_JAX_PIN=off`` keeps the affinity as it is; an
+    integer picks the core.
+    """
+    choice = _os.environ.get("DDID_JAX_PIN", "auto").strip().lower()
+    if choice in ("0", "off", "no", "false", "none") or not hasattr(_os, "sched_setaffinity"):
+        return
+    try:
+        cores = sorted(_os.sched_getaffinity(0))
+        if len(cores) < 2:
+            return
+        if choice.isdigit():
+            index = int(choice)
+        else:
+            worker = _os.environ.get("PYTEST_XDIST_WORKER", "")
+            index = int(worker[2:]) if worker.startswith("gw") and worker[2:].isdigit() else _os.getpid()
+        _os.sched_setaffinity(0, {cores[index % len(cores)]})
+    except OSError:
+        pass
+
+
+_pin_to_one_core()
+
 import jax as _jax  # noqa: E402
 
 # The solvers and the comparisons against MuJoCo C / OpenSim need float64.

@@ -137,6 +137,8 @@ def _solve_result_file(path: Path, out, meta: dict) -> None:
         f["scored_mask"] = truth.mask
         if est.stage1_failed is not None:
             f["stage1_failed"] = est.stage1_failed
+        for k, v in est.arrays.items():  # method-specific outputs (spacetime: its optimised motion)
+            f[k] = v
         g = f.create_group("metrics")
         for k, v in rec.items():
             if isinstance(v, (int, float)) and not isinstance(v, bool) or v is None:
@@ -267,7 +269,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("solve", help="data-driven inverse dynamics (or a baseline) of one database trial")
     s.add_argument("--db", required=True, help="preprocessed motion database (the prior learns from it)")
     s.add_argument("--trial", required=True, help="DATASET/SUBJECT/TRIAL to solve")
-    s.add_argument("--method", default="ddid", help="ddid, physics-only, prior-only, global-pca or ko-badler (default ddid)")
+    s.add_argument("--method", default="ddid", help="ddid, physics-only, prior-only, global-pca, ko-badler or spacetime (default ddid)")
     s.add_argument("--exclude", choices=["trial", "subject", "category"], default="trial",
                    help="what the prior leaves out: the trial itself, its subject or its category (default trial)")
     s.add_argument("--labels", choices=["ground-truth", "kinematic"], default="ground-truth",
@@ -279,7 +281,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--db", required=True, help="preprocessed motion database (the prior learns from it)")
     s.add_argument("--test-db", help="solve every trial of this database with the prior of --db (protocol test-db)")
     s.add_argument("--protocol", choices=["leave-trial-out", "leave-subject-out", "leave-category-out", "test-db"])
-    s.add_argument("--methods", required=True, help="comma-separated: ddid,ko-badler,physics-only,prior-only,global-pca")
+    s.add_argument("--methods", required=True, help="comma-separated: ddid,ko-badler,spacetime,physics-only,prior-only,global-pca")
     s.add_argument("--json", required=True, help="write the results here (updated after every trial)")
     s.add_argument("--report", help="folder for the per-trial figures and report.md")
     s.add_argument("--trials", help="comma-separated DATASET/SUBJECT/TRIAL names (default: every test trial)")

@@ -176,6 +176,19 @@ def test_solve_writes_hdf5(walk_db, tmp_path, evaluated):
     assert [p.name for p in tmp_path.iterdir()] == ["res.h5"]
 
 
+def test_solve_spacetime_writes_its_optimised_motion(walk_db, tmp_path):
+    out = tmp_path / "st.h5"
+    assert cli.main(["solve", "--db", str(walk_db), "--trial", TRIAL, "--method", "spacetime", "--out", str(out)]) == 0
+    with h5py.File(out, "r") as f:
+        assert f.attrs["method"] == "spacetime"
+        T = f["chi"].shape[0]
+        assert f["q_optimised"].shape == f["qd_optimised"].shape == f["qdd_optimised"].shape == (T, 23)
+        m = f["metrics"].attrs
+        # physics holds on its own motion; the motion changes by under 2 degrees
+        assert m["own_root_residual_pct_bw"] < 0.05 and m["deviation_max_deg"] < 2.0
+        assert m["friction_violation_frac"] == 0.0 and 0.0 < m["grf_err_n_per_kg"] < 1.0
+
+
 def test_cli_errors_are_one_line(walk_db, tmp_path, capsys):
     rc = cli.main(["evaluate", "--db", str(walk_db), "--protocol", "leave-trial-out", "--methods", "ddid,nope",
                    "--json", str(tmp_path / "x.json")])

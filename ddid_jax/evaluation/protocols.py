@@ -116,6 +116,7 @@ class Estimate:
     root_residual: np.ndarray  # (T, nr) on model.root_index
     stats: dict[str, Any] = dataclasses.field(default_factory=dict)
     stage1_failed: np.ndarray | None = None  # (T,) bool, when the method has a stage 1
+    arrays: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)  # method-specific outputs
 
 
 @dataclasses.dataclass(frozen=True)
@@ -171,6 +172,32 @@ def _ko_badler(x: SolveInput) -> Estimate:
     )
 
 
+def _spacetime(x: SolveInput) -> Estimate:
+    from ddid_jax.baselines.spacetime import solve_spacetime
+
+    res = solve_spacetime(x.model, x.q, x.qd, x.qdd, x.fps, x.contact, x.cop_height, height_m=x.height_m)
+    bw = x.mass_kg * 9.80665
+    rot = np.array([k != "translational" for k in x.model.coordinate_kinds])
+    dev = res.q - np.asarray(x.q)
+    force_rows = [i for i, j in enumerate(x.model.root_index) if x.model.coordinate_kinds[j] == "translational"]
+    own = res.own_root_residual[:, force_rows]
+    return Estimate(
+        chi=res.chi,
+        tau=res.tau,
+        root_residual=res.root_residual,
+        arrays={"q_optimised": res.q, "qd_optimised": res.qd, "qdd_optimised": res.qdd},
+        stats={
+            "deviation_rms_deg": float(np.degrees(np.sqrt(np.mean(dev[:, rot] ** 2)))) if rot.any() else 0.0,
+            "deviation_max_deg": float(np.degrees(np.abs(dev[:, rot]).max())) if rot.any() else 0.0,
+            "deviation_max_translation_cm": float(100 * np.abs(dev[:, ~rot]).max()) if (~rot).any() else 0.0,
+            "own_root_residual_pct_bw": float(100 * np.sqrt(np.mean(np.sum(own**2, axis=1))) / bw),
+            "sqp_iterations": int(res.outer_iterations),
+            "subproblem_results": ",".join(sorted(set(res.inner_results))),
+            "breakdown_s": {k: float(v) for k, v in res.seconds.items()},
+        },
+    )
+
+
 METHODS: dict[str, Method] = {
     m.name: m
     for m in (
@@ -179,6 +206,7 @@ METHODS: dict[str, Method] = {
         Method("prior-only", True, _solve_clip_method("prior-only"), "ddid without the physical term"),
         Method("global-pca", True, _solve_clip_method("global-pca"), "ddid with one PCA per contact primitive"),
         Method("ko-badler", False, _ko_badler, "single-frame inverse dynamics, Ko & Badler split"),
+        Method("spacetime", False, _spacetime, "spacetime optimisation (Sec. 7.2.3): motion deviation + torques, SQP"),
     )
 }
 """The method registry, in report order."""

@@ -156,6 +156,78 @@ def frame_dynamics(
     )
 
 
+class FootFrames(NamedTuple):
+    """Per frame, on the model's coordinates: the host twin of
+    :func:`ddid_jax.solver.solve.clip_dynamics` (see :func:`foot_frames`)."""
+
+    bias: Float[np.ndarray, "T nc"]  # M qdd + C + G
+    origin: Float[np.ndarray, "T 2 3"]  # foot body origins
+    jac: Float[np.ndarray, "T 2 nc 6"]  # generalized force of a wrench (F, M) at the origin
+    points: Float[np.ndarray, "T 2 M 3"]  # contact points, world frame
+
+
+def foot_frames(model: BodyModel, q, qd, qdd, *, lifted: Lifted | None = None, bias_only: bool = False) -> FootFrames:
+    """``M qdd + C + G``, foot origins, their wrench Jacobians and the contact points per frame.
+
+    The same quantities as the jitted MJX :func:`ddid_jax.solver.solve.clip_dynamics`, frame by
+    frame on MuJoCo's C engine (no XLA compile; used by the spacetime baseline's linearisation,
+    which evaluates them at thousands of perturbed states). ``bias_only`` skips everything but
+    the RNE (the other fields are then empty).
+    """
+    lifted = lift(model, q, qd, qdd) if lifted is None else lifted
+    m = c_model(model)
+    d = mujoco.MjData(m)
+    T, nv, nc = lifted.jac.shape
+    if m.nq != nv or m.nv != nv:
+        raise ValueError(f"model {model.name!r}: host dynamics need nq == nv (no ball/free joints)")
+    n_pts = len(model.feet[0].contact_points)
+    bias = np.empty((T, nv))
+    origin = np.empty((T, 2, 3)) if not bias_only else np.empty((T, 0, 3))
+    jac = np.empty((T, 2, 6, nv)) if not bias_only else np.empty((T, 0, 6, nv))
+    points = np.empty((T, 2, n_pts, 3)) if not bias_only else np.empty((T, 0, n_pts, 3))
+    res = np.empty(nv)
+    local = [np.asarray([p for _, p in f.contact_points], np.float64) for f in model.feet]
+    bodies = [np.asarray([b for b, _ in f.contact_points]) for f in model.feet]
+    for t in range(T):
+        _set_state(m, d, lifted.qpos[t], lifted.qvel[t], lifted.qacc[t])
+        mujoco.mj_rne(m, d, 1, res)
+        bias[t] = res
+        if bias_only:
+            continue
+        for k, foot in enumerate(model.feet):
+            o = d.xpos[foot.body_id]
+            origin[t, k] = o
+            mujoco.mj_jac(m, d, jac[t, k, :3], jac[t, k, 3:], o, foot.body_id)
+            b = bodies[k]
+            points[t, k] = d.xpos[b] + np.einsum("pij,pj->pi", d.xmat[b].reshape(-1, 3, 3), local[k])
+    J = lifted.jac
+    return FootFrames(
+        bias=np.einsum("tvc,tv->tc", J, bias),
+        origin=origin,
+        jac=np.einsum("tvc,tkiv->tkci", J, jac),
+        points=points,
+    )
+
+
+def mass_matrices(model: BodyModel, q, lifted: Lifted | None = None) -> Float[np.ndarray, "T nc nc"]:
+    """The inertia matrix on the model's coordinates, ``J^T M J``, per frame (``mj_fullM``)."""
+    q = np.asarray(q, np.float64)
+    lifted = lift(model, q, np.zeros_like(q), np.zeros_like(q)) if lifted is None else lifted
+    m = c_model(model)
+    d = mujoco.MjData(m)
+    T, nv, nc = lifted.jac.shape
+    full = np.empty((nv, nv))
+    out = np.empty((T, nc, nc))
+    for t in range(T):
+        d.qpos[:] = lifted.qpos[t]
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_crb(m, d)
+        mujoco.mj_fullM(m, d, full)
+        out[t] = lifted.jac[t].T @ full @ lifted.jac[t]
+    return out
+
+
 def generalized_forces(model: BodyModel, q, qd, qdd, force, cop3, free_moment, lifted: Lifted | None = None):
     """``M qdd + C + G - J_F^T F - J_tz^T tau_z`` per frame, (T, nc): the host twin of
     :func:`ddid_jax.dynamics.inverse_dynamics` (force ``(T, 2, 3)`` at ``cop3`` (T, 2, 3), free
@@ -248,12 +320,15 @@ def inertial_regressor(
 
 
 __all__ = [
+    "FootFrames",
     "FrameDynamics",
     "Lifted",
     "body_pi",
     "c_model",
+    "foot_frames",
     "frame_dynamics",
     "generalized_forces",
     "inertial_regressor",
     "lift",
+    "mass_matrices",
 ]

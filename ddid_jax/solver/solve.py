@@ -249,20 +249,26 @@ def window_starts(n: int, window: int = WINDOW_FRAMES, overlap: int = WINDOW_OVE
     return starts
 
 
-def _stitch(parts: list[SolveResult], starts: list[int], n: int) -> SolveResult:
-    if len(parts) == 1:
-        return parts[0]
+def window_owners(lengths: list[int], starts: list[int], n: int) -> tuple[np.ndarray, np.ndarray]:
+    """For each of ``n`` frames, the window it is taken from and its index there: the window in
+    which it lies farthest from an edge (:data:`WINDOW_OVERLAP`)."""
     owner = np.zeros(n, int)
     local = np.zeros(n, int)
     best = np.full(n, -1)
-    for k, (p, s) in enumerate(zip(parts, starts)):
-        m = p.chi.shape[0]
+    for k, (m, s) in enumerate(zip(lengths, starts)):
         idx = np.arange(m)
         margin = np.minimum(idx, m - 1 - idx)
         take = margin > best[s : s + m]
         owner[s : s + m][take] = k
         local[s : s + m][take] = idx[take]
         best[s : s + m] = np.maximum(best[s : s + m], margin)
+    return owner, local
+
+
+def _stitch(parts: list[SolveResult], starts: list[int], n: int) -> SolveResult:
+    if len(parts) == 1:
+        return parts[0]
+    owner, local = window_owners([p.chi.shape[0] for p in parts], starts, n)
 
     def pick(field):
         return np.stack([getattr(parts[o], field)[i] for o, i in zip(owner, local)])
@@ -420,4 +426,7 @@ def _result_name(result) -> str:
     return str(result)
 
 
-__all__ = ["FRAME_BUCKET", "METHODS", "pad_frames", "SolveResult", "clip_dynamics", "solve_clip", "solve_stages"]
+__all__ = [
+    "FRAME_BUCKET", "METHODS", "pad_frames", "SolveResult", "clip_dynamics", "solve_clip", "solve_stages",
+    "window_owners", "window_starts",
+]

@@ -33,16 +33,20 @@ def _pin_to_one_core() -> None:
     0.014 s pinned to one core with the other core busy; a whole spacetime solve, 57 s against
     3.7 s. Our graphs are single-threaded anyway (Eigen's pool is off, above). The core is the
     pytest-xdist worker's number or the process id modulo the cores this process may use, so
-    that parallel processes spread out. ``DDID_JAX_PIN=off`` keeps the affinity as it is; an
-    integer picks the core.
+    that parallel processes spread out (children choose among the cores the first pinned process
+    had, ``DDID_JAX_CORES``). ``DDID_JAX_PIN=off`` keeps the affinity as it is; an integer picks
+    the core (modulo their number).
     """
     choice = _os.environ.get("DDID_JAX_PIN", "auto").strip().lower()
-    if choice in ("0", "off", "no", "false", "none") or not hasattr(_os, "sched_setaffinity"):
+    if choice in ("off", "no", "false", "none") or not hasattr(_os, "sched_setaffinity"):
         return
     try:
-        cores = sorted(_os.sched_getaffinity(0))
+        # a child of a pinned process inherits its one core: choose among the parent's original set
+        inherited = _os.environ.get("DDID_JAX_CORES", "")
+        cores = [int(c) for c in inherited.split(",") if c.strip().isdigit()] or sorted(_os.sched_getaffinity(0))
         if len(cores) < 2:
             return
+        _os.environ["DDID_JAX_CORES"] = ",".join(map(str, cores))
         if choice.isdigit():
             index = int(choice)
         else:

@@ -238,6 +238,34 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_synthesize(args: argparse.Namespace) -> int:
+    from rich.progress import Progress
+
+    from ddid_jax import synthetic as S
+
+    specs = S.LIBRARY if not args.trials else tuple(
+        s for s in S.LIBRARY if s.name in args.trials.split(",") or s.category in args.trials.split(",")
+    )
+    if not specs:
+        raise DDIDError(f"no library motion matches {args.trials!r}; names are like {S.LIBRARY[0].name}")
+    t0 = time.perf_counter()
+    with Progress(console=_console()) as bar:
+        task = bar.add_task("physically valid motions", total=len(specs))
+
+        def step(name: str, i: int, n: int) -> None:
+            bar.update(task, completed=i, description=name)
+
+        S.generate_library(args.out, specs, on_motion=step)
+        bar.update(task, completed=len(specs), description="done")
+    lib = S.load_library(args.out)
+    for name, (_, a) in lib.items():
+        print(f"{name} ({a['category']}): root force residual max {a['validity_root_force_max_pct_bw']:.4f} % BW, "
+              f"friction ratio max {a['validity_friction_ratio_max']:.2f}, COP outside support max "
+              f"{100 * a['validity_cop_outside_max_m']:.2f} cm")
+    print(f"wrote {len(lib)} motion(s) to {args.out} in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="ddid", description="Data-driven inverse dynamics for human motion.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -287,6 +315,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--trials", help="comma-separated DATASET/SUBJECT/TRIAL names (default: every test trial)")
     s.add_argument("--labels", choices=["ground-truth", "kinematic"], default="ground-truth")
     s.set_defaults(func=cmd_evaluate)
+
+    s = sub.add_parser("synthesize", help="generate the physically valid synthetic motion library (spacetime-corrected)")
+    s.add_argument("--out", required=True, help="HDF5 library file to write (resumed if it holds some motions already)")
+    s.add_argument("--trials", help="comma-separated library trial names or categories (default: all)")
+    s.set_defaults(func=cmd_synthesize)
 
     s = sub.add_parser("demo", help="end-to-end demo on motion the project generates itself")
     s.add_argument("--out", default="demo_output")

@@ -5,20 +5,22 @@
 1. **Inverse dynamics of one walk**: the 44-DOF skeleton, a synthetic walk
    (:func:`ddid_jax.synthetic.synthesize_walk`), its derivatives and inverse dynamics without
    contact; the root rows are the total external force and moment the motion asks of the ground.
-2. **Synthetic motion database** (:func:`ddid_jax.synthetic.write_synthetic_database`): eight
-   walks of four subjects of different height and mass, each with ground-truth contact that
-   satisfies Eq. 3 exactly (the required wrench split between the feet; see
-   :mod:`ddid_jax.synthetic` for what that ground truth is and is not).
+2. **Synthetic motion database** (:func:`ddid_jax.synthetic.write_valid_database`): the
+   package's embedded library of physically valid motions (walks at two speeds, turns, runs,
+   jumps and hops of four subjects of different height and mass; kinematic motions of
+   :mod:`ddid_jax.motions` corrected by the spacetime optimiser until the root rows of Eq. 3
+   vanish with every force in its friction cone and every COP on its foot).
 3. **Prior**: the database's feature rows (:class:`~ddid_jax.prior.database.PriorDatabase`) on
    the coordinates all subjects share, leaving the test subject out (leave-subject-out).
 4. **Data-driven inverse dynamics** of the held-out walk (:func:`ddid_jax.solver.solve_clip`,
-   ``method="ddid"``) and the **Ko & Badler** baseline on the same clip and contact labels.
+   ``method="ddid"``) and the **Ko & Badler** and **spacetime** baselines on the same clip and
+   contact labels.
 5. **Scores** (:func:`ddid_jax.evaluation.metrics.score_trial`) against the ground truth, a
    figure (vertical force per foot, COP, knee torque: ground truth, ddid, Ko & Badler) and
    ``report.md``.
 
 Step 1's outputs are ``motion.mot``, ``model.xml`` and ``inverse_dynamics.png``; steps 2-5 add
-``synthetic_walks.h5``, ``ddid_vs_ko_badler.png`` and ``scores.json``; ``report.md`` covers both.
+``synthetic_motions.h5``, ``ddid_vs_ko_badler.png`` and ``scores.json``; ``report.md`` covers both.
 """
 
 from __future__ import annotations
@@ -41,14 +43,13 @@ from ddid_jax.synthetic import (
     DEMO_DURATION_S,
     DEMO_FPS,
     DEMO_SPEED_M_S,
-    DEMO_WALKS,
     model_height,
     synthesize_walk,
-    write_synthetic_database,
+    write_valid_database,
 )
 
 RIGHT_LEG = ("hip_flexion_r", "knee_angle_r", "ankle_angle_r")
-DEMO_TEST_TRIAL = "SyntheticWalk/s2/walk1"
+DEMO_TEST_TRIAL = "SyntheticValid/s2/walk_slow"
 """The held-out walk of the demo (the 1.70 m, 65 kg subject: inside the database's range)."""
 DEMO_SOLVE_FRAMES = 100
 """Frames of the held-out walk that are solved (1.0 s, most of a stride; the solver pads clips
@@ -218,9 +219,9 @@ def leave_subject_out(db_path: str | Path, test_trial: str):
 
 
 def solve_both(model: BodyModel, trial, subject, data) -> dict:
-    """ddid and Ko & Badler on one database trial with its ground-truth labels; per method
-    ``(chi, tau, root_residual, wall seconds of the first call)`` and the ddid SolveResult."""
-    from ddid_jax.baselines import solve_ko_badler
+    """ddid, Ko & Badler and spacetime on one database trial with its ground-truth labels; per
+    method ``(chi, tau, root_residual, wall seconds of the first call)`` and the ddid SolveResult."""
+    from ddid_jax.baselines import solve_ko_badler, solve_spacetime
     from ddid_jax.solver import solve_clip
 
     t0 = time.perf_counter()
@@ -230,9 +231,14 @@ def solve_both(model: BodyModel, trial, subject, data) -> dict:
     t0 = time.perf_counter()
     kb = jax.block_until_ready(solve_ko_badler(model, trial.q, trial.qd, trial.qdd, trial.contact, trial.cop_height))
     t_kb = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    st = solve_spacetime(model, trial.q, trial.qd, trial.qdd, trial.fps, trial.contact, trial.cop_height,
+                         height_m=subject.height_m)
+    t_st = time.perf_counter() - t0
     return {
         "ddid": (res.chi, res.tau, res.root_residual, t_ddid),
         "ko-badler": (np.asarray(kb.chi), np.asarray(kb.tau), np.asarray(kb.root_residual), t_kb),
+        "spacetime": (st.chi, st.tau, st.root_residual, t_st),
         "solve_result": res,
     }
 
@@ -269,7 +275,8 @@ def plot_comparison(path: str | Path, model: BodyModel, trial, subject, estimate
     series = {"ground truth": (trial.derived["chi_aligned"], trial.derived["tau"][:, list(model.actuated_index)])}
     series.update({k: (v[0], v[1]) for k, v in estimates.items()})
     style = {"ground truth": dict(color="k", lw=2.2), "ddid": dict(color="tab:blue", lw=1.4),
-             "ko-badler": dict(color="tab:orange", lw=1.2, ls="--")}
+             "ko-badler": dict(color="tab:orange", lw=1.2, ls="--"),
+             "spacetime": dict(color="tab:green", lw=1.2, ls="-.")}
     fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True, constrained_layout=True)
     for ax in axes:
         _shade_double_support(ax, t, c)
@@ -280,14 +287,14 @@ def plot_comparison(path: str | Path, model: BodyModel, trial, subject, estimate
             axes[k].plot(t, chi[:, k, 1] / bw, label=name, **kw)
         for k, ls in ((0, "-"), (1, ":")):
             cop = np.where(c[:, k], chi[:, k, 3] - pelvis_x, np.nan)
-            axes[2].plot(t, cop, **{**kw, "ls": ls if name != "ko-badler" else "--"})
+            axes[2].plot(t, cop, **{**kw, "ls": ls if name not in ("ko-badler", "spacetime") else kw["ls"]})
         axes[3].plot(t, tau[:, knee] / subject.mass_kg, **kw)
     axes[0].set_ylabel("right vertical GRF [BW]")
     axes[1].set_ylabel("left vertical GRF [BW]")
     axes[2].set_ylabel("COP x - pelvis x [m]\n(solid right, dotted left)")
     axes[3].set_ylabel("right knee torque [N m/kg]")
     axes[3].set_xlabel("time [s]")
-    axes[0].legend(loc="upper right", fontsize="small", ncol=3)
+    axes[0].legend(loc="upper right", fontsize="small", ncol=4)
     axes[0].set_title(f"{trial.name} (held out with its subject): grey = double support")
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -297,22 +304,25 @@ def plot_comparison(path: str | Path, model: BodyModel, trial, subject, estimate
 def _database_summary(db_path: Path, models: dict[str, BodyModel]) -> dict:
     from ddid_jax.contact import PRIMITIVES, primitive_codes
     from ddid_jax.io.database import MotionDatabase
+    from ddid_jax.synthetic import EMBEDDED_PATH, load_library
 
     with MotionDatabase(db_path) as db:
         trials = db.trials()
     counts = np.zeros(4, int)
     for tr in trials:
         counts += np.bincount(primitive_codes(tr.contact), minlength=4)
+    lib = load_library(EMBEDDED_PATH)
+    validity = {k: max(float(a[f"validity_{k}"]) for _, a in lib.values())
+                for k in ("root_force_max_pct_bw", "root_moment_max_pct_bwh", "friction_ratio_max", "cop_outside_max_m")}
     return {
         "path": str(db_path),
         "subjects": {k: {"height_m": float(m.spec.height_m or model_height(m)), "mass_kg": float(m.mass)}
                      for k, m in models.items()},
-        "trials": {tr.name: {"frames": tr.n_frames, "speed_m_s": float(tr.attrs["speed_m_s"]),
-                             "stride_scale": float(tr.attrs["stride_scale"])} for tr in trials},
+        "trials": {tr.name: {"frames": tr.n_frames, "category": tr.category} for tr in trials},
+        "categories": {c: sum(tr.category == c for tr in trials) for c in dict.fromkeys(tr.category for tr in trials)},
         "frames": int(sum(tr.n_frames for tr in trials)),
         "primitive_frames": {p: int(n) for p, n in zip(PRIMITIVES, counts)},
-        "gt_cop_off_foot_max_m": max(float(tr.attrs["gt_cop_off_foot_max_m"]) for tr in trials),
-        "gt_cop_off_foot_frac": float(np.mean([tr.attrs["gt_cop_off_foot_frac"] for tr in trials])),
+        "validity_max": validity,
     }
 
 
@@ -334,17 +344,18 @@ def _solver_summary(res) -> dict:
 
 def _data_driven(stage, out: Path, test_trial: str) -> dict:
     """Steps 2-5 (module docstring): returns the summary and writes the database, figure, scores."""
-    db_path = out / "synthetic_walks.h5"
+    db_path = out / "synthetic_motions.h5"
     with stage("synthetic database"):
-        models = write_synthetic_database(db_path, DEMO_WALKS, on_trial=lambda n: stage.log(f"  synthesizing {n}"))
+        models = write_valid_database(db_path)
+        stage.log(f"  {len(models)} subjects, physically valid motions of the embedded library")
     with stage("prior (leave subject out)"):
         data, trial, subject, model, _ = leave_subject_out(db_path, test_trial)
         trial = first_frames(trial, DEMO_SOLVE_FRAMES)
         stage.log(f"  {data.n_rows} database frames from the other subjects: {data.counts()}")
-    with stage("ddid + ko-badler solve"):
+    with stage("ddid + ko-badler + spacetime solve"):
         solved = solve_both(model, trial, subject, data)
     with stage("score + figure"):
-        estimates = {k: solved[k] for k in ("ddid", "ko-badler")}
+        estimates = {k: solved[k] for k in ("ddid", "ko-badler", "spacetime")}
         scores = score_methods(model, trial, subject, estimates)
         plot_comparison(out / "ddid_vs_ko_badler.png", model, trial, subject, estimates)
     summary = {
@@ -404,34 +415,30 @@ def _result_text(result: str) -> str:
 def _report_ddid(d: dict) -> list[str]:
     db, sv, sc = d["database"], d["solver"], d["scores"]
     subjects = ", ".join(f"{k.split('/')[-1]} {v['height_m']:.2f} m / {v['mass_kg']:.0f} kg" for k, v in db["subjects"].items())
-    speeds = sorted({v["speed_m_s"] for v in db["trials"].values()})
     methods = list(sc)
+    v = db["validity_max"]
     return [
         "## 2. Data-driven inverse dynamics on a synthetic database",
         "",
         "### Data",
-        f"- `synthetic_walks.h5`: {len(db['trials'])} walks, {db['frames']} frames at 100 fps, subjects {subjects};"
-        f" speeds {speeds[0]:.2f}-{speeds[-1]:.2f} m/s, step lengths 0.95-1.05 of nominal, different start phases",
+        f"- `synthetic_motions.h5`: {len(db['trials'])} motions ({db['categories']}), {db['frames']} frames at 100 fps,"
+        f" subjects {subjects}",
         f"- contact states (frames): {db['primitive_frames']}",
-        "- **Ground truth is a constructed split, not measured or simulated contact.** The motion is",
-        "  kinematic; the root rows of inverse dynamics without contact give the wrench it requires,",
-        "  single support carries all of it, and in double support the load moves from the trailing",
-        "  to the leading foot along a smoothstep with the COPs pulled toward the leading heel and the",
-        "  trailing toe (`ddid_jax/synthetic.py`). The root residual is 0 by construction; friction",
-        "  cones and COP-under-the-foot are not enforced. A physically valid generator (issue 5) will",
-        "  replace it. The split is deliberately not Ko & Badler's, so the baseline is not scored",
-        "  against itself; in single support the contact is unique, so every method that satisfies",
-        "  Eq. 3 gets it right there, and the differences come from double support.",
-        "- **The motion itself is not dynamically valid.** The pelvis moves forward at constant speed",
-        "  and nothing regulates the whole-body angular momentum, so the moment the motion requires",
-        "  puts the ground-truth COP more than 5 cm from the foot's heel-toe segment in"
-        f" {100 * db['gt_cop_off_foot_frac']:.0f} % of the loaded foot-frames (up to"
-        f" {100 * db['gt_cop_off_foot_max_m']:.0f} cm); horizontal forces stay well inside the friction cone.",
+        "- **Physically valid ground truth.** Kinematic motions (`ddid_jax/motions.py`) corrected by the",
+        "  spacetime optimiser (`ddid_jax/synthetic.py`, `make_valid`): over every library motion the root",
+        f"  rows of Eq. 3 stay below {v['root_force_max_pct_bw']:.3f} % of body weight (force) and"
+        f" {v['root_moment_max_pct_bwh']:.3f} % of weight x height (moment),",
+        f"  every loaded foot's force has |horizontal| / vertical <= {v['friction_ratio_max']:.2f} (cone: 0.8), and"
+        f" every COP lies within {100 * v['cop_outside_max_m']:.2f} cm of its foot's support polygon",
+        "  (`physical_validity`, host inverse dynamics). Among valid contacts the generator picks the",
+        "  smallest joint torques, which is also what the spacetime baseline minimises: scoring that",
+        "  baseline against this ground truth favours it (it differs only through the motion it is",
+        "  given and the deviation it is allowed).",
         "",
         "### Protocol",
         f"- test trial `{d['test_trial']}` (its first {sv['frames']} frames), leave-subject-out: the prior learns from the"
         f" {d['prior_rows']} frames of the other three subjects ({d['prior_rows_per_primitive']})",
-        "- contact labels: the ground truth's (the paper's protocol), the same for both methods",
+        "- contact labels: the ground truth's (the paper's protocol), the same for every method",
         f"- ddid solver on frames 0-{sv['frames'] - 1}: stage 1 met its tolerance on"
         f" {sv['stage1_converged_frames']}/{sv['frames']} frames (mean {sv['stage1_mean_steps']:.1f} steps),"
         f" failed on {sv['stage1_failed_frames']}; stage 2: {_result_text(sv['stage2_result'])} after"
@@ -452,16 +459,14 @@ def _report_ddid(d: dict) -> list[str]:
         "### Timing (wall clock, first call: XLA compilation included)",
         f"- ddid {d['wall_s']['ddid']:.1f} s (prior {sv['seconds'].get('prior_s', float('nan')):.1f} s,"
         f" setup {sv['seconds'].get('setup_s', float('nan')):.1f} s, solve {sv['seconds'].get('solve_s', float('nan')):.1f} s);"
-        f" ko-badler {d['wall_s']['ko-badler']:.1f} s. `experiments/bench_solve.py` measures compile and"
+        f" ko-badler {d['wall_s']['ko-badler']:.1f} s; spacetime {d['wall_s']['spacetime']:.1f} s."
+        " `experiments/bench_solve.py` measures compile and"
         " steady-state solve time apart.",
         "",
         "### Caveats",
-        "- one held-out trial, synthetic data, a ground truth of our own construction: these numbers",
-        "  show that the pipeline runs end to end; they are not evidence about real motion. The",
-        "  constructed ground truth is not physically valid: its COP leaves the foot's support",
-        "  polygon in most frames, which the solver's contact model (point forces at the foot's",
-        "  contact points) cannot represent, so ddid can score worse than Ko & Badler here. The",
-        "  real-data evaluation is `experiments/results/evaluation_leave_subject_out/report.md`.",
+        "- one held-out trial of synthetic data: these numbers show that the pipeline runs end to end;",
+        "  they are not evidence about real motion. The real-data evaluations are in",
+        "  `experiments/results/REPORT.md`.",
         "- figure: `ddid_vs_ko_badler.png`; all numbers: `scores.json`",
         "",
     ]
@@ -507,7 +512,7 @@ def run_demo(
         files = {"motion": out / "motion.mot", "model": out / "model.xml", "figure": out / "inverse_dynamics.png"}
         if ddid:
             summary["ddid"] = _data_driven(stage, out, test_trial)
-            files.update(database=out / "synthetic_walks.h5", comparison=out / "ddid_vs_ko_badler.png",
+            files.update(database=out / "synthetic_motions.h5", comparison=out / "ddid_vs_ko_badler.png",
                          scores=out / "scores.json")
         files["report"] = out / "report.md"
         summary["stage_s"] = dict(stage.times)

@@ -652,11 +652,69 @@ def eval_parser(spec: EvalSpec) -> argparse.ArgumentParser:
     p.add_argument("--trials", help="comma-separated DATASET/SUBJECT/TRIAL subset (default: every trial)")
     p.add_argument("--labels", choices=["ground-truth", "kinematic"], default="ground-truth",
                    help="contact labels from the plates (the paper's protocol) or from the kinematics alone")
+    p.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1),
+                   help="solve the trials in this many processes, one per CPU core, and merge their results "
+                        "(default: 2 on a machine with 2 or more cores)")
     p.add_argument("--reuse-json", type=Path, help="evaluation JSON of the same database whose records are taken "
                                                    "instead of solving again: those of the methods that need no prior "
                                                    "(ko-badler, spacetime), and those of trials whose prior learns "
                                                    "from the same database trials under both protocols")
     return p
+
+
+def split_trials(trials: Sequence[str], frames: dict[str, int], n: int, per_trial: int = 300) -> list[list[str]]:
+    """``trials`` in ``n`` groups of about equal cost (frames plus ``per_trial`` for each trial's
+    compilation and prior), largest first, each group in the original order."""
+    load = [0] * n
+    groups: list[list[str]] = [[] for _ in range(n)]
+    for t in sorted(trials, key=lambda t: -frames.get(t, 0)):
+        k = load.index(min(load))
+        groups[k].append(t)
+        load[k] += frames.get(t, 0) + per_trial
+    order = {t: i for i, t in enumerate(trials)}
+    return [sorted(g, key=order.get) for g in groups if g]
+
+
+def evaluate_in_parallel(spec: "EvalSpec", db: Path, methods: Sequence[str], trials: Sequence[str], labels: str,
+                         out: Path, command: str, jobs: int) -> dict:
+    """:func:`evaluate` of ``trials`` split over ``jobs`` processes (this script with ``--jobs 1``,
+    each pinned to its own core by ``DDID_JAX_PIN``), merged into one result; every method's
+    records are independent per trial, so the merge is exact. Figures land in ``out``."""
+    import shutil
+    import subprocess
+
+    from ddid_jax.evaluation.protocols import Evaluation, summarize
+
+    with Evaluation(db, spec.protocol, labels=labels) as ev:
+        frames = {t: int(ev.trial(t)[0].n_frames) for t in trials}
+    groups = split_trials(trials, frames, jobs)
+    parts = [out / f".part{k}" for k in range(len(groups))]
+    procs = []
+    for k, (group, part) in enumerate(zip(groups, parts)):
+        shutil.rmtree(part, ignore_errors=True)
+        cmd = [sys.executable, str(REPO / spec.script), "--db", str(db), "--out", str(part), "--methods",
+               ",".join(methods), "--trials", ",".join(group), "--labels", labels, "--jobs", "1"]
+        say(f"job {k + 1}/{len(groups)}: {len(group)} trial(s), {sum(frames[t] for t in group)} frames")
+        procs.append(subprocess.Popen(cmd, env={**os.environ, "DDID_JAX_PIN": str(k)}))
+    codes = [p.wait() for p in procs]
+    docs = [load_json(part / "evaluation.json") for part in parts]
+    if any(c != 0 for c in codes) or any(d is None for d in docs):
+        raise UsageError(f"a parallel job failed (exit codes {codes}); its log is above")
+    result = dict(docs[0])
+    result.update(command=command, trials=list(trials), complete=all(d.get("complete") for d in docs),
+                  prior_build_s=max(float(d.get("prior_build_s") or 0.0) for d in docs), jobs=len(groups))
+    result["methods"] = {}
+    for m in methods:
+        per = {}
+        for d in docs:
+            per.update(d.get("methods", {}).get(m, {}).get("per_trial", {}))
+        per = {t: per[t] for t in trials if t in per}
+        result["methods"][m] = {"overall": {}, "per_trial": per, **summarize(per)}
+    for part in parts:
+        for png in part.glob("*.png"):
+            shutil.move(str(png), str(out / png.name))
+        shutil.rmtree(part, ignore_errors=True)
+    return result
 
 
 def merge_reused(result: dict, reused: dict[str, dict], methods: Sequence[str], trials: Sequence[str],
@@ -796,7 +854,9 @@ def eval_main(spec: EvalSpec, argv: Sequence[str] | None = None) -> int:
         for t in trials:  # an earlier run's figure of a trial not solved now would be mistaken for this run's
             if t not in solve:
                 (out / figure_name(t)).unlink(missing_ok=True)
-        if to_run:
+        if to_run and args.jobs > 1 and len(solve) > 1:
+            result = evaluate_in_parallel(spec, args.db, to_run, solve, args.labels, out, command, args.jobs)
+        elif to_run:
             with Progress(len(to_run)) as prog:
                 result = evaluate(args.db, spec.protocol, to_run, trials=solve, labels=args.labels, on_event=prog,
                                   json_path=json_path, report_dir=out, command=command)

@@ -61,7 +61,7 @@ import _common as C  # noqa: E402
 
 BUDGET_MIN = 30.0
 """The full run's time budget on the 2-core CPU, minutes (reported against, not enforced)."""
-SCRIPT_TIMEOUT_MIN = 25.0
+SCRIPT_TIMEOUT_MIN = 60.0
 """A script still running after this long is stopped and reported failed (a hung solve)."""
 TAIL_LINES = 25
 QUICK_TRIALS = ("OpenSimGait2354_Walk/subject01/walk1", "Rajagopal2016_Walk/subject_walk/walk")

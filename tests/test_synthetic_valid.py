@@ -1,0 +1,111 @@
+"""The physically valid synthetic motions (ddid_jax.synthetic: make_valid, the embedded library).
+
+Validity is checked from the stored motion and contact alone, with the host inverse dynamics
+(MuJoCo C), not with anything the generator computed: the root rows of Eq. 3, the friction-cone
+ratio of every loaded foot and the COP's distance outside the foot's support polygon.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ddid_jax import synthetic as S
+from ddid_jax.contact import labels_from_forces, primitive_codes
+from ddid_jax.errors import InputError
+from ddid_jax.kinematics import finite_differences
+from ddid_jax.model.skeleton import skeleton44
+
+pytestmark = [pytest.mark.xdist_group(name="skeleton44")]
+
+#: Thresholds of "physically valid" (the generator reaches about a tenth of each).
+ROOT_FORCE_MAX_PCT_BW = 0.1
+ROOT_MOMENT_MAX_PCT_BWH = 0.05
+COP_OUTSIDE_MAX_M = 1e-3
+MU = 0.8
+
+
+def _valid(v: S.Validity) -> None:
+    assert v.root_force_max_pct_bw < ROOT_FORCE_MAX_PCT_BW, v
+    assert v.root_moment_max_pct_bwh < ROOT_MOMENT_MAX_PCT_BWH, v
+    assert v.friction_ratio_max <= MU + 1e-6, v
+    assert v.cop_outside_max_m < COP_OUTSIDE_MAX_M, v
+    assert v.unscheduled_force_max_n == 0.0, v
+
+
+@pytest.fixture(scope="module")
+def library():
+    return S.load_library()
+
+
+def test_embedded_library_is_the_specified_one(library):
+    assert list(library) == [s.name for s in S.LIBRARY]
+    cats = {v.category for v, _ in library.values()}
+    assert cats == {"walk", "turn", "run", "jump", "hop"}
+    heights = {float(a["height_m"]) for _, a in library.values()}
+    masses = {float(a["mass_kg"]) for _, a in library.values()}
+    assert len(heights) == len(masses) == 4
+
+
+def test_every_embedded_motion_is_physically_valid(library):
+    models = {}
+    for name, (v, a) in library.items():
+        key = (float(a["height_m"]), float(a["mass_kg"]))
+        model = models.setdefault(key, skeleton44(*key))
+        qd, qdd = v.derivatives()
+        _valid(S.physical_validity(model, v.q, qd, qdd, v.chi, v.schedule))
+        flight = ~labels_from_forces(v.chi).any(1)
+        if v.category in ("run", "jump", "hop"):
+            assert flight.mean() > 0.05, name  # these have flight phases (no foot loaded)
+        else:
+            assert not flight.any(), name
+        if v.category == "hop":
+            assert not v.schedule[:, 1].any(), name  # hopping on the right leg
+
+
+def test_derivatives_are_the_papers_differences(library):
+    v, _ = next(iter(library.values()))
+    qd, qdd = v.derivatives()
+    fd_qd, fd_qdd = finite_differences(v.q_ext, 1.0 / v.fps)
+    np.testing.assert_allclose(qd, fd_qd[1:-1], atol=1e-9)
+    np.testing.assert_allclose(qdd, fd_qdd[1:-1], atol=1e-6)
+
+
+def test_generator_makes_an_invalid_motion_valid():
+    """A fresh body and a short walk: the kinematic motion needs a COP off the foot (invalid);
+    after make_valid the same checks pass with a deviation of a few degrees."""
+    from ddid_jax import motions
+
+    model = skeleton44(1.66, 61.0)
+    m = motions.walk(model, speed=1.25, duration_s=1.0)
+    qd, qdd = finite_differences(m.q, 1.0 / m.fps)
+    stand_in = S.ground_truth(model, m.q, qd, qdd, m.contact)
+    before = S.physical_validity(model, m.q, qd, qdd, stand_in.chi, m.contact)
+    assert before.cop_outside_max_m > 0.05  # the motion itself asks for a COP off the foot
+    v = S.make_valid(model, m)
+    vqd, vqdd = v.derivatives()
+    _valid(S.physical_validity(model, v.q, vqd, vqdd, v.chi, v.schedule))
+    rot = np.array([k != "translational" for k in model.coordinate_kinds])
+    assert np.degrees(np.abs(v.q_ext - m.q)[:, rot].max()) < 5.0
+
+
+def test_valid_database_reads_back_as_prior(tmp_path):
+    from ddid_jax.io.database import MotionDatabase
+    from ddid_jax.prior import PriorDatabase, shared_layout
+
+    path = tmp_path / "valid.h5"
+    models = S.write_valid_database(path, ["walk", "SyntheticValid/s1/run"], duration_s=1.0)
+    assert set(models) == {f"{S.VALID_DATASET}/s{i}" for i in range(1, 5)}
+    with MotionDatabase(path) as db:
+        trials = db.trials()
+    assert {t.category for t in trials} == {"walk", "run"} and len(trials) == 9
+    assert all(t.n_frames == 100 for t in trials)
+    walk = next(t for t in trials if t.category == "walk")
+    assert set(np.unique(primitive_codes(walk.contact))) >= {1, 2, 3}  # right, left and double support
+    pdb = PriorDatabase.from_database(path)
+    data = pdb.select(shared_layout(list(pdb.models.values())))
+    assert data.n_rows == 900
+    with pytest.raises(InputError, match="unknown synthetic"):
+        S.write_valid_database(tmp_path / "x.h5", ["swim"])
+    with pytest.raises(InputError, match="no synthetic motion library"):
+        S.load_library(tmp_path / "missing.h5")

@@ -86,12 +86,14 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
 
 
 def git_commit(repo: Path = REPO) -> str:
-    """``<hash>`` of HEAD, with ``(+ uncommitted changes)`` when the tree is dirty; read only."""
+    """``<hash>`` of HEAD, with ``(+ uncommitted changes)`` when the tree is dirty outside
+    ``experiments/results`` (what the experiments write there is not code); read only."""
     try:
         head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=repo, capture_output=True, text=True, timeout=10)
         if head.returncode != 0:
             return "unknown (not a git checkout)"
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=repo,
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
+                                ":(exclude)experiments/results"], cwd=repo,
                                capture_output=True, text=True, timeout=10)
         return head.stdout.strip() + (" (+ uncommitted changes)" if dirty.stdout.strip() else "")
     except (OSError, subprocess.SubprocessError):

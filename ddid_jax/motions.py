@@ -9,49 +9,66 @@ meant as *starting points* for a spacetime optimiser that corrects them until th
 dynamically valid, so each one is built to need as small a correction as possible:
 
 * **Smooth**: every coordinate is C2 in time (positions, velocities, accelerations continuous).
-  Curves are truncated Fourier series (periodic motions), quintic Hermite pieces (the jump) or
-  C2 blends of those (quintic smootherstep ``6u^5 - 15u^4 + 10u^3``, whose first and second
-  derivatives vanish at both ends).
+  Curves are truncated Fourier series (periodic motions), quintic Hermite pieces (the jump, the
+  feet's rolls) or C2 blends of those (quintic smootherstep ``6u^5 - 15u^4 + 10u^3``, whose
+  first and second derivatives vanish at both ends); everything is a function of continuous
+  time, sampled at ``fps``.
 * **Planted feet do not slide**: a stance foot is a rigid body that only rolls on the floor. Its
   pose is a *footprint* (heel position and yaw, fixed for the stance) and a pitch angle: pitched
   up (heel strike) it rotates about its rearmost contact points, pitched down (heel rise, push
   off) about its foremost one, flat in between; the pivot stays where it is and the lowest
-  contact point is on the floor (y = 0) to IK round-off. The leg coordinates (hip flexion /
-  adduction / rotation, knee, ankle, subtalar, foot rotation) are solved for that pose by
-  damped Gauss-Newton inverse kinematics (MuJoCo C on the host), regularised towards the
-  reference curves (this picks the one redundant direction, the knee's swivel).
+  contact point is on the floor (y = 0; to ~0.03 mm, the IK's regularisation). The leg
+  coordinates (hip flexion / adduction / rotation, knee, ankle, subtalar, foot rotation) are
+  solved for that pose by Gauss-Newton inverse kinematics on all contact points (MuJoCo C on
+  the host), regularised towards the reference curves (this picks the one redundant direction,
+  the knee's swivel). The pelvis is placed (height for walk and turn, the COM design's mean
+  height for run and hop, take-off and landing heights for the jump) so that the planted legs
+  reach their feet with the knees at least as flexed as the reference curves.
 * **Swing / flight legs** follow the reference curves plus an offset ``Delta = q_IK - q_ref``
-  that is C2-blended across the swing: for a window after lift-off (before touch-down) the leg
-  keeps solving the *continued* stance pose (the foot rolling on as if still planted) and the
-  offset fades, through a smootherstep, into a straight line between the lift-off and
-  touch-down offsets. So position, velocity and acceleration are continuous at every contact
-  event, with no extrapolation.
+  carried over from the planted leg: across a swing it is a straight line between the lift-off
+  and touch-down values plus, in a window after lift-off and before touch-down, the planted
+  offset's value, velocity and acceleration at the event, each faded by a smootherstep
+  (:func:`_blend`; the jets come from IK at four sub-frame samples at each event). So position,
+  velocity and acceleration are continuous at every contact event. Where the blend would let a
+  swing foot graze the floor, a C2 bump on hip, knee or ankle flexion lifts it clear
+  (:data:`SWING_CLEARANCE_M`).
 * **Ballistic flight**: for run, jump and hop the whole-body centre of mass is *designed*
   (from a ground-reaction-force model, or from Hermite knots for the jump) with exactly
   ``-g`` vertical and zero horizontal acceleration whenever no foot is on the floor; the
   pelvis translation is then ``com_design - (com - pelvis)`` of the current posture,
   iterated with the leg IK to a fixed point (the COM depends on the legs, the stance legs on
-  the pelvis), so the host COM follows the design to < 1 mm.
+  the pelvis), so the host COM follows the design to ~0.05 mm. In the flights of jump and hop
+  the pelvis tilt is also corrected so that the sagittal angular momentum about the COM stays
+  at its take-off value (:func:`_flight_tilt_correction`; the correction returns to zero within
+  the landing stance; not for run, see :data:`RUN_CONSERVE_FLIGHT`). Walk and turn design the COM's motion along the path only (constant speed plus the
+  walking fluctuation), which keeps their fore-aft forces walking-sized.
 * **Contact labels** are the stance schedule the motion was built from (a foot is in contact
   exactly while it is planted, whose lowest point is then on the floor by construction);
   flight (no foot in contact) is allowed for run, jump and hop. Swing feet approach and leave
   the floor tangentially (zero velocity at touch-down and lift-off), so a height threshold would
   label a few swing frames near the floor as contact; the schedule does not.
 
-What kinematics cannot do: the whole-body angular momentum is not regulated and the required
-centre of pressure is not placed under the stance foot (walk and turn do not even regulate the
-COM: their pelvis moves at constant speed as in :func:`ddid_jax.synthetic.synthesize_walk`).
-Those are the spacetime optimiser's job. The foot is rigid: with the heel up it rests on its
-toe point only (the model has no toe joint), so the support is a point there.
+What kinematics cannot do (measured on skeleton44(1.75, 70), the standard set): the centre of
+pressure the motion requires is not placed under the stance foot (single support: median 6-7
+cm off the heel-toe segment for walk and turn, 90th percentile 13-21 cm; run and hop similar in
+mid-stance but unbounded near touch-down and lift-off, where the vertical force vanishes); the
+frontal and transverse angular momentum is not regulated at all, the sagittal one only in the
+flights of jump and hop (residual change over a flight ~2 kg m^2/s; a running flight changes it
+by ~16 kg m^2/s, a few degrees of trunk tilt); walk and turn do not regulate the COM's height
+(their vertical force is 0.4-1.7 body weight). Those are the spacetime optimiser's job.
+The foot is rigid: with the heel up it rests on its toe point only (the model has no toe
+joint), so the support is a point there.
 
 Sources of the curves
 ---------------------
 * Walking: Winter (1991) / Perry (1992) sagittal curves and the pelvis, trunk and arm patterns
-  of :mod:`ddid_jax.synthetic` (reused, not copied).
+  of :mod:`ddid_jax.synthetic` (reused, not copied); stance timing after Perry (1992) (toe-off
+  at 61 %, foot flat at 10 %); COM speed fluctuation ~+-6 % (inverted pendulum, fastest in
+  double support).
 * Running: hip, knee, ankle after Novacheck (1998) "The biomechanics of running", Gait Posture
   7:77-95, Fig. 6-8 (about 3.2 m/s: hip -10..+40 deg, knee 15-40 in stance and up to ~95 in
   swing, ankle -20..+20); stride frequency and duty factor after Cavanagh & Kram (1989) and
-  Novacheck (1998) (stride frequency ~1.4 Hz at 3 m/s, contact 35-40 % of the stride);
+  Novacheck (1998) (stride frequency ~1.4 Hz at 3 m/s, contact ~35 % of the stride);
   vertical ground-reaction force a half-sine (the spring-mass model, Blickhan 1989),
   horizontal a braking/propulsion pair.
 * Jump: countermovement jump phases after Linthorne (2001) "Analysis of standing vertical
@@ -84,7 +101,6 @@ from ddid_jax.synthetic import (
     _fill,
     _periodic_curve,
     model_height,
-    synthesize_walk,
 )
 
 G = 9.80665
@@ -181,11 +197,6 @@ def hermite_path(knots: Sequence[tuple[float, float, float, float]]) -> Callable
 def _rot_y(a: float) -> np.ndarray:
     c, s = math.cos(a), math.sin(a)
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
-def _rot_z(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def _positive(fn: str, **values) -> None:
@@ -795,17 +806,6 @@ def _reach(body: _Body, t: np.ndarray, q_ref: np.ndarray, stances: list[_Stance]
     return out
 
 
-def _fourier_fit(phase: np.ndarray, y: np.ndarray, harmonics: int) -> Callable[[np.ndarray], np.ndarray]:
-    """Least-squares 1-periodic Fourier series of ``harmonics`` harmonics through ``(phase, y)``."""
-    def basis(p):
-        k = np.arange(1, harmonics + 1)
-        a = 2 * np.pi * np.outer(p, k)
-        return np.concatenate([np.ones((p.size, 1)), np.cos(a), np.sin(a)], axis=1)
-
-    coef = np.linalg.lstsq(basis(phase), y, rcond=None)[0]
-    return lambda p: basis(np.asarray(p, float)) @ coef
-
-
 # ------------------------------------------------------------------------------------------------
 # Walking
 # ------------------------------------------------------------------------------------------------
@@ -829,9 +829,6 @@ WALK_KNEE_MIN_DEG = 10.0
 """Stance knees are kept at least this flexed when the pelvis height is chosen (Winter's curve
 has 4-5 deg at heel strike and in terminal stance, where the leg is then so close to straight
 that the few millimetres the COM design moves the pelvis would put the foot out of reach)."""
-WALK_HEIGHT_HARMONICS = 4
-"""Harmonics of the pelvis height fitted under the legs' reach (stance knees >= the reference)."""
-
 
 def _stride_length(model: BodyModel, speed: float, stride_scale: float) -> float:
     return STRIDE_LENGTH_PER_HEIGHT * model_height(model) * math.sqrt(speed / DEMO_SPEED_M_S) * stride_scale
@@ -1014,20 +1011,28 @@ def walk(
     """Straight walking along +X at ``speed`` [m/s].
 
     Joint curves, pelvis rotations, trunk and arms, lateral sway, stride length
-    (``STRIDE_LENGTH_PER_HEIGHT * height * sqrt(speed / 1.2) * stride_scale``) and the starting
-    phase ``phase0`` (0 = right heel strike) are those of :func:`ddid_jax.synthetic.
-    synthesize_walk` (Winter 1991, Perry 1992). On top of them (module docstring):
+    (``STRIDE_LENGTH_PER_HEIGHT * height * sqrt(speed / 1.2) * stride_scale``; ``stride_scale``
+    also scales the sagittal swing amplitudes) and the starting phase ``phase0`` (0 = right heel
+    strike) are those of :func:`ddid_jax.synthetic.synthesize_walk` (Winter 1991, Perry 1992;
+    the curves come from its :func:`~ddid_jax.synthetic._fill`). On top of them (module
+    docstring):
 
-    * stances: each foot from its heel strike to toe-off at :data:`WALK_TOE_OFF` of the cycle
-      (double support 2 x 11 %), heel strike to foot flat over :data:`WALK_FOOT_FLAT`, heel rise
-      over the last :data:`WALK_HEEL_RISE`, with the reference curves' foot pitch at heel strike
-      and toe-off; footprints where the reference puts the foot in its flat phase;
-    * pelvis height: the reference's is replaced by a smooth periodic curve
-      (:data:`WALK_HEIGHT_HARMONICS` harmonics) just under the height at which the planted legs
-      reach their feet with the reference knee flexion (Winter's curves put the pelvis too high
-      for the leading foot at heel strike by ~10 cm on this skeleton);
-    * planted legs by IK (no sliding, lowest point on the floor), swing legs blended;
-      the pelvis moves forward at constant ``speed`` (the COM is not regulated).
+    * stances: each foot from heel strike to toe-off at :data:`WALK_TOE_OFF` of the cycle (double
+      support 2 x 11 %); the foot rolls down about the heel over :data:`WALK_FOOT_FLAT` (starting
+      at :data:`WALK_FOOT_SLAP` x its mean rate), lies flat, and rolls up about the toe over the
+      last :data:`WALK_HEEL_RISE`, with the reference curves' foot pitch (and pitch rate at
+      toe-off) at both events; footprints where the reference puts the foot in its flat phase,
+      all shifted along the path by the amount that lets the pelvis be highest;
+    * pelvis height: not the reference's (Winter's curves put it too high for the leading foot at
+      heel strike by ~10 cm on this skeleton) but a smooth periodic curve just under the height
+      at which the planted legs reach their feet with the knees at least as flexed as the
+      reference curve and :data:`WALK_KNEE_MIN_DEG` (:func:`_walk_geometry`);
+    * pelvis along the path: such that the whole-body COM moves at ``speed`` plus the walking
+      fluctuation :data:`WALK_SPEED_FLUCTUATION` (iterated with the IK; fore-aft forces stay
+      within 0.1-0.15 body weight instead of the ~1 body weight a constant-speed pelvis would
+      ask for); its height and lateral motion are not regulated;
+    * planted legs by IK (no sliding, lowest point on the floor), swing legs blended, swing feet
+      lifted clear of the floor where the blend would graze it (:func:`_clear_swings`).
     """
     fn = "walk"
     n = _frames(fn, duration_s, fps, 0.5)
@@ -1159,10 +1164,11 @@ def turn(
     """Walking along a circular arc: the heading (``pelvis_rotation``; positive turns left,
     from +X towards -Z) changes by ``turn_deg`` over the clip at a constant rate, the path
     curves accordingly (radius ``speed / rate``), the body leans into the turn, and the legs keep
-    walking with the gait of :func:`walk` (same curves, stances, pelvis height; footprints where
-    the turning reference puts each foot, so the outer steps are longer, and each planted foot
-    keeps its yaw while the body turns over it: the hip and foot rotations take it up).
-    See :func:`_turn_path`."""
+    walking with the gait of :func:`walk` (same curves, stances, COM speed along the path;
+    footprints where the turning reference puts each foot, so the outer steps are longer, and
+    each planted foot keeps its yaw while the body turns over it: hip rotation, subtalar and foot
+    rotation take it up). The pelvis is lowered below :func:`walk`'s height by whatever this
+    clip's leaning, turning legs need to reach their feet. See :func:`_turn_path`."""
     fn = "turn"
     n = _frames(fn, duration_s, fps, 0.5)
     _positive(fn, speed=speed, stride_scale=stride_scale)
@@ -1237,8 +1243,16 @@ RUN_BRAKING = 0.15
 RUN_LATERAL = 0.03
 """Peak lateral / vertical force (towards the other side, alternating)."""
 RUN_FOOT_UNDER_COM = None
-"""Footprints placed so that the COM is over this fraction of the heel-toe length at
-mid-stance (the centre of pressure of rear-foot strikers is near mid-foot then)."""
+"""``None``: footprints where the reference curves put the feet in mid-stance. A fraction
+``x``: each footprint moved so that the COM at mid-stance is over ``x`` of the heel-toe length
+instead (the spring-mass symmetric stance); with the 0.25 s contact that puts the foot ~0.3 m
+ahead at touch-down and asks for a much more crouched stance, so it is off."""
+RUN_CONSERVE_FLIGHT = False
+"""Whether to hold the sagittal angular momentum constant in the running flights as for hop and
+jump. Off: the correction (~3 deg of pelvis tilt per flight) has to be undone within the 0.25 s
+stance, which moves the centre of pressure the stance asks for from ~6 cm to ~25 cm (median)
+off the foot; left in, each flight changes the angular momentum by ~16 kg m^2/s, which the
+spacetime optimiser can remove with a few degrees of trunk motion."""
 RUN_FOOT_FLAT = 0.2
 RUN_HEEL_RISE = 0.5
 """Foot flat and heel rise, fractions of the stance (rear-foot strike)."""
@@ -1252,11 +1266,11 @@ knee has stopped extending at toe-off as in Novacheck's curves)."""
 
 def run_cadence(model: BodyModel, speed: float) -> tuple[float, float]:
     """``(stride frequency [Hz], duty factor)`` at ``speed`` [m/s]: stride frequency
-    ``(1.2 + 0.05 v) sqrt(1.75 / height)`` (1.35 Hz at 3 m/s; Cavanagh & Kram 1989, Weyand et al.
-    2000), duty factor ``0.365 - 0.04 (v - 3)`` clipped to [0.25, 0.45] (contact ~0.27 s at 3 m/s,
-    ~0.23 s at 4 m/s)."""
-    f = (1.2 + 0.05 * speed) * math.sqrt(1.75 / model_height(model))
-    duty = float(np.clip(0.365 - 0.04 * (speed - 3.0), 0.25, 0.45))
+    ``(1.27 + 0.05 v) sqrt(1.75 / height)`` (1.42 Hz, 170 steps/min, at 3 m/s; Cavanagh & Kram
+    1989, Weyand et al. 2000), duty factor ``0.35 - 0.04 (v - 3)`` clipped to [0.25, 0.45]
+    (contact ~0.25 s at 3 m/s, ~0.21 s at 4 m/s)."""
+    f = (1.27 + 0.05 * speed) * math.sqrt(1.75 / model_height(model))
+    duty = float(np.clip(0.35 - 0.04 * (speed - 3.0), 0.25, 0.45))
     return f, duty
 
 
@@ -1296,17 +1310,137 @@ def _run_angles(model: BodyModel, phase: np.ndarray, duty: float) -> np.ndarray:
     return q
 
 
+FLIGHT_MOMENTUM_PASSES = 2
+"""Passes of the flight angular-momentum correction (:func:`_flight_tilt_correction`)."""
+MOMENTUM_FADE_S = 0.15
+"""Longest window after landing over which the correction's tilt rate fades."""
+MOMENTUM_RETURN_S = 0.4
+"""Longest time after landing over which the accumulated tilt correction returns to zero."""
+MOMENTUM_ONSET_S = 0.04
+"""The correction's tilt rate is switched on over this much of each flight's start."""
+
+
+def _centroidal_momentum(body: _Body, t: np.ndarray, q: np.ndarray):
+    """Whole-body angular momentum about the COM ``L`` (T, 3) of the uniformly sampled motion
+    ``q`` (spline velocities), and ``I`` (T,): the z angular momentum per unit pelvis-tilt rate."""
+    from ddid_jax.kinematics import derivatives
+
+    qd, _ = derivatives(t, q, method="spline")
+    lifted = body.qpos(q)
+    m, d = body.m, body.d
+    it = body.ix["pelvis_tilt"]
+    L = np.empty((t.size, 3))
+    I = np.empty(t.size)
+    for i in range(t.size):
+        d.qpos[:] = lifted.qpos[i]
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        for vel, store in ((lifted.jac[i] @ qd[i], "L"), (lifted.jac[i][:, it], "I")):
+            d.qvel[:] = vel
+            mujoco.mj_comVel(m, d)
+            mujoco.mj_subtreeVel(m, d)
+            if store == "L":
+                L[i] = d.subtree_angmom[0]
+            else:
+                I[i] = d.subtree_angmom[0][2]
+    return L, I
+
+
+def _flight_tilt_correction(body: _Body, t: np.ndarray, q: np.ndarray, contact: np.ndarray,
+                            zero_net: bool = False) -> np.ndarray:
+    """Pelvis-tilt increment (T,) that keeps the sagittal (z) angular momentum about the COM at
+    its take-off value through every flight: in flight the tilt rate is raised by
+    ``(L_z(take-off) - L_z) / I`` (switched on by a smootherstep over the first
+    :data:`MOMENTUM_ONSET_S`, so the take-off is untouched and C2); after landing the rate's jet
+    fades (like :func:`_blend`) and the accumulated tilt returns to zero by a smootherstep, both
+    within the landing stance (the ground may exert moments there). Exact only to first order
+    (the motion's other parts respond to the tilt), hence :data:`FLIGHT_MOMENTUM_PASSES`. With
+    ``zero_net`` the held momentum is instead the one that leaves no net tilt over the flight
+    (tried for running: it halves the flight's error but doubles the stance's)."""
+    flight = ~contact.any(1)
+    runs = [(a, b) for a, b in _runs_of(flight) if a > 1 and b < t.size - 2 and b - a >= 3]
+    if not runs:
+        return np.zeros(t.size)
+    L, I = _centroidal_momentum(body, t, q)
+    dt = t[1] - t[0]
+    total = np.zeros(t.size)
+    starts = [a for a, _ in runs[1:]] + [t.size]
+    for (a, b), nxt in zip(runs, starts):
+        r = np.zeros(t.size)
+        on = smootherstep((t[a:b] - t[a - 1]) / MOMENTUM_ONSET_S)
+        if zero_net:  # the constant momentum that leaves no net tilt over the flight
+            target = float((on * L[a:b, 2] / I[a:b]).sum() / (on / I[a:b]).sum())
+        else:
+            target = L[a - 1, 2]
+        r[a:b] = on * (target - L[a:b, 2]) / I[a:b]
+        stop = next((i for i in range(b, t.size) if not contact[i].any()), t.size)  # end of landing stance
+        stop = min(stop, nxt)
+        room = (stop - b) * dt
+        v0, v1 = r[b - 1], (r[b - 1] - r[b - 2]) / dt
+        w = min(MOMENTUM_FADE_S, 0.4 * room)
+        idx = np.arange(b, stop)
+        tau = t[idx] - t[b - 1]
+        if w > 0:
+            r[idx] = (1 - smootherstep(tau / w)) * v0 + (1 - smootherstep(tau / (0.6 * w))) * v1 * tau
+        delta = np.concatenate([[0.0], np.cumsum(0.5 * (r[1:] + r[:-1]) * dt)])
+        span = min(0.9 * room, MOMENTUM_RETURN_S)
+        if span > 0:
+            delta -= delta[-1] * smootherstep((t - t[b - 1]) / span)
+        else:
+            delta -= delta[-1] * (t > t[b - 1])
+        total += delta
+    return total
+
+
+def _runs_of(b: np.ndarray) -> list[tuple[int, int]]:
+    d = np.diff(np.concatenate([[0], b.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
+
+
+def _conserving_flight(body: _Body, t: np.ndarray, stances: list[_Stance], realise_with,
+                       zero_net: bool = False) -> np.ndarray:
+    """``realise_with(tilt_increment(t))`` repeated with the flight angular-momentum correction
+    (:func:`_flight_tilt_correction`) accumulated :data:`FLIGHT_MOMENTUM_PASSES` times. A pass
+    whose correction puts a planted foot out of reach (the tilt moves the hips at landing) is
+    retried at half and a quarter of its size, then dropped: the motion is never worse than
+    without."""
+    contact = _contact(t, stances)
+    corr = np.zeros(t.size)
+    q = realise_with(lambda tt: np.zeros(np.size(tt)))
+    for _ in range(FLIGHT_MOMENTUM_PASSES):
+        step = _flight_tilt_correction(body, t, q, contact, zero_net)
+        if not np.any(step):
+            break
+        for scale in (1.0, 0.5, 0.25):
+            trial = corr + scale * step
+            spline = CubicSpline(t, trial, bc_type="natural")  # held constant outside the grid
+            try:
+                q = realise_with(lambda tt, f=spline: f(np.clip(np.asarray(tt, float), t[0], t[-1])))
+            except _Unreachable:
+                continue
+            corr = trial
+            break
+        else:
+            spline = CubicSpline(t, corr, bc_type="natural")
+            q = realise_with(lambda tt, f=spline: f(np.clip(np.asarray(tt, float), t[0], t[-1])))
+            break
+    return q
+
+
 def _com_driven(body: _Body, angles: Callable[[np.ndarray], np.ndarray], com_osc: Callable[[np.ndarray], np.ndarray],
                 stances: list[_Stance], t: np.ndarray, knee_ref: Callable[[np.ndarray], np.ndarray], fn: str,
-                margin: float = 3e-3, under_com: float | None = None) -> np.ndarray:
+                margin: float = 3e-3, under_com: float | None = None, conserve_flight: bool = True) -> np.ndarray:
     """Realises a motion whose COM is ``com_osc(t) + (0, y_mean, 0)``: the pelvis follows the
     COM design; ``y_mean`` is the highest that keeps every planted knee flexed at least as
     much as ``knee_ref(t) (T, 2)`` (minus ``margin`` [m]). Footprints missing are taken from
     the reference; with ``under_com`` each is then moved along its heading so that the COM at
     mid-stance is over that fraction of the heel-toe length (the spring-mass leg is symmetric
-    about mid-stance, where the force points at the COM)."""
+    about mid-stance, where the force points at the COM). With ``conserve_flight`` the
+    sagittal angular momentum is held constant through every flight
+    (:func:`_conserving_flight`)."""
     ix = body.ix
     y_mean = [0.0]
+    tilt = [lambda tt: np.zeros(np.size(tt))]
 
     def design(tt):
         c = com_osc(tt)
@@ -1315,6 +1449,7 @@ def _com_driven(body: _Body, angles: Callable[[np.ndarray], np.ndarray], com_osc
 
     def reference(tt):
         q = angles(tt)
+        q[:, ix["pelvis_tilt"]] += tilt[0](tt)
         q[:, body.pelvis_t] += design(tt) - body.com(q)
         return q
 
@@ -1333,14 +1468,21 @@ def _com_driven(body: _Body, angles: Callable[[np.ndarray], np.ndarray], com_osc
     if not ok.any():
         raise InputError(f"{fn}: no planted foot in the clip (internal)")
     y_mean[0] = float((env[ok] - q0[ok, ix["pelvis_ty"]]).min()) - margin
-    for attempt in range(4):  # the IK'd legs move the COM a little: lower the design if they miss
-        try:
-            return _realise(body, t, reference, stances, com_design=design, fn=fn)
-        except _Unreachable as e:
-            if attempt == 3:
-                raise
-            y_mean[0] -= 1.5 * e.miss_m + 2e-3
-    raise AssertionError("unreachable")
+
+    def realise_with(tilt_increment):
+        tilt[0] = tilt_increment
+        for attempt in range(4):  # the IK'd legs move the COM a little: lower the design if they miss
+            try:
+                return _realise(body, t, reference, stances, com_design=design, fn=fn)
+            except _Unreachable as e:
+                if attempt == 3:
+                    raise
+                y_mean[0] -= 1.5 * e.miss_m + 2e-3
+        raise AssertionError("unreachable")
+
+    if not conserve_flight:
+        return realise_with(lambda tt: np.zeros(np.size(tt)))
+    return _conserving_flight(body, t, stances, realise_with)
 
 
 def run(
@@ -1362,11 +1504,12 @@ def run(
       warped so their toe-off falls at ``duty``), pelvis, trunk and arm patterns as listed in
       the module constants.
     * COM designed from ground-reaction-force shapes (:func:`_stance_bump`): vertical a
-      half-sine per stance (impulse = body weight x step time; peak ``pi/2 / duty / 2`` BW,
-      2.1 BW at 3 m/s), horizontal braking then propulsion (:data:`RUN_BRAKING`), lateral
+      half-sine per stance (impulse = body weight x step time; peak ``pi / (4 duty)`` BW,
+      2.2 BW at 3 m/s), horizontal braking then propulsion (:data:`RUN_BRAKING`), lateral
       towards the other side (:data:`RUN_LATERAL`); ballistic (-g, constant horizontal velocity)
       in flight. Its mean height is the highest that keeps the stance knees at least as flexed
       as the reference curve; the pelvis follows from the COM.
+    * The flight's angular momentum is not corrected (:data:`RUN_CONSERVE_FLIGHT`).
     """
     fn = "run"
     n = _frames(fn, duration_s, fps, 0.5)
@@ -1415,7 +1558,7 @@ def run(
         s.acc_off = 0.0
     kr, kl = body.ix["knee_angle_r"], body.ix["knee_angle_l"]
     q = _com_driven(body, angles, com_osc, stances, t, lambda tt: angles(tt)[:, [kr, kl]], fn,
-                    under_com=RUN_FOOT_UNDER_COM)
+                    under_com=RUN_FOOT_UNDER_COM, conserve_flight=RUN_CONSERVE_FLIGHT)
     clip = slice(pad, pad + n)
     return Motion(name or f"run_{speed:g}ms", "run", t[clip] - t[pad], q[clip], _contact(t, stances)[clip], float(fps))
 
@@ -1448,6 +1591,13 @@ JUMP_FOOT_RATE = 8.0
 """Foot pitch rate at take-off (plantarflexing) and landing (heel coming down), rad/s: the feet
 rolling on their toes give the COM much of its take-off / landing velocity, so the knees need
 not extend / flex at singular rates near full extension."""
+JUMP_STANCE_DEG = (3.0, 6.0, 3.0)
+"""Hip flexion, knee flexion and ankle dorsiflexion of the quiet stance before and after the jump
+(soft knees, as people stand; with straight knees the standing legs would sit on the IK's
+singularity and any millimetre of COM adjustment would put the feet out of reach)."""
+JUMP_REACH_MARGIN_M = 0.015
+"""Take-off and landing COM heights this far below the legs' reach (room for the IK'd legs'
+own COM shift and the flight's tilt correction)."""
 JUMP_BOTTOM_ACCEL = 1.0
 """COM acceleration at the bottom of the countermovement, g (force 2 BW)."""
 
@@ -1467,7 +1617,8 @@ def jump(
     recovery to quiet stance; vertical, or ``forward_m`` forward (landing footprints that far
     ahead).
 
-    Timeline (s): stand 0.3, countermovement (unweighting and braking) 0.45 to the lowest point
+    Timeline (s): quiet stance 0.3 (soft knees, :data:`JUMP_STANCE_DEG`), countermovement
+    (unweighting and braking) 0.45 to the lowest point
     (COM ``depth_m`` below standing, default :data:`JUMP_DEPTH_PER_HEIGHT` x height), propulsion
     0.28, flight, landing absorption 0.25 to 0.6 x depth, recovery 0.5, then quiet stance to
     ``duration_s`` (phases after Linthorne 2001). The COM's vertical path is a C2 chain of quintic
@@ -1479,15 +1630,18 @@ def jump(
     20 % after landing). Feet flat until the heels rise over the last 0.15 s of the push-off;
     landing on the toes, heels down in 0.1 s. Trunk lean, arm swing (back in the
     countermovement, up at take-off) and the flight's leg tuck are knot curves
-    (:func:`_knot_curves`); the planted legs are IK, the flight legs blended.
+    (:func:`_knot_curves`); the planted legs are IK, the flight legs blended, and in flight the
+    pelvis tilt keeps the sagittal angular momentum at its take-off value
+    (:func:`_flight_tilt_correction`; undone during the landing).
     """
     fn = "jump"
     _positive(fn, flight_s=flight_s)
     _finite(fn, forward_m=forward_m)
-    if not 0.1 <= flight_s <= 0.8:
-        raise InputError(f"{fn}: flight_s = {flight_s} s is outside 0.1-0.8 s")
-    if not 0.0 <= forward_m <= 1.5:
-        raise InputError(f"{fn}: forward_m = {forward_m} m is outside 0-1.5 m")
+    if not 0.25 <= flight_s <= 0.45:
+        raise InputError(f"{fn}: flight_s = {flight_s} s is outside the 0.25-0.45 s this jump covers")
+    if not 0.0 <= forward_m <= 0.3:
+        raise InputError(f"{fn}: forward_m = {forward_m} m is outside the 0-0.3 m this jump covers")
+    body = _Body(model, fn)
     H = model_height(model)
     depth = JUMP_DEPTH_PER_HEIGHT * H if depth_m is None else depth_m
     _positive(fn, depth_m=depth)
@@ -1497,20 +1651,20 @@ def jump(
     t_lb = t_land + 0.25
     t_st = t_lb + 0.5
     n = _frames(fn, duration_s, fps, t_st + 0.05)
-    body = _Body(model, fn)
     ix = body.ix
     heel_r = 0.15
+    sh, sk, sa = JUMP_STANCE_DEG  # quiet stance: knees soft, so the planted legs are never straight
     curves = {
-        "pelvis_tilt": [(t_cm, 0), (t_bot, -35), (t_to, 3), (t_to + 0.5 * flight_s, -5), (t_lb, -25), (t_st, 0)],
-        "lumbar_extension": [(t_cm, 0), (t_bot, -10), (t_to, 5), (t_land, 0), (t_lb, -8), (t_st, 0)],
-        "neck_extension": [(t_cm, 0), (t_bot, 20), (t_to, -4), (t_land, 0), (t_lb, 15), (t_st, 0)],
-        "hip_flexion_r": [(t_cm, 0), (t_bot, 80), (t_to, 0), (t_to + 0.5 * flight_s, 30), (t_land, 15), (t_lb, 60),
-                          (t_st, 0)],
-        "knee_angle_r": [(t_cm, 0), (t_bot, 90), (t_to, 15), (t_to + 0.5 * flight_s, 40), (t_land, 25), (t_lb, 70),
-                         (t_st, 3)],
-        "ankle_angle_r": [(t_cm, 0), (t_bot, 25), (t_to, -35), (t_to + 0.5 * flight_s, -15), (t_land, -20),
-                          (t_lb, 20), (t_st, 0)],
-        "arm_flex_r": [(t_cm, 0), (t_bot, -50), (t_to, 140), (t_land, 50), (t_lb, 25), (t_st, 0)],
+        "pelvis_tilt": [(t_cm, 0), (t_bot, -35), (t_to, 3), (t_lb, -25), (t_st, 0)],
+        "lumbar_extension": [(t_cm, 0), (t_bot, -10), (t_to, 5), (t_lb, -8), (t_st, 0)],
+        "neck_extension": [(t_cm, 0), (t_bot, 20), (t_to, -4), (t_lb, 15), (t_st, 0)],
+        "hip_flexion_r": [(t_cm, sh), (t_bot, 80), (t_to, 0), (t_to + 0.5 * flight_s, 30), (t_land, 15), (t_lb, 60),
+                          (t_st, sh)],
+        "knee_angle_r": [(t_cm, sk), (t_bot, 90), (t_to, 15), (t_to + 0.5 * flight_s, 40), (t_land, 25), (t_lb, 70),
+                         (t_st, sk)],
+        "ankle_angle_r": [(t_cm, sa), (t_bot, 25), (t_to, -35), (t_to + 0.5 * flight_s, -15), (t_land, -20),
+                          (t_lb, 20), (t_st, sa)],
+        "arm_flex_r": [(t_cm, 0), (t_bot, -50), (t_to, 140), (t_lb, 25), (t_st, 0)],
         "elbow_flex_r": [(t_cm, 10), (t_bot, 30), (t_to, 20), (t_land, 30), (t_st, 10)],
         "arm_add_r": [(t_cm, -5), (t_to, -15), (t_land, -15), (t_st, -5)],
     }
@@ -1521,6 +1675,7 @@ def jump(
     # footprints: where the standing pose puts the feet; landing ones forward_m ahead
     q_stand = angles(np.array([0.0]))
     q_stand[:, body.pelvis_t[[0, 2]]] = 0.0
+    q_stand[:, ix["pelvis_ty"]] -= body.feet(q_stand)[0][0, :, :, 1].min()  # soles on the floor
     P, R, _ = body.feet(q_stand)
     yaw = body.attitude(R)[0, :, 0]
     rad = math.radians
@@ -1541,7 +1696,7 @@ def jump(
     knee = np.radians([[15.0, 15.0], [25.0, 25.0]])
     reach = _reach(body, ev, q_ev, stances, knee).min(1)
     c_y = body.com(q_ev)[:, 1] - q_ev[:, ix["pelvis_ty"]]
-    y_to, y_land = reach + c_y - 5e-3
+    y_to, y_land = reach + c_y - JUMP_REACH_MARGIN_M
     v_to = (y_land - y_to) / flight_s + 0.5 * G * flight_s
     Y = hermite_path([(0.0, y_s, 0, 0), (t_cm, y_s, 0, 0), (t_bot, y_s - depth, 0, JUMP_BOTTOM_ACCEL * G),
                       (t_to, y_to, v_to, -G), (t_land, y_land, v_to - G * flight_s, -G),
@@ -1553,13 +1708,20 @@ def jump(
     def design(tt):
         return np.stack([Xc(tt), Y(tt), np.full(np.size(tt), z_s)], axis=1)
 
+    tilt = [lambda tt: np.zeros(np.size(tt))]
+
     def reference(tt):
         q = angles(tt)
+        q[:, ix["pelvis_tilt"]] += tilt[0](tt)
         q[:, body.pelvis_t] += design(tt) - body.com(q)
         return q
 
+    def realise_with(tilt_increment):
+        tilt[0] = tilt_increment
+        return _realise(body, t, reference, stances, com_design=design, fn=fn)
+
     t = np.arange(n) / fps
-    q = _realise(body, t, reference, stances, com_design=design, fn=fn)
+    q = _conserving_flight(body, t, stances, realise_with)
     return Motion(name or "jump", "jump", t, q, _contact(t, stances), float(fps))
 
 
@@ -1609,7 +1771,8 @@ def hop(
       keeps the stance knee at least as flexed as :data:`HOP_KNEE_FLEXION_DEG`.
     * Reference curves: :data:`HOP_HIP_FLEXION_DEG` etc. for the hopping leg, the free leg
       held at :data:`HOP_FREE_LEG_DEG`, arms abducted :data:`HOP_ARM_ABDUCTION_DEG` with a small
-      swing, trunk bent towards the stance leg.
+      swing, trunk bent towards the stance leg; in flight the pelvis tilt keeps the sagittal
+      angular momentum constant (:func:`_flight_tilt_correction`).
     """
     fn = "hop"
     n = _frames(fn, duration_s, fps, 0.5)

@@ -17,7 +17,9 @@ import numpy as np
 import pytest
 
 from ddid_jax.errors import InputError
+from ddid_jax.kinematics import derivatives
 from ddid_jax.model.skeleton import skeleton44
+from ddid_jax.synthetic import STRIDE_LENGTH_PER_HEIGHT, required_wrench
 from ddid_jax.motions import (
     CATEGORIES,
     MOTION_LIBRARY,
@@ -84,6 +86,13 @@ def _cases():
 
 
 CASES = pytest.mark.parametrize("case", _cases(), ids=lambda c: f"{c[0][0]:g}m-{c[1]}")
+FLIGHT_CASES = pytest.mark.parametrize(
+    "case", [c for c in _cases() if not c[1].startswith(("walk", "turn"))], ids=lambda c: f"{c[0][0]:g}m-{c[1]}"
+)
+FLIGHT_DL = {"jump": 5.0, "hop": 5.0, "run": 25.0}
+"""Largest change of the angular momentum about the COM over a flight [kg m^2/s]: the
+pelvis-tilt correction brings it from ~22 (jump) to ~2; running is left uncorrected (~16,
+see ``RUN_CONSERVE_FLIGHT``)."""
 
 
 def _runs(b: np.ndarray) -> list[tuple[int, int]]:
@@ -159,12 +168,10 @@ def test_flight_only_where_the_motion_has_it(case, motions):
         assert not mo.contact.all(1).any()  # no double support
 
 
-@CASES
+@FLIGHT_CASES
 def test_flight_is_ballistic(case, motions, models):
     mo = motions[case]
     flight = ~mo.contact.any(1)
-    if not flight.any():
-        pytest.skip("no flight in this motion")
     com = com_trajectory(models[case[0]], mo.q)
     acc = np.diff(com, 2, axis=0) * mo.fps**2  # at frames 1..T-2
     inner = flight[1:-1] & flight[:-2] & flight[2:]
@@ -172,6 +179,22 @@ def test_flight_is_ballistic(case, motions, models):
     a = acc[inner]
     assert np.abs(a[:, 1] + G).max() < FLIGHT_ACC_TOL
     assert np.abs(a[:, [0, 2]]).max() < FLIGHT_ACC_TOL
+
+
+@FLIGHT_CASES
+def test_flight_conserves_angular_momentum(case, motions, models):
+    """The moment the motion asks about the COM (root rows of inverse dynamics without contact)
+    integrates to little over every flight: the angular momentum is nearly conserved."""
+    mo = motions[case]
+    model = models[case[0]]
+    qd, qdd = derivatives(mo.time, mo.q, method="spline")
+    w = required_wrench(model, mo.q, qd, qdd)
+    flight = ~mo.contact.any(1)
+    for a, b in _runs(flight):
+        if a == 0 or b == flight.size:
+            continue
+        dL = w.moment[a:b].sum(0) / mo.fps
+        assert np.abs(dL).max() < FLIGHT_DL[mo.category], (a, b, dL)
 
 
 def test_walk_speed_and_cadence(motions, models):
@@ -195,12 +218,17 @@ def test_turn_heading(case, turn_deg, motions, models):
     names = model.coordinate_names
     rot = mo.q[:, names.index("pelvis_rotation")]
     assert math.degrees(rot[-1] - rot[0]) == pytest.approx(turn_deg, abs=0.1)
-    # the path bends the same way: travel direction (+X towards -Z for a left turn) at the ends
+    # the path bends the same way: the travel direction (+X towards -Z for a left turn) over a
+    # whole stride (which cancels the lateral sway) at the start and at the end of the clip
     x, z = mo.q[:, names.index("pelvis_tx")], mo.q[:, names.index("pelvis_tz")]
-    n = int(mo.fps * 0.5)
+    speed = 1.1 if case[0] == MAIN else 1.0
+    stride_s = STRIDE_LENGTH_PER_HEIGHT * case[0][0] * math.sqrt(speed / 1.2) / speed
+    n = int(round(stride_s * mo.fps))
+    assert n < mo.time.size
     h0 = math.atan2(-(z[n] - z[0]), x[n] - x[0])
     h1 = math.atan2(-(z[-1] - z[-1 - n]), x[-1] - x[-1 - n])
-    assert math.degrees(h1 - h0) == pytest.approx(turn_deg, abs=0.3 * abs(turn_deg))
+    expected = turn_deg * (mo.time.size - 1 - n) / (mo.time.size - 1)  # constant turning rate
+    assert math.degrees(h1 - h0) == pytest.approx(expected, rel=0.25)
 
 
 def test_run_duty_factor(motions, models):
@@ -221,7 +249,7 @@ def test_jump_rises_and_lands(motions, models):
     assert 0.38 <= flight.sum() / mo.fps <= 0.46  # 0.42 s
     assert com[flight, 1].max() - com[0, 1] > 0.15  # jump height above standing
     np.testing.assert_allclose(com[-1], com[0], atol=1e-3)  # back to quiet stance where it started
-    np.testing.assert_allclose(mo.q[-1], mo.q[0], atol=1e-6)
+    np.testing.assert_allclose(mo.q[-1], mo.q[0], atol=2e-3)  # the same standing pose
     fwd = motions[(OTHER, "jump")]
     c2 = com_trajectory(models[OTHER], fwd.q)
     assert c2[-1, 0] - c2[0, 0] == pytest.approx(0.3, abs=1e-3)
@@ -244,10 +272,11 @@ def test_building_blocks():
     f = hermite_path([(0.0, 1.0, 2.0, -3.0), (1.0, 0.5, 0.0, 4.0), (2.5, 2.0, 1.0, 0.0)])
     h = 1e-4
     for tk, p, v, a in [(0.0, 1.0, 2.0, -3.0), (1.0, 0.5, 0.0, 4.0)]:
-        x = f(np.array([tk - h, tk, tk + h]))
-        assert x[1] == pytest.approx(p, abs=1e-12)
-        assert (x[2] - x[0]) / (2 * h) == pytest.approx(v, abs=1e-6)
-        assert (x[2] - 2 * x[1] + x[0]) / h**2 == pytest.approx(a, abs=1e-3)
+        assert f(np.array([tk]))[0] == pytest.approx(p, abs=1e-12)
+        for side in (-1.0, 1.0):  # one-sided differences within each piece: C2 at the knot
+            x = f(tk + side * h * np.arange(4))
+            assert side * (-11 * x[0] + 18 * x[1] - 9 * x[2] + 2 * x[3]) / (6 * h) == pytest.approx(v, abs=1e-6)
+            assert (2 * x[0] - 5 * x[1] + 4 * x[2] - x[3]) / h**2 == pytest.approx(a, abs=1e-3)
     with pytest.raises(InputError):
         hermite_path([(1.0, 0, 0, 0), (0.5, 0, 0, 0)])
 
@@ -270,6 +299,7 @@ def test_bad_inputs(models):
         lambda: run(m, duration_s=0.1),
         lambda: jump(m, flight_s=0.0),
         lambda: jump(m, flight_s=2.0),
+        lambda: jump(m, forward_m=1.0),
         lambda: jump(m, duration_s=1.0),
         lambda: jump(m, forward_m=-0.5),
         lambda: hop(m, hop_hz=0.0),

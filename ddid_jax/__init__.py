@@ -24,21 +24,28 @@ if "xla_cpu_enable_concurrency_optimized_scheduler" not in _os.environ.get("XLA_
 
 
 def _pin_to_one_core() -> None:
-    """Run this process (and the XLA threads it creates from now on) on one CPU core.
+    """Run this process (and the XLA threads it creates from now on) on one CPU core, when it is
+    one of several parallel workers.
 
     XLA's CPU runtime hands the operations of a while loop / scan between its pool threads. When
     every core is busy (two test workers, or a solve beside another job on this 2-core machine),
     each hand-off waits for the OS to schedule a sleeping thread on another core: the banded
     Cholesky of the spacetime solve (a 202-step scan of small matrices) took 3.1 s unpinned and
     0.014 s pinned to one core with the other core busy; a whole spacetime solve, 57 s against
-    3.7 s. Our graphs are single-threaded anyway (Eigen's pool is off, above). The core is the
-    pytest-xdist worker's number or the process id modulo the cores this process may use, so
-    that parallel processes spread out (children choose among the cores the first pinned process
-    had, ``DDID_JAX_CORES``). ``DDID_JAX_PIN=off`` keeps the affinity as it is; an integer picks
-    the core (modulo their number).
+    3.7 s. On an idle machine pinning costs a little (experiments/bench_solve.py: solve 2.44 s
+    pinned against 2.27 s, compile 57 s against 38 s: XLA compiles on several threads), so the
+    default ``DDID_JAX_PIN=auto`` pins only a pytest-xdist worker (to the core of its number);
+    ``experiments/eval_*.py --jobs N`` give each child its core explicitly. ``DDID_JAX_PIN=on``
+    pins any process (to its pid modulo the cores), an integer picks the core (modulo their
+    number), ``off`` never pins. Children choose among the cores the first pinned process had
+    (``DDID_JAX_CORES``), not the one core they inherit.
     """
     choice = _os.environ.get("DDID_JAX_PIN", "auto").strip().lower()
+    worker = _os.environ.get("PYTEST_XDIST_WORKER", "")
+    is_worker = worker.startswith("gw") and worker[2:].isdigit()
     if choice in ("off", "no", "false", "none") or not hasattr(_os, "sched_setaffinity"):
+        return
+    if choice == "auto" and not is_worker:
         return
     try:
         # a child of a pinned process inherits its one core: choose among the parent's original set
@@ -49,9 +56,10 @@ def _pin_to_one_core() -> None:
         _os.environ["DDID_JAX_CORES"] = ",".join(map(str, cores))
         if choice.isdigit():
             index = int(choice)
+        elif is_worker:
+            index = int(worker[2:])
         else:
-            worker = _os.environ.get("PYTEST_XDIST_WORKER", "")
-            index = int(worker[2:]) if worker.startswith("gw") and worker[2:].isdigit() else _os.getpid()
+            index = _os.getpid()
         _os.sched_setaffinity(0, {cores[index % len(cores)]})
     except OSError:
         pass

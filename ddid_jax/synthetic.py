@@ -713,8 +713,10 @@ def physical_validity(
     h = np.broadcast_to(np.asarray(cop_height, float), (T, 2))
     cop3 = np.stack([chi[..., 3], h, chi[..., 4]], -1)
     gen = host.generalized_forces(model, q, qd, qdd, chi[..., :3], cop3, chi[..., 5])
+    from ddid_jax.evaluation.metrics import root_force_rows
+
     root = gen[:, list(model.root_index)]
-    force = np.array([model.coordinate_kinds[j] == "translational" for j in model.root_index])
+    force = np.isin(np.arange(root.shape[1]), root_force_rows(model))
     bw = model.mass * float(np.linalg.norm(model.gravity))
     height = model_height(model)
     loaded = chi[..., 1] > load_n

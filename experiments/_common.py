@@ -33,7 +33,6 @@ import shlex
 import subprocess
 import sys
 import time
-import uuid
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
@@ -69,20 +68,13 @@ def warn(msg: str) -> None:
 # Small utilities
 # ------------------------------------------------------------------------------------------------
 def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
-    """``text`` into ``path`` through a temporary sibling, fsync and rename."""
+    """``text`` into ``path`` atomically (:func:`ddid_jax.evaluation.protocols.write_text_atomic`),
+    creating its folder."""
+    from ddid_jax.evaluation.protocols import write_text_atomic as write
+
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(f".{p.name}.{uuid.uuid4().hex[:12]}.tmp")
-    try:
-        with open(tmp, "w") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, p)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return p
+    return write(p, text)
 
 
 def git_commit(repo: Path = REPO) -> str:

@@ -90,6 +90,22 @@ def load_case(key: str) -> BodyModel:
     return _MODELS[key]
 
 
+_TRIALS: dict[tuple[str, str], object] = {}
+
+
+def real_trial(key: str, name: str):
+    """``(model, trial)``: the ``../shared/data`` trial ``name`` imported for model case ``key``
+    (cached per session); skips with the reason when the data are absent."""
+    if not DATA.is_dir():
+        pytest.skip(f"../shared/data not found at {DATA}")
+    if (key, name) not in _TRIALS:
+        from ddid_jax.io.importer import discover_trials, import_trial
+
+        files = next(t for t in discover_trials(DATA)[0] if t.name == name)
+        _TRIALS[key, name] = import_trial(files, load_case(key))[0]
+    return load_case(key), _TRIALS[key, name]
+
+
 @pytest.fixture(scope="session")
 def models():
     """``models(key) -> BodyModel``, loaded once per session."""

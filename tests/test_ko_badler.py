@@ -13,7 +13,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from conftest import DATA, load_case
+from conftest import real_trial
 from ddid_jax import contact as C
 from ddid_jax.baselines import ankle_body_ids, solve_ko_badler
 from ddid_jax.errors import InputError
@@ -81,13 +81,7 @@ class HostDynamics:
 
 @pytest.fixture(scope="module")
 def setup():
-    if not DATA.is_dir():
-        pytest.skip(f"../shared/data not found at {DATA}")
-    from ddid_jax.io.importer import discover_trials, import_trial
-
-    model = load_case("gait2354")
-    files = next(t for t in discover_trials(DATA)[0] if t.name == TRIAL)
-    trial, _ = import_trial(files, model)
+    model, trial = real_trial("gait2354", TRIAL)
     host = HostDynamics(model, trial.q, trial.qd, trial.qdd)
     return model, trial, host
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import DATA, load_case
+from conftest import real_trial
 from ddid_jax import contact as C
 from ddid_jax.baselines.spacetime import SpacetimeConfig, knot_differences, solve_spacetime
 from ddid_jax.errors import InputError
@@ -25,13 +25,7 @@ pytestmark = [pytest.mark.shared, pytest.mark.xdist_group(name="gait2354")]
 
 @pytest.fixture(scope="module")
 def setup():
-    if not DATA.is_dir():
-        pytest.skip(f"../shared/data not found at {DATA}")
-    from ddid_jax.io.importer import discover_trials, import_trial
-
-    model = load_case("gait2354")
-    files = next(t for t in discover_trials(DATA)[0] if t.name == TRIAL)
-    trial, _ = import_trial(files, model)
+    model, trial = real_trial("gait2354", TRIAL)
     contact = C.labels_from_forces(trial.chi)
     res = solve_spacetime(model, trial.q, trial.qd, trial.qdd, trial.fps, contact, trial.cop_height)
     return model, trial, contact, res

@@ -76,6 +76,7 @@ from jaxtyping import Array, Float
 
 from ddid_jax.contact import friction_basis
 from ddid_jax.errors import InputError
+from ddid_jax.evaluation.metrics import root_force_rows
 from ddid_jax.model.build import BodyModel
 from ddid_jax.preprocess import host
 from ddid_jax.prior import features as ft
@@ -391,7 +392,7 @@ def solve_spacetime(
         qf, qdf, qddf = qw + dq, qdw + dqd, qddw + dqdd
         frame = _frames(host.foot_frames(model, qf, qdf, qddf), cw)
         chi, gen, gen_in, f_pts = (np.asarray(a)[:n_w] for a in _outputs(jnp.asarray(v), frame, frame_in, clip))
-        history.append(float(np.sqrt(np.mean(gen[:, list(model.root_index)][:, _force_rows(model)] ** 2))))
+        history.append(float(np.sqrt(np.mean(gen[:, list(model.root_index)][:, root_force_rows(model)] ** 2))))
         seconds["evaluate_s"] += time.perf_counter() - t2
         parts.append(dict(
             chi=chi, tau=gen[:, list(model.actuated_index)], root_residual=gen_in[:, list(model.root_index)],
@@ -406,11 +407,7 @@ def solve_spacetime(
     )
 
 
-def _force_rows(model: BodyModel) -> list[int]:
-    return [i for i, j in enumerate(model.root_index) if model.coordinate_kinds[j] == "translational"]
-
-
 def _rms_force(lin: _Lin, v, clip: Clip, valid: np.ndarray, model: BodyModel) -> float:
     """RMS root force residual (N) of the linearisation point with its contact (exact dynamics)."""
     gen = np.asarray(_contact_gen(jnp.asarray(v), lin.frame, clip))[valid]
-    return float(np.sqrt(np.mean(gen[:, list(model.root_index)][:, _force_rows(model)] ** 2)))
+    return float(np.sqrt(np.mean(gen[:, list(model.root_index)][:, root_force_rows(model)] ** 2)))

@@ -54,7 +54,7 @@ from typing import Any, Callable, Literal, NamedTuple, Sequence
 import numpy as np
 
 from ddid_jax.errors import InputError
-from ddid_jax.evaluation.metrics import METRIC_KEYS, score_trial
+from ddid_jax.evaluation.metrics import METRIC_KEYS, root_force_rows, score_trial
 from ddid_jax.io.database import MotionDatabase, SubjectRecord, TrialRecord
 from ddid_jax.model.build import BodyModel
 
@@ -179,8 +179,7 @@ def _spacetime(x: SolveInput) -> Estimate:
     bw = x.mass_kg * 9.80665
     rot = np.array([k != "translational" for k in x.model.coordinate_kinds])
     dev = res.q - np.asarray(x.q)
-    force_rows = [i for i, j in enumerate(x.model.root_index) if x.model.coordinate_kinds[j] == "translational"]
-    own = res.own_root_residual[:, force_rows]
+    own = res.own_root_residual[:, root_force_rows(x.model)]
     return Estimate(
         chi=res.chi,
         tau=res.tau,
@@ -553,21 +552,27 @@ def _json_safe(x: Any) -> Any:
     return x
 
 
-def write_json_atomic(path: str | os.PathLike, obj: Any) -> None:
-    """``obj`` as strict JSON (NaN -> null) into ``path``: temporary sibling, fsync, rename."""
+def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
+    """``text`` into ``path`` (its folder must exist): temporary sibling, fsync, rename."""
     p = Path(path)
     if not p.parent.is_dir():
         raise InputError(f"folder {str(p.parent)!r} does not exist", p)
     tmp = p.with_name(f".{p.name}.{uuid.uuid4().hex[:12]}.tmp")
     try:
         with open(tmp, "w") as fh:
-            json.dump(_json_safe(obj), fh, indent=1, allow_nan=False)
+            fh.write(text)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, p)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+    return p
+
+
+def write_json_atomic(path: str | os.PathLike, obj: Any) -> None:
+    """``obj`` as strict JSON (NaN -> null) into ``path``: temporary sibling, fsync, rename."""
+    write_text_atomic(path, json.dumps(_json_safe(obj), indent=1, allow_nan=False))
 
 
 def evaluate(

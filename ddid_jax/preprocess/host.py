@@ -110,6 +110,15 @@ def _set_state(m, d, qpos, qvel, qacc):
 # ------------------------------------------------------------------------------------------------
 # Per-frame quantities
 # ------------------------------------------------------------------------------------------------
+def _host_state(model: BodyModel, q, qd, qdd, lifted: Lifted | None):
+    """The lifted states, a C model carrying the segment parameters and its data."""
+    lifted = lift(model, q, qd, qdd) if lifted is None else lifted
+    m = c_model(model)
+    if m.nq != lifted.jac.shape[1] or m.nv != lifted.jac.shape[1]:
+        raise ValueError(f"model {model.name!r}: host dynamics need nq == nv (no ball/free joints)")
+    return lifted, m, mujoco.MjData(m)
+
+
 class FrameDynamics(NamedTuple):
     """Per frame, on the model's coordinates (``J^T`` applied): see :func:`frame_dynamics`."""
 
@@ -127,12 +136,8 @@ def frame_dynamics(
     The generalized force of a force ``F`` at ``points[t, k]`` on foot ``k`` plus a moment ``M``
     is ``jac_force[t, k] @ F + jac_rot[t, k] @ M`` (as :class:`~ddid_jax.preprocess.reconcile.FrameProblem`).
     """
-    lifted = lift(model, q, qd, qdd) if lifted is None else lifted
-    m = c_model(model)
-    d = mujoco.MjData(m)
+    lifted, m, d = _host_state(model, q, qd, qdd, lifted)
     T, nv, nc = lifted.jac.shape
-    if m.nq != nv or m.nv != nv:
-        raise ValueError(f"model {model.name!r}: host dynamics need nq == nv (no ball/free joints)")
     bias = np.empty((T, nv))
     jf = np.empty((T, 2, 3, nv))
     jr = np.empty((T, 2, 3, nv))
@@ -174,12 +179,8 @@ def foot_frames(model: BodyModel, q, qd, qdd, *, lifted: Lifted | None = None, b
     which evaluates them at thousands of perturbed states). ``bias_only`` skips everything but
     the RNE (the other fields are then empty).
     """
-    lifted = lift(model, q, qd, qdd) if lifted is None else lifted
-    m = c_model(model)
-    d = mujoco.MjData(m)
+    lifted, m, d = _host_state(model, q, qd, qdd, lifted)
     T, nv, nc = lifted.jac.shape
-    if m.nq != nv or m.nv != nv:
-        raise ValueError(f"model {model.name!r}: host dynamics need nq == nv (no ball/free joints)")
     n_pts = len(model.feet[0].contact_points)
     bias = np.empty((T, nv))
     origin = np.empty((T, 2, 3)) if not bias_only else np.empty((T, 0, 3))

@@ -93,7 +93,7 @@ from scipy.spatial.transform import Rotation
 
 from ddid_jax.errors import InputError
 from ddid_jax.model.build import BodyModel
-from ddid_jax.preprocess import host
+from ddid_jax.dynamics import host
 from ddid_jax.synthetic import (
     DEMO_SPEED_M_S,
     STRIDE_LENGTH_PER_HEIGHT,
@@ -309,7 +309,7 @@ class _Body:
     # -- forward kinematics ----------------------------------------------------------------------
     def _probe_linear_map(self) -> None:
         """Uses ``qpos = J q + c`` in numpy when the coordinate map is affine (skeleton44: a
-        permutation), else :func:`ddid_jax.preprocess.host.lift` (jitted) on every call."""
+        permutation), else :func:`ddid_jax.dynamics.host.lift` (jitted) on every call."""
         rng = np.random.default_rng(0)
         q = self.q_default + rng.uniform(-0.5, 0.5, (3, self.nc))
         z = np.zeros_like(q)

@@ -86,7 +86,7 @@ from ddid_jax.errors import InputError
 from ddid_jax.io.database import SubjectRecord, TrialRecord, write_database
 from ddid_jax.kinematics import derivatives
 from ddid_jax.model.build import BodyModel
-from ddid_jax.preprocess import host
+from ddid_jax.dynamics import host
 
 # ------------------------------------------------------------------------------------------------
 # Gait patterns: (percent of the gait cycle from right heel strike, angle in degrees) key points,

@@ -40,7 +40,7 @@ import numpy as np
 from ddid_jax.errors import InputError
 from ddid_jax.evaluation.metrics import external_coronal_moment as coronal_moment
 from ddid_jax.evaluation.protocols import Evaluation, ground_truth, write_json_atomic
-from ddid_jax.preprocess import host
+from ddid_jax.dynamics import host
 from ddid_jax.prior import features as ft
 from ddid_jax.solver.solve import solve_clip
 

@@ -12,7 +12,8 @@ import pytest
 
 from ddid_jax import dynamics
 from ddid_jax.model.skeleton import skeleton44
-from ddid_jax.preprocess import bsp, host, pipeline
+from ddid_jax.dynamics import host
+from ddid_jax.preprocess import bsp, pipeline
 
 #: Host vs MJX and regressor vs direct evaluation, relative to the largest entry.
 RTOL = 1e-9

@@ -1,7 +1,7 @@
 """Spacetime optimisation baseline (ddid_jax.baselines.spacetime) on a real treadmill walk.
 
 The checks are independent of the solver's own bookkeeping: the optimised motion and contact are
-fed to the host inverse dynamics (MuJoCo C, :func:`ddid_jax.preprocess.host.generalized_forces`),
+fed to the host inverse dynamics (MuJoCo C, :func:`ddid_jax.dynamics.host.generalized_forces`),
 whose root rows must vanish (physics constraints) and whose actuated rows must be the reported
 torques; the forces must lie in the friction cone and the COPs on the support polygon.
 """
@@ -15,7 +15,7 @@ from conftest import real_trial
 from ddid_jax import contact as C
 from ddid_jax.baselines.spacetime import SpacetimeConfig, knot_differences, solve_spacetime
 from ddid_jax.errors import InputError
-from ddid_jax.preprocess import host
+from ddid_jax.dynamics import host
 
 TRIAL = "OpenSimGait2354_Walk/subject01/walk1"
 G = 9.80665

@@ -46,7 +46,7 @@ Cholesky of :mod:`ddid_jax.solver.banded`. The contact's part of the subproblem 
 in the point forces); only the motion's effect is linearised: ``d(M qdd + C + G - J^T F) / dq``
 at the current point forces by forward differences, ``dC / dqd`` by central differences (exact:
 ``C`` is quadratic in ``qd``), ``M`` itself, and the contact points' Jacobian, all on MuJoCo's C
-engine (:func:`ddid_jax.preprocess.host.foot_frames`; a ``jax.jacfwd`` through MJX gives the same
+engine (:func:`ddid_jax.dynamics.host.foot_frames`; a ``jax.jacfwd`` through MJX gives the same
 numbers but costs 85 s of XLA compilation per model). The next iteration relinearises at the
 result (:data:`SpacetimeConfig.outer_iterations`); the reported quantities are evaluated with
 the exact nonlinear dynamics.
@@ -78,7 +78,7 @@ from ddid_jax.contact import friction_basis
 from ddid_jax.errors import InputError
 from ddid_jax.evaluation.metrics import root_force_rows
 from ddid_jax.model.build import BodyModel
-from ddid_jax.preprocess import host
+from ddid_jax.dynamics import host
 from ddid_jax.prior import features as ft
 from ddid_jax.solver import terms
 from ddid_jax.solver.banded import BandedLeastSquares

@@ -23,7 +23,7 @@ time-aligned *measured* plates (``derived['chi_aligned']``, else ``chi``) on the
 :func:`ddid_jax.prior.database.scored_mask`; the ground-truth torques are ``derived['tau']``
 (inverse dynamics with the reconciled contact, ``ddid preprocess``) on the actuated
 coordinates, or, for a trial that was not preprocessed (an imported ``--test-db``), inverse
-dynamics with the measured contact (:func:`ddid_jax.preprocess.host.generalized_forces`, the
+dynamics with the measured contact (:func:`ddid_jax.dynamics.host.generalized_forces`, the
 MuJoCo-C twin of :func:`ddid_jax.dynamics.inverse_dynamics_sequence`: the same numbers without
 an XLA compile per model). Contact labels are the measured ones (vertical force > 20 N,
 ``labels="ground-truth"``, the paper's protocol) or inferred from the kinematics alone
@@ -264,7 +264,7 @@ def ground_truth(trial: TrialRecord, model: BodyModel) -> GroundTruth:
         tau = np.asarray(trial.derived["tau"], np.float64)[:, act]
         source = "derived"
     else:
-        from ddid_jax.preprocess import host
+        from ddid_jax.dynamics import host
 
         T = trial.n_frames
         cop3 = np.stack([chi[..., 3], np.broadcast_to(np.asarray(trial.cop_height, float), (T, 2)), chi[..., 4]], -1)

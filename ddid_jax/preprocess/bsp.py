@@ -79,7 +79,7 @@ spaced frames are taken from the rest. Residuals before/after are reported on th
 and on every valid frame.
 
 Speed: for fixed kinematics the root rows are exactly linear in the bodies' inertial parameters
-``(m, m c, J_origin)`` (:func:`ddid_jax.preprocess.host.inertial_regressor`), so the regressor of
+``(m, m c, J_origin)`` (:func:`ddid_jax.dynamics.host.inertial_regressor`), so the regressor of
 the K frames is computed once on the host (MuJoCo C) and the Levenberg-Marquardt residual is a
 small tensor contraction of it with the parametrised segments (:class:`RootRegressor`). The
 solve compiles once per (number of bodies, K), in seconds, instead of differentiating MJX's
@@ -101,7 +101,7 @@ import optimistix as optx
 from jaxtyping import Array, Float, Int
 
 from ddid_jax.preprocess._common import require_trial_for_model
-from ddid_jax.preprocess import host
+from ddid_jax.dynamics import host
 from ddid_jax import dynamics
 from ddid_jax.errors import InputError
 from ddid_jax.evaluation.compare_id import wrench_from_chi
@@ -402,7 +402,7 @@ def trial_frames(trial: TrialRecord, index: np.ndarray, wrench: dynamics.FootWre
 class RootRegressor(eqx.Module):
     """The root rows of Eq. 3 at K frames as an exact linear function of the segment parameters.
 
-    ``rows(pi) = r0 + Y (pi - pi0)`` (:mod:`ddid_jax.preprocess.host`): ``pi`` are the bodies'
+    ``rows(pi) = r0 + Y (pi - pi0)`` (:mod:`ddid_jax.dynamics.host`): ``pi`` are the bodies'
     ten inertial parameters ``(m, m c, J_origin)`` in body frame; ``r0`` the root rows (contact
     included) with the initial parameters ``pi0``; ``iquat_rot`` the fixed principal frames.
     """
@@ -538,7 +538,7 @@ def solve_bsp(y0: BSPParams, args: BSPArgs, solver: optx.AbstractLeastSquaresSol
 
 
 def root_residuals(model: BodyModel, frames: Frames, chunk: int = 256, *, lifted: host.Lifted | None = None) -> np.ndarray:
-    """Root rows at every frame of ``frames`` (host array; MuJoCo C, :mod:`~ddid_jax.preprocess.host`).
+    """Root rows at every frame of ``frames`` (host array; MuJoCo C, :mod:`~ddid_jax.dynamics.host`).
 
     ``chunk``: frames per call of the jitted coordinate map (its only compiled piece).
     """

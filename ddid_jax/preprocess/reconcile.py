@@ -65,7 +65,7 @@ from jaxtyping import Array, Bool, Float, Int
 from mujoco.mjx._src import smooth
 
 from ddid_jax.preprocess._common import require_trial_for_model
-from ddid_jax.preprocess import host
+from ddid_jax.dynamics import host
 from ddid_jax import dynamics
 from ddid_jax.errors import InputError
 from ddid_jax.io.database import CHI_FIELDS, MotionDatabase, TrialRecord, update_database
@@ -349,7 +349,7 @@ def host_problems(model: BodyModel, clip: ClipInput) -> FrameProblem:
 
     Equals :func:`frame_problem` vmapped over the clip (``tests/test_reconcile.py``) without any
     MJX compile: RNE and the foot Jacobians at the initial COP per frame, ``J^T`` of the
-    coordinate map (:func:`ddid_jax.preprocess.host.frame_dynamics`).
+    coordinate map (:func:`ddid_jax.dynamics.host.frame_dynamics`).
     """
     a = lambda x: np.asarray(x, dtype=np.float64)  # noqa: E731
     cop0 = a(clip.cop_init)

@@ -110,7 +110,8 @@ from ddid_jax.dynamics import (  # noqa: E402
     wrench_jacobian,
 )
 from ddid_jax.errors import DDIDError, InputError, ModelError  # noqa: E402
-from ddid_jax.io.database import MotionDatabase, SubjectRecord, TrialRecord  # noqa: E402
+from ddid_jax.io.database import MotionDatabase  # noqa: E402
+from ddid_jax.io.records import SubjectRecord, TrialRecord  # noqa: E402
 from ddid_jax.model.build import BodyModel, build_model  # noqa: E402
 from ddid_jax.model.osim import load_osim  # noqa: E402
 from ddid_jax.model.skeleton import skeleton44  # noqa: E402

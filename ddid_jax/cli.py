@@ -114,7 +114,8 @@ def _solve_result_file(path: Path, out, meta: dict) -> None:
     import h5py
     import numpy as np
 
-    from ddid_jax.io.database import CHI_FIELDS, FEET, _atomic_write
+    from ddid_jax.io.database import atomic_write
+    from ddid_jax.io.records import CHI_FIELDS, FEET
 
     if path.is_dir() or not path.parent.is_dir():
         raise DDIDError(f"{path}: cannot write here (a folder, or its folder does not exist)")
@@ -151,7 +152,7 @@ def _solve_result_file(path: Path, out, meta: dict) -> None:
             elif k == "breakdown_s":
                 g.create_group(k).attrs.update({j: float(x) for j, x in v.items()})
 
-    _atomic_write(path, fill)
+    atomic_write(path, fill)
 
 
 def cmd_solve(args: argparse.Namespace) -> int:

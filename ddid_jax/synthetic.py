@@ -83,7 +83,8 @@ from jaxtyping import Bool, Float
 from scipy.interpolate import CubicSpline
 
 from ddid_jax.errors import InputError
-from ddid_jax.io.database import SubjectRecord, TrialRecord, write_database
+from ddid_jax.io.database import write_database
+from ddid_jax.io.records import SubjectRecord, TrialRecord
 from ddid_jax.kinematics import derivatives
 from ddid_jax.model.build import BodyModel
 from ddid_jax.dynamics import host
@@ -825,7 +826,7 @@ def generate_library(
     """
     import h5py
 
-    from ddid_jax.io.database import _atomic_write
+    from ddid_jax.io.database import atomic_write
     from ddid_jax.model.skeleton import skeleton44
 
     path = Path(path)
@@ -872,7 +873,7 @@ def generate_library(
                 t.attrs.update(rec["attrs"] | {"name": name, "order": j})
 
         path.parent.mkdir(parents=True, exist_ok=True)
-        _atomic_write(path, fill)
+        atomic_write(path, fill)
     return path
 
 

@@ -29,7 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ddid_jax.io.database import MotionDatabase, TrialRecord
+from ddid_jax.io.database import MotionDatabase
+from ddid_jax.io.records import TrialRecord
 from ddid_jax.preprocess import bsp, checks, dtw, pipeline, sync
 
 KEY_BODIES = ("pelvis", "torso", "femur_r", "femur_l", "tibia_r", "tibia_l")

@@ -12,17 +12,9 @@ import pytest
 
 from ddid_jax.errors import InputError
 from ddid_jax.io import database as dbm
-from ddid_jax.io.database import (
-    CHI_FIELDS,
-    FEET,
-    MotionDatabase,
-    ReferenceID,
-    SubjectRecord,
-    TrialRecord,
-    update_database,
-    validate_trial,
-    write_database,
-)
+from ddid_jax.io.database import MotionDatabase, update_database, write_database
+from ddid_jax.io.records import CHI_FIELDS, FEET, ReferenceID, SubjectRecord, TrialRecord
+from ddid_jax.io.validation import validate_trial
 
 COORDS = ("pelvis_tx", "pelvis_ty", "hip_flexion_r", "knee_angle_r", "ankle_angle_r")
 

@@ -113,7 +113,7 @@ def test_matches_opensim_id_tool(dev_db, tmp_path):
     import dataclasses
 
     from ddid_jax.evaluation.compare_id import compare_trial
-    from ddid_jax.io.database import ReferenceID
+    from ddid_jax.io.records import ReferenceID
 
     src = DATA / "OpenSimGait2354_Walk" / "subject01"
     work = tmp_path / "gait2354"

@@ -17,7 +17,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ddid_jax import dynamics
-from ddid_jax.io.database import MotionDatabase, TrialRecord
+from ddid_jax.io.database import MotionDatabase
+from ddid_jax.io.records import TrialRecord
 from ddid_jax.io.importer import RawKinematics, process_kinematics
 from ddid_jax.model.build import BodyModel
 

@@ -55,7 +55,8 @@ import numpy as np
 
 from ddid_jax.errors import InputError
 from ddid_jax.evaluation.metrics import METRIC_KEYS, root_force_rows, score_trial
-from ddid_jax.io.database import MotionDatabase, SubjectRecord, TrialRecord
+from ddid_jax.io.database import MotionDatabase
+from ddid_jax.io.records import SubjectRecord, TrialRecord
 from ddid_jax.model.build import BodyModel
 
 __all__ = [

@@ -43,7 +43,7 @@ from ddid_jax import dynamics, kinematics
 from ddid_jax.errors import InputError, ModelError
 from ddid_jax.io import grf as grf_io
 from ddid_jax.io import tables
-from ddid_jax.io.database import ReferenceID, SubjectRecord, TrialRecord
+from ddid_jax.io.records import ReferenceID, SubjectRecord, TrialRecord
 from ddid_jax.model.build import BodyModel
 from ddid_jax.model.osim import load_osim
 from ddid_jax.model.spec import spec_to_json

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ddid_jax.errors import InputError
-from ddid_jax.io.database import TrialRecord
+from ddid_jax.io.records import TrialRecord
 from ddid_jax.model.build import BodyModel
 
 

@@ -105,7 +105,7 @@ from ddid_jax.dynamics import host
 from ddid_jax import dynamics
 from ddid_jax.errors import InputError
 from ddid_jax.evaluation.compare_id import wrench_from_chi
-from ddid_jax.io.database import TrialRecord
+from ddid_jax.io.records import TrialRecord
 from ddid_jax.model.build import BodyModel
 
 # ------------------------------------------------------------------------------------------------

@@ -63,8 +63,8 @@ import numpy as np
 from jaxtyping import Bool, Float
 
 from ddid_jax.errors import InputError
-from ddid_jax.io.database import FEET, TrialRecord
 from ddid_jax.io.grf import wrench_to_cop
+from ddid_jax.io.records import FEET, TrialRecord
 from ddid_jax.model.build import BodyModel
 
 #: Standard gravity, m/s^2 (body weight = m * G).

@@ -42,7 +42,7 @@ from jaxtyping import Float
 
 from ddid_jax.errors import InputError
 from ddid_jax.io import grf as grf_io
-from ddid_jax.io.database import TrialRecord
+from ddid_jax.io.records import TrialRecord
 
 __all__ = [
     "CHANNELS",

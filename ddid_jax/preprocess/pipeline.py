@@ -41,7 +41,8 @@ from typing import Callable
 import jax.monitoring
 import numpy as np
 
-from ddid_jax.io.database import MotionDatabase, TrialRecord, update_database
+from ddid_jax.io.database import MotionDatabase, update_database
+from ddid_jax.io.records import TrialRecord
 from ddid_jax.model.build import BodyModel
 from ddid_jax.preprocess import bsp, checks, reconcile
 

@@ -68,7 +68,8 @@ from ddid_jax.preprocess._common import require_trial_for_model
 from ddid_jax.dynamics import host
 from ddid_jax import dynamics
 from ddid_jax.errors import InputError
-from ddid_jax.io.database import CHI_FIELDS, MotionDatabase, TrialRecord, update_database
+from ddid_jax.io.database import MotionDatabase, update_database
+from ddid_jax.io.records import CHI_FIELDS, TrialRecord
 from ddid_jax.model.build import BodyModel
 
 UP = 1  # OpenSim ground frame: chi is (fx, fy, fz, cop_x, cop_z, tau_y), +Y up
@@ -665,7 +666,7 @@ def reconcile_database(path, config: ReconcileConfig = CONSISTENT, *, write: boo
 
 
 if CHI_FIELDS != ("fx", "fy", "fz", "cop_x", "cop_z", "tau_y"):  # the layout this module reads
-    raise ImportError("ddid_jax.io.database.CHI_FIELDS changed; update preprocess.reconcile")
+    raise ImportError("ddid_jax.io.records.CHI_FIELDS changed; update preprocess.reconcile")
 
 __all__ = [
     "CONSISTENT",

@@ -76,7 +76,7 @@ from jaxtyping import Bool, Float
 
 from ddid_jax.errors import InputError
 from ddid_jax.io import grf as grf_io
-from ddid_jax.io.database import FEET, TrialRecord
+from ddid_jax.io.records import FEET, TrialRecord
 
 __all__ = [
     "W1",

@@ -22,7 +22,8 @@ import numpy as np
 
 from ddid_jax.contact import labels_from_forces, primitive_codes
 from ddid_jax.errors import InputError
-from ddid_jax.io.database import MotionDatabase, TrialRecord
+from ddid_jax.io.database import MotionDatabase
+from ddid_jax.io.records import TrialRecord
 from ddid_jax.model.build import BodyModel
 from ddid_jax.prior import features as ft
 

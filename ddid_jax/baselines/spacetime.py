@@ -329,10 +329,10 @@ def solve_spacetime(
     (default :data:`ddid_jax.solver.solve.WINDOW_FRAMES`) splits long clips into overlapping
     windows; ``window=0`` solves the clip whole. ``progress`` receives a line per outer iteration.
     """
-    from ddid_jax.solver.solve import FRAME_BUCKET, WINDOW_FRAMES, _check_kinematics, _result_name, pad_frames
+    from ddid_jax.solver.solve import FRAME_BUCKET, WINDOW_FRAMES, check_kinematics, pad_frames, result_name
     from ddid_jax.solver.solve import window_owners, window_starts
 
-    _check_kinematics(model, q, qd, qdd, contact)
+    check_kinematics(model, q, qd, qdd, contact)
     if not (np.isfinite(fps) and fps > 0):
         raise InputError(f"spacetime: fps must be a positive number, got {fps}")
     q, qd, qdd = (np.asarray(x, float) for x in (q, qd, qdd))
@@ -383,7 +383,7 @@ def solve_spacetime(
             args = _Args(lin=lin, clip=clip, cfg=cfg, valid=valid, points_in=points_in, sigma_q=sigma_q,
                          sigma_a=sigma_a, h=h, nv=nv)
             x, res, steps = jax.block_until_ready(_subproblem(x, args))
-            results.append(_result_name(res))
+            results.append(result_name(res))
             seconds["linearize_s"] += t1 - t0
             seconds["subproblem_s"] += time.perf_counter() - t1
             say(f"spacetime window {w_i + 1}/{len(starts)}, SQP iteration {k + 1}/{config.outer_iterations}: "

@@ -210,7 +210,10 @@ def solve_stages(frames: Frame, clip: Clip, y0: FrameUnknowns, valid: Array, cfg
     return y2, chi, gen, ok1[:, 0] & finite1, ok1[:, 1], steps1, sol2.result, sol2.stats["num_steps"], ~finite2
 
 
-def _check_kinematics(model: BodyModel, q, qd, qdd, contact) -> None:
+def check_kinematics(model: BodyModel, q, qd, qdd, contact) -> None:
+    """Raises an :class:`InputError` unless ``q``, ``qd``, ``qdd`` are finite ``(T, nc)`` arrays of
+    ``model`` and ``contact`` is ``(T, 2)``: one sentence naming the array and the frames, before
+    anything is traced."""
     for name, x in (("q", q), ("qd", qd), ("qdd", qdd)):
         x = np.asarray(x)
         if x.ndim != 2 or x.shape[1] != model.nc:
@@ -310,7 +313,7 @@ def solve_clip(
     """
     if method not in METHODS:
         raise InputError(f"unknown method {method!r}; choose from {METHODS}")
-    _check_kinematics(model, q, qd, qdd, contact)
+    check_kinematics(model, q, qd, qdd, contact)
     missing = [n for n in prior.layout.joints if n not in model.coordinate_names]
     if missing:
         raise InputError(f"model {model.name!r} lacks the prior's coordinates {missing}")
@@ -408,7 +411,7 @@ def _solve_window(
         contact=contact,
         stage1_failed=~np.asarray(ok1)[:n],
         stage1_converged=np.asarray(conv1)[:n],
-        stage2_result=_result_name(res2),
+        stage2_result=result_name(res2),
         stage1_steps=np.asarray(steps1)[:n],
         stage2_steps=int(steps2),
         nonfinite_frames=np.asarray(nonfinite)[:n],
@@ -419,7 +422,8 @@ def _solve_window(
     )
 
 
-def _result_name(result) -> str:
+def result_name(result) -> str:
+    """The name of an optimistix ``RESULTS`` value (``"successful"``, ...), for reports."""
     for name in ("successful", "nonlinear_max_steps_reached", "nonlinear_divergence", "singular"):
         if hasattr(optx.RESULTS, name) and bool(result == getattr(optx.RESULTS, name)):
             return name
@@ -427,6 +431,6 @@ def _result_name(result) -> str:
 
 
 __all__ = [
-    "FRAME_BUCKET", "METHODS", "pad_frames", "SolveResult", "clip_dynamics", "solve_clip", "solve_stages",
-    "window_owners", "window_starts",
+    "FRAME_BUCKET", "METHODS", "pad_frames", "SolveResult", "check_kinematics", "clip_dynamics", "result_name",
+    "solve_clip", "solve_stages", "window_owners", "window_starts",
 ]

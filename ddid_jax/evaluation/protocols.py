@@ -12,8 +12,11 @@ leave-category-out    every trial of ``--db`` whose category is not ``t``'s (new
 test-db               all of ``--db``; the test trials are those of ``--test-db`` (imported data)
 ====================  ==========================================================================
 
-A *method* turns one trial's kinematics and contact labels into contact ``chi`` and torques
-``tau``; :data:`METHODS` is the registry (adding a method is one :class:`Method` entry).
+A *method* turns one trial's kinematics and contact labels into an :class:`Estimate` (contact
+per foot, joint torques, root residual, per-frame status: the package's one result type, also
+that of :func:`ddid_jax.solve`); :data:`METHODS` is the registry (adding a method is one
+:class:`Method` entry) and :func:`run_method` the one way a method is run (timed, checked,
+completed with its name, coordinates and timings).
 ``ddid``, ``physics-only``, ``prior-only`` and ``global-pca`` are
 :func:`ddid_jax.solver.solve.solve_clip`; ``ko-badler`` is
 :func:`ddid_jax.baselines.solve_ko_badler` (no prior).
@@ -53,10 +56,12 @@ from typing import Any, Callable, Literal, NamedTuple, Sequence
 
 import numpy as np
 
+from ddid_jax.dynamics.mjx_engine import FootWrench
+from ddid_jax.dynamics.wrench import chi_to_wrench
 from ddid_jax.errors import InputError
 from ddid_jax.evaluation.metrics import METRIC_KEYS, root_force_rows, score_trial
 from ddid_jax.io.database import MotionDatabase
-from ddid_jax.io.records import SubjectRecord, TrialRecord
+from ddid_jax.io.records import FEET, SubjectRecord, TrialRecord
 from ddid_jax.model.build import BodyModel
 
 __all__ = [
@@ -69,11 +74,13 @@ __all__ = [
     "METHODS",
     "Method",
     "PROTOCOLS",
+    "STATUS_OK",
     "SolveInput",
     "TrialOutcome",
     "check_methods",
     "evaluate",
     "ground_truth",
+    "run_method",
     "summarize",
     "write_json_atomic",
 ]
@@ -108,9 +115,38 @@ class SolveInput:
     prior: Any = None  # PriorData when the method needs a prior, else None
 
 
+STATUS_OK = "ok"
+"""``Estimate.status`` of a frame the method solved without a reported failure."""
+
+
 @dataclasses.dataclass(frozen=True)
 class Estimate:
-    """A method's answer for one trial: contact, torques, root residual, and its own report."""
+    """A method's answer for one clip: contact per foot, joint torques, root residual, and how
+    the solve went (the one result type of :func:`ddid_jax.solve`, the protocols and ``ddid
+    solve``).
+
+    Feet are ordered ``("r", "l")``; everything is in the ground frame (+Y up). Contact is
+    stored as the database's ``chi`` (fields ``CHI_FIELDS``) with the floor height under each
+    foot, and read as force / COP / free moment through :mod:`ddid_jax.dynamics.wrench`.
+
+    Attributes:
+        chi: (T, 2, 6) per foot (fx, fy, fz [N], cop_x, cop_z [m], tau_y [N m]).
+        tau: (T, na) joint torques on the model's actuated coordinates, N m (N for a
+            translational one); also :attr:`torques`, named by :attr:`coordinate_names`.
+        root_residual: (T, nr) root rows of Eq. 3 with the estimated contact (the model's
+            ``root_index`` order), N and N m.
+        stats: the method's own report (JSON-safe scalars; copied into the protocols' records).
+        stage1_failed: (T,) bool for the data-driven methods (stage-1 LM diverged or went
+            non-finite), else None.
+        arrays: method-specific outputs (spacetime: its optimised ``q``, ``qd``, ``qdd``).
+        method: the method's name.
+        coordinate_names: (na,) the actuated coordinates, the columns of :attr:`tau`.
+        cop_height: (2,) the floor height (ground-frame y) under each foot, m.
+        status: (T,) str per frame, :data:`STATUS_OK` or why the frame failed; None when the
+            method reports nothing per frame (every frame is then ``"ok"``).
+        timings: ``compile_s`` (JAX tracing + compilation inside the solve), ``solve_s`` (the
+            rest of the wall time), ``wall_s``, ``seconds_per_frame`` (``solve_s / T``).
+    """
 
     chi: np.ndarray  # (T, 2, 6)
     tau: np.ndarray  # (T, na) on model.actuated_index
@@ -118,6 +154,78 @@ class Estimate:
     stats: dict[str, Any] = dataclasses.field(default_factory=dict)
     stage1_failed: np.ndarray | None = None  # (T,) bool, when the method has a stage 1
     arrays: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)  # method-specific outputs
+    method: str = ""
+    coordinate_names: tuple[str, ...] = ()
+    cop_height: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(2))
+    status: np.ndarray | None = None
+    timings: dict[str, float] = dataclasses.field(default_factory=dict)
+
+    @property
+    def n_frames(self) -> int:
+        """Number of frames T."""
+        return int(np.shape(self.chi)[0])
+
+    def wrench(self) -> FootWrench:
+        """The contact as a :class:`~ddid_jax.dynamics.FootWrench` of host arrays."""
+        w = chi_to_wrench(self.chi, self.cop_height)
+        return FootWrench(*(np.asarray(a) for a in w))
+
+    @property
+    def force(self) -> np.ndarray:
+        """(T, 2, 3) force of the ground on each foot, N, ground frame."""
+        return self.wrench().force
+
+    @property
+    def cop(self) -> np.ndarray:
+        """(T, 2, 3) centre of pressure of each foot, a point on the floor, m."""
+        return self.wrench().cop
+
+    @property
+    def free_moment(self) -> np.ndarray:
+        """(T, 2) free moment about the vertical (+Y) at each COP, N m."""
+        return self.wrench().free_moment
+
+    @property
+    def torques(self) -> np.ndarray:
+        """(T, na) joint torques, columns :attr:`coordinate_names` (the same array as ``tau``)."""
+        return self.tau
+
+    @property
+    def frame_status(self) -> np.ndarray:
+        """(T,) str: :attr:`status`, or ``"ok"`` for every frame when the method reports none."""
+        if self.status is None:
+            return np.full(self.n_frames, STATUS_OK, dtype=object)
+        return np.asarray(self.status, dtype=object)
+
+    @property
+    def failed_frames(self) -> np.ndarray:
+        """(T,) bool: frames whose status is not ``"ok"``."""
+        return self.frame_status != STATUS_OK
+
+    def to_dict(self) -> dict[str, Any]:
+        """The estimate as JSON-safe Python (lists, floats, str; NaN -> None).
+
+        Keys: ``method``, ``feet``, ``coordinate_names``, ``force`` (T x 2 x 3), ``cop``
+        (T x 2 x 3), ``free_moment`` (T x 2), ``torques`` (T x na), ``root_residual`` (T x nr),
+        ``failed_frames`` (T), ``status`` (T), ``timings``, ``stats``, and ``arrays`` (the
+        method-specific outputs).
+        """
+        w = self.wrench()
+        return _json_safe({
+            "method": self.method,
+            "feet": list(FEET),
+            "coordinate_names": list(self.coordinate_names),
+            "force": w.force.tolist(),
+            "cop": w.cop.tolist(),
+            "free_moment": w.free_moment.tolist(),
+            "torques": np.asarray(self.tau).tolist(),
+            "root_residual": np.asarray(self.root_residual).tolist(),
+            "failed_frames": self.failed_frames.tolist(),
+            "status": [str(s) for s in self.frame_status],
+            "timings": dict(self.timings),
+            "stats": dict(self.stats),
+            "arrays": {k: np.asarray(v).tolist() for k, v in self.arrays.items()},
+        })
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,6 +251,7 @@ def _solve_clip_method(name: str) -> Callable[[SolveInput], Estimate]:
             tau=np.asarray(res.tau),
             root_residual=np.asarray(res.root_residual),
             stage1_failed=np.asarray(res.stage1_failed, bool),
+            status=_solve_clip_status(res),
             stats={
                 "stage1_failed_frames": int(np.sum(res.stage1_failed)),
                 "stage1_steps_mean": float(np.mean(res.stage1_steps)),
@@ -156,6 +265,20 @@ def _solve_clip_method(name: str) -> Callable[[SolveInput], Estimate]:
         )
 
     return run
+
+
+#: Stage-2 results that leave its frames usable (hitting the step limit only ends the polish).
+_STAGE2_OK = ("successful", "nonlinear_max_steps_reached")
+
+
+def _solve_clip_status(res) -> np.ndarray:
+    """(T,) str per frame of a :class:`~ddid_jax.solver.solve.SolveResult`."""
+    status = np.full(np.shape(res.stage1_failed), STATUS_OK, dtype=object)
+    status[np.asarray(res.stage1_failed, bool)] = "stage 1 failed (diverged or non-finite; restarted from its initial value)"
+    if res.stage2_result not in _STAGE2_OK:
+        status[:] = f"stage 2: {res.stage2_result}"
+    status[np.asarray(res.nonfinite_frames, bool)] = "stage 2 non-finite (the stage-1 value is kept)"
+    return status
 
 
 def _ko_badler(x: SolveInput) -> Estimate:
@@ -222,6 +345,38 @@ def check_methods(methods: Sequence[str] | str) -> tuple[str, ...]:
     if unknown:
         raise InputError(f"unknown method(s) {', '.join(unknown)}; known methods: {', '.join(METHODS)}")
     return tuple(dict.fromkeys(names))
+
+
+def run_method(method: Method | str, x: SolveInput) -> Estimate:
+    """One method on one clip, timed, checked and completed: the one solve path of
+    :meth:`Evaluation.run` and :func:`ddid_jax.solve`.
+
+    The solve runs under a JAX compile timer (``timings``: ``compile_s``, ``solve_s`` the rest of
+    the wall time, ``wall_s``, ``seconds_per_frame``); the result carries the method's name, the
+    actuated coordinate names, the floor heights and a per-frame status (``"ok"`` where the
+    method reports nothing). Raises InputError when the method returns non-finite contact,
+    torques or root residual.
+    """
+    spec = METHODS[check_methods([method])[0]] if isinstance(method, str) else method
+    with _compile_timer() as compiled:
+        t0 = time.perf_counter()
+        est = spec.solve(x)
+        wall = time.perf_counter() - t0
+    for field in ("chi", "tau", "root_residual"):
+        if not np.isfinite(getattr(est, field)).all():
+            raise InputError(f"{spec.name} returned non-finite {field} for {x.name}")
+    compile_s = float(compiled["s"])
+    solve_s = max(wall - compile_s, 0.0)
+    n = int(np.shape(est.chi)[0])
+    status = est.status if est.status is not None else np.full(n, STATUS_OK, dtype=object)
+    return dataclasses.replace(
+        est,
+        method=spec.name,
+        coordinate_names=tuple(x.model.coordinate_names[i] for i in x.model.actuated_index),
+        cop_height=np.asarray(x.cop_height, float),
+        status=np.asarray(status, dtype=object),
+        timings={"compile_s": compile_s, "solve_s": solve_s, "wall_s": wall, "seconds_per_frame": solve_s / max(n, 1)},
+    )
 
 
 def _check_choice(value: str, choices: Sequence[str], what: str) -> str:
@@ -467,15 +622,8 @@ class Evaluation:
                 fps=float(trial.fps), contact=labels, cop_height=np.asarray(trial.cop_height, float),
                 mass_kg=float(subject.mass_kg), height_m=subject.height_m, prior=prior,
             )
-            with _compile_timer() as compiled:
-                t0 = time.perf_counter()
-                est = spec.solve(x)
-                wall = time.perf_counter() - t0
-            for field in ("chi", "tau", "root_residual"):
-                if not np.isfinite(getattr(est, field)).all():
-                    raise InputError(f"{method} returned non-finite {field} for {name}")
-            compile_s = float(compiled["s"])
-            solve_s = max(wall - compile_s, 0.0)
+            est = run_method(spec, x)
+            compile_s, solve_s, wall = (est.timings[k] for k in ("compile_s", "solve_s", "wall_s"))
             scores = score_trial(
                 est.chi, est.tau, truth.chi, truth.tau, truth.mask, subject.mass_kg, model,
                 est.root_residual, solve_s, compile_seconds=compile_s,

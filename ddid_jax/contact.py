@@ -47,6 +47,7 @@ from jaxtyping import Array, Bool, Float, Int
 from ddid_jax import dynamics
 from ddid_jax.errors import InputError
 from ddid_jax.model.build import BodyModel
+from ddid_jax.constants import STANDARD_GRAVITY
 
 __all__ = [
     "PRIMITIVES",
@@ -356,7 +357,7 @@ def kinematic_contact_detail(
         raise InputError(f"fps must be positive, got {fps}")
     up = model.up_axis
     horiz = [k for k in range(3) if k != up]
-    g = float(np.linalg.norm(model.gravity)) or 9.80665
+    g = float(np.linalg.norm(model.gravity)) or STANDARD_GRAVITY
     L = float(leg_length(model))
     vscale = np.sqrt(g * L)
 

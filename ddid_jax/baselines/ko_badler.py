@@ -52,7 +52,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
-from mujoco.mjx._src import smooth
 
 from ddid_jax import dynamics
 from ddid_jax.errors import InputError
@@ -127,8 +126,7 @@ def ko_badler_frame(
     # M qdd + C + G without contact, as dynamics.inverse_dynamics computes it; the position
     # stage is kept for the Jacobians below instead of being run twice.
     qpos, qvel, qacc = model.cmap.lift(q, qd, qdd)
-    d = dynamics.position_stage(m, qpos).replace(qvel=qvel, qacc=qacc)
-    d = smooth.rne(m, smooth.com_vel(m, d), flg_acc=True)
+    d = dynamics.inverse_stage(m, qpos, qvel, qacc)
     free = model.cmap.project(q, d.qfrc_bias)
     mass = m.body_mass
     com = (mass[:, None] * d.xipos).sum(0) / mass.sum()

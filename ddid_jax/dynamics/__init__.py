@@ -9,7 +9,7 @@ Both read the physical parameters (gravity, segment masses, centres of mass, ine
 one model pytree, so an edited model (:meth:`BodyModel.with_gravity`,
 :meth:`~BodyModel.with_body_masses`, :meth:`~BodyModel.with_added_mass`) is the same model to
 both. :mod:`ddid_jax.dynamics.wrench` owns the conversion between the stored contact vector
-``chi`` and :class:`FootWrench`; :mod:`ddid_jax.dynamics.constants` the gravity constant.
+``chi`` and :class:`FootWrench`; :mod:`ddid_jax.constants` the gravity constant.
 """
 
 from ddid_jax.dynamics.mjx_engine import *  # noqa: F401,F403

@@ -10,10 +10,10 @@ frame, and only the coordinate map ``qpos = f(q)`` (OpenSim coordinates to MuJoC
 polynomials) is jitted: one small vmapped function whose compile is shared by every model
 with the same array shapes.
 
-Segment parameters are read from ``model.mjx_model`` (``body_mass``, ``body_ipos``,
-``body_inertia``), so a model from :func:`ddid_jax.preprocess.bsp.with_segments` or
-:meth:`~ddid_jax.model.build.BodyModel.with_body_masses` is honoured; the C model of ``model`` is
-never modified (a copy carries them).
+The physical parameters (gravity, segment masses, centres of mass, inertias) are the model
+pytree's: :attr:`~ddid_jax.model.build.BodyModel.mj_model` is a C model carrying them, so an
+edited model (:meth:`~ddid_jax.model.build.BodyModel.with_added_mass`, ``with_gravity``,
+:func:`ddid_jax.preprocess.bsp.with_segments`) is the same model here as in MJX.
 
 Inertial regressor
 ------------------
@@ -30,7 +30,6 @@ reference point, :func:`_cinert_of_pi`). :func:`inertial_regressor` returns
 
 from __future__ import annotations
 
-import copy
 from typing import NamedTuple
 
 import equinox as eqx
@@ -81,21 +80,8 @@ def lift(model: BodyModel, q, qd, qdd, chunk: int = 256) -> Lifted:
 # The C model carrying the MJX-side segment parameters
 # ------------------------------------------------------------------------------------------------
 def c_model(model: BodyModel) -> mujoco.MjModel:
-    """A copy of ``model.mj_model`` with the segment parameters of ``model.mjx_model``."""
-    m = copy.copy(model.mj_model)
-    mx = model.mjx_model
-    m.body_mass[:] = np.asarray(mx.body_mass, np.float64)
-    m.body_ipos[:] = np.asarray(mx.body_ipos, np.float64)
-    m.body_inertia[:] = np.asarray(mx.body_inertia, np.float64)
-    m.body_iquat[:] = np.asarray(mx.body_iquat, np.float64)
-    # mj_kinematics skips body_ipos / body_iquat of bodies flagged "inertial frame = body frame"
-    m.body_sameframe[:] = 0
-    # mj_comPos divides by the precomputed subtree masses: keep them consistent
-    sub = m.body_mass.copy()
-    for b in range(m.nbody - 1, 0, -1):
-        sub[m.body_parentid[b]] += sub[b]
-    m.body_subtreemass[:] = sub
-    return m
+    """MuJoCo's C model of ``model`` carrying its runtime parameters (:attr:`BodyModel.mj_model`)."""
+    return model.mj_model
 
 
 def _set_state(m, d, qpos, qvel, qacc):

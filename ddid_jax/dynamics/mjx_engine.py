@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 from mujoco import mjx
-from mujoco.mjx._src import smooth, support
+
 
 from ddid_jax.model.build import BodyModel
 
@@ -65,16 +65,16 @@ class InverseDynamicsResult(NamedTuple):
 def position_stage(m: mjx.Model, qpos: Float[Array, " nq"]) -> mjx.Data:
     """Kinematics + composite-body quantities for ``qpos`` (MJX ``kinematics``, ``com_pos``)."""
     d = mjx.make_data(m).replace(qpos=qpos)
-    d = smooth.kinematics(m, d)
-    d = smooth.com_pos(m, d)
+    d = mjx.kinematics(m, d)
+    d = mjx.com_pos(m, d)
     return d
 
 
 def mass_matrix_mj(m: mjx.Model, qpos: Float[Array, " nq"]) -> Float[Array, "nv nv"]:
     """Joint-space inertia matrix ``M`` (MuJoCo's ``mj_fullM``)."""
     d = position_stage(m, qpos)
-    d = smooth.crb(m, d)
-    return support.full_m(m, d)
+    d = mjx.crb(m, d)
+    return mjx.full_m(m, d)
 
 
 def bias_force_mj(
@@ -82,9 +82,22 @@ def bias_force_mj(
 ) -> Float[Array, " nv"]:
     """Coriolis, centrifugal and gravitational forces ``C + G`` (MuJoCo's ``qfrc_bias``)."""
     d = position_stage(m, qpos).replace(qvel=qvel)
-    d = smooth.com_vel(m, d)
-    d = smooth.rne(m, d, flg_acc=False)
+    d = mjx.com_vel(m, d)
+    d = mjx.rne(m, d, flg_acc=False)
     return d.qfrc_bias
+
+
+def inverse_stage(
+    m: mjx.Model,
+    qpos: Float[Array, " nq"],
+    qvel: Float[Array, " nv"],
+    qacc: Float[Array, " nv"],
+) -> mjx.Data:
+    """:func:`position_stage`, then velocities and RNE with accelerations: ``d.qfrc_bias`` is
+    ``M qacc + C + G``, and ``d`` still serves the point Jacobians of that frame."""
+    d = position_stage(m, qpos).replace(qvel=qvel, qacc=qacc)
+    d = mjx.com_vel(m, d)
+    return mjx.rne(m, d, flg_acc=True)
 
 
 def inverse_mj(
@@ -94,10 +107,7 @@ def inverse_mj(
     qacc: Float[Array, " nv"],
 ) -> Float[Array, " nv"]:
     """``M qacc + C + G`` by recursive Newton-Euler (MuJoCo's ``mj_inverse`` without contacts)."""
-    d = position_stage(m, qpos).replace(qvel=qvel, qacc=qacc)
-    d = smooth.com_vel(m, d)
-    d = smooth.rne(m, d, flg_acc=True)
-    return d.qfrc_bias
+    return inverse_stage(m, qpos, qvel, qacc).qfrc_bias
 
 
 def point_jacobian_mj(
@@ -107,15 +117,15 @@ def point_jacobian_mj(
 
     ``d`` must have been through :func:`position_stage`. Returned as (nv, 3), MJX's layout.
     """
-    return support.jac(m, d, point, body_id)
+    return mjx.jac(m, d, point, body_id)
 
 
 def contact_qfrc_mj(model: BodyModel, d: mjx.Data, wrench: FootWrench) -> Float[Array, " nv"]:
     """Generalized force on MuJoCo dofs of both feet's wrenches: ``sum J_F^T F + J_tz^T tau_z``."""
     up = jnp.zeros(3).at[model.up_axis].set(1.0)
-    total = jnp.zeros(model.mj_model.nv)
+    total = jnp.zeros(model.nv)
     for k, foot in enumerate(model.feet):
-        jacp, jacr = support.jac(model.mjx_model, d, wrench.cop[k], foot.body_id)
+        jacp, jacr = mjx.jac(model.mjx_model, d, wrench.cop[k], foot.body_id)
         total = total + jacp @ wrench.force[k] + jacr @ (up * wrench.free_moment[k])
     return total
 
@@ -158,7 +168,7 @@ def wrench_jacobian(
     """
     qpos = model.cmap.qpos(q)
     d = position_stage(model.mjx_model, qpos)
-    jacp, jacr = support.jac(model.mjx_model, d, cop, model.feet[foot].body_id)
+    jacp, jacr = mjx.jac(model.mjx_model, d, cop, model.feet[foot].body_id)
     up = jnp.zeros(3).at[model.up_axis].set(1.0)
     cols = jnp.concatenate([jacp, (jacr @ up)[:, None]], axis=1)  # (nv, 4)
     return jax.vmap(lambda c: model.cmap.project(q, c), in_axes=1, out_axes=1)(cols)
@@ -179,7 +189,7 @@ def foot_jacobians(
     origins, jacs = [], []
     for foot in model.feet:
         o = d.xpos[foot.body_id]
-        jacp, jacr = support.jac(model.mjx_model, d, o, foot.body_id)
+        jacp, jacr = mjx.jac(model.mjx_model, d, o, foot.body_id)
         cols = jnp.concatenate([jacp, jacr], axis=1)  # (nv, 6)
         jacs.append(jax.vmap(lambda c: model.cmap.project(q, c), in_axes=1, out_axes=1)(cols))
         origins.append(o)
@@ -209,10 +219,7 @@ def inverse_dynamics(
     motion would make zero.
     """
     qpos, qvel, qacc = model.cmap.lift(q, qd, qdd)
-    m = model.mjx_model
-    d = position_stage(m, qpos).replace(qvel=qvel, qacc=qacc)
-    d = smooth.com_vel(m, d)
-    d = smooth.rne(m, d, flg_acc=True)
+    d = inverse_stage(model.mjx_model, qpos, qvel, qacc)
     qfrc = d.qfrc_bias
     if wrench is not None:
         qfrc = qfrc - contact_qfrc_mj(model, d, wrench)
@@ -283,6 +290,7 @@ __all__ = [
     "inverse_dynamics",
     "inverse_dynamics_sequence",
     "inverse_mj",
+    "inverse_stage",
     "mass_matrix",
     "mass_matrix_mj",
     "point_jacobian_mj",

@@ -50,6 +50,7 @@ import numpy as np
 from jaxtyping import Bool, Float
 
 from ddid_jax.errors import InputError
+from ddid_jax.constants import STANDARD_GRAVITY
 
 __all__ = [
     "external_coronal_moment",
@@ -153,7 +154,7 @@ def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(x)))) if x.size else _NAN
 
 
-def body_weight(mass_kg: float, gravity: float | Sequence[float] = 9.80665) -> float:
+def body_weight(mass_kg: float, gravity: float | Sequence[float] = STANDARD_GRAVITY) -> float:
     """``m |g|`` in N (``gravity`` a magnitude or a vector)."""
     return _positive(mass_kg, "mass_kg") * float(np.linalg.norm(np.atleast_1d(gravity)))
 

@@ -17,10 +17,11 @@ from typing import Any, Sequence
 import numpy as np
 
 from ddid_jax.evaluation.metrics import COP_MIN_LOAD_BW, METRIC_KEYS
+from ddid_jax.constants import STANDARD_GRAVITY
 
 __all__ = ["figure_name", "trial_figure", "write_markdown"]
 
-GRAVITY = 9.80665
+GRAVITY = STANDARD_GRAVITY
 #: Short column titles of the markdown tables (metric key -> title with unit).
 TITLES = {
     "grf_err_n_per_kg": "GRF err (N/kg)",

@@ -13,6 +13,7 @@ are computed with ``jax.jvp``/``jax.vjp`` of the map, never by finite difference
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import xml.etree.ElementTree as ET
 from typing import Sequence
@@ -144,56 +145,187 @@ class CoordinateMap(eqx.Module):
 # ------------------------------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
 class FootIndex:
-    """Device-independent description of a foot in a built model (MuJoCo ids, local points)."""
+    """A foot of a built model: MuJoCo body ids (static) and points in those bodies' frames.
+
+    ``heel``, ``toe`` and each of ``contact_points`` are ``(body id, point)``; the points are the
+    arrays of the model pytree (:class:`FootPoints`), so they may be traced.
+    """
 
     side: str
     body_id: int
-    heel: tuple[int, tuple[float, float, float]]  # (body id, point in the MuJoCo body frame)
-    toe: tuple[int, tuple[float, float, float]]
-    contact_points: tuple[tuple[int, tuple[float, float, float]], ...]
+    heel: tuple[int, Float[Array, " 3"]]
+    toe: tuple[int, Float[Array, " 3"]]
+    contact_points: tuple[tuple[int, Float[Array, " 3"]], ...]
+
+
+@dataclasses.dataclass(frozen=True)
+class FootTopology:
+    """The static part of a foot: its side and the MuJoCo bodies its points ride on."""
+
+    side: str
+    body_id: int
+    heel_body: int
+    toe_body: int
+    contact_bodies: tuple[int, ...]
+
+
+class FootPoints(eqx.Module):
+    """The runtime part of a foot: heel, toe and contact points in their bodies' MuJoCo frames [m]."""
+
+    heel: Float[Array, " 3"]
+    toe: Float[Array, " 3"]
+    contact: Float[Array, "m 3"]
+
+
+class _HostSide:
+    """Host-only companions of a model (its spec, MJCF text, compiled C model, notes).
+
+    They are static data of the pytree but compare equal for every model of one *topology*
+    (body tree, joints, coordinates), so that jitted functions taking a model as an argument
+    compile once per topology: two subjects scaled from one base model, or one model with other
+    masses or gravity, reuse one executable. Nothing numeric is read from here under a trace;
+    the numbers are the pytree's arrays (see :attr:`BodyModel.mj_model`).
+    """
+
+    __slots__ = ("spec", "mjcf", "c_model", "notes", "_key")
+
+    def __init__(self, spec: ModelSpec, mjcf: str, c_model: mujoco.MjModel, notes: tuple[str, ...]):
+        self.spec, self.mjcf, self.c_model, self.notes = spec, mjcf, c_model, notes
+        self._key = (
+            c_model.nq, c_model.nv, c_model.nbody, c_model.njnt,
+            tuple(int(x) for x in c_model.body_parentid), tuple(int(x) for x in c_model.jnt_type),
+            tuple(int(x) for x in c_model.jnt_bodyid),
+        )
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, _HostSide) and self._key == other._key
+
+    def __hash__(self) -> int:
+        return hash(self._key)
+
+    def __repr__(self) -> str:
+        return f"_HostSide({self.spec.name!r})"
+
+
+# The MuJoCo C model of a BodyModel carrying its runtime parameters, kept for the last few
+# models asked (building one copies the C model, a few hundred microseconds).
+_C_MODELS: dict[int, tuple["BodyModel", mujoco.MjModel]] = {}
+_C_MODELS_KEEP = 16
 
 
 class BodyModel(eqx.Module):
     """A human body model ready for the dynamics functions of :mod:`ddid_jax.dynamics`.
 
-    Static metadata (names, indices, the MuJoCo C model) lives in static fields; the MJX model
-    and the coordinate map are pytrees, so segment masses can be differentiated through
-    (see :meth:`with_body_masses`).
+    The physical parameters are arrays of this pytree and nowhere else: gravity
+    (``mjx_model.opt.gravity``), segment masses, centres of mass and inertias (``mjx_model.body_*``)
+    and each foot's contact geometry (``foot_points``). Every consumer reads them from here: the
+    MJX engine, the host engine (:attr:`mj_model` is a C model carrying them), the prior's
+    feature scaling and the metrics (:attr:`mass`, :attr:`gravity`). The editors
+    :meth:`with_gravity`, :meth:`with_body_masses` and :meth:`with_added_mass` return a model on
+    which every path agrees, and are differentiable.
+
+    Static fields are topology only (names, indices, body ids), so jitted functions that take
+    the model as an argument compile once per topology.
     """
 
     mjx_model: mjx.Model
     cmap: CoordinateMap
-    mj_model: mujoco.MjModel = eqx.field(static=True)
-    spec: ModelSpec = eqx.field(static=True)
-    mjcf: str = eqx.field(static=True)
+    foot_points: tuple[FootPoints, ...]
+    host: _HostSide = eqx.field(static=True)
     coordinate_names: tuple[str, ...] = eqx.field(static=True)
     coordinate_kinds: tuple[str, ...] = eqx.field(static=True)
     dependent_names: tuple[str, ...] = eqx.field(static=True)
     root_index: tuple[int, ...] = eqx.field(static=True)
     actuated_index: tuple[int, ...] = eqx.field(static=True)
-    feet: tuple[FootIndex, ...] = eqx.field(static=True)
+    foot_topology: tuple[FootTopology, ...] = eqx.field(static=True)
     body_names: tuple[str, ...] = eqx.field(static=True)
-    notes: tuple[str, ...] = eqx.field(static=True, default=())
+    up_axis: int = eqx.field(static=True, default=1)
+
+    # -- host-side companions ------------------------------------------------------------------
+    @property
+    def spec(self) -> ModelSpec:
+        """The :class:`ModelSpec` the model was built from (its masses are the *built* values;
+        the runtime parameters are the pytree's)."""
+        return self.host.spec
+
+    @property
+    def mjcf(self) -> str:
+        """The MJCF text the model was compiled from (runtime edits are not written into it)."""
+        return self.host.mjcf
+
+    @property
+    def notes(self) -> tuple[str, ...]:
+        return self.host.notes
 
     @property
     def name(self) -> str:
-        return self.spec.name
+        return self.host.spec.name
 
     @property
     def nc(self) -> int:
         return len(self.coordinate_names)
 
     @property
+    def nv(self) -> int:
+        """MuJoCo dofs (``qvel`` size)."""
+        return int(self.host.c_model.nv)
+
+    @property
+    def mj_model(self) -> mujoco.MjModel:
+        """MuJoCo's C model carrying this model's runtime parameters (host engine; not traceable).
+
+        A copy of the compiled C model with gravity, body poses, masses, centres of mass,
+        inertias and joint axes of :attr:`mjx_model` written in; treat it as read-only.
+        """
+        hit = _C_MODELS.get(id(self))
+        if hit is not None and hit[0] is self:
+            return hit[1]
+        m = _c_model_of(self)
+        if len(_C_MODELS) >= _C_MODELS_KEEP:
+            _C_MODELS.pop(next(iter(_C_MODELS)))
+        _C_MODELS[id(self)] = (self, m)
+        return m
+
+    # -- physical parameters -------------------------------------------------------------------
+    @property
+    def body_masses(self) -> jax.Array:
+        """Segment masses [kg] (nbody,), world body first (0 kg)."""
+        return self.mjx_model.body_mass
+
+    @property
+    def total_mass(self) -> jax.Array:
+        """Whole-body mass [kg] as an array (traceable)."""
+        return jnp.sum(self.mjx_model.body_mass)
+
+    @property
     def mass(self) -> float:
-        return float(np.sum(self.mj_model.body_mass))
+        """Whole-body mass [kg], a host float (under a trace use :attr:`total_mass`)."""
+        return float(np.sum(np.asarray(self.mjx_model.body_mass, dtype=np.float64)))
 
     @property
     def gravity(self) -> np.ndarray:
-        return np.asarray(self.mj_model.opt.gravity).copy()
+        """Gravity vector [m/s^2] in the world frame, a host array (traced: ``mjx_model.opt.gravity``)."""
+        return np.array(self.mjx_model.opt.gravity, dtype=np.float64)
 
     @property
-    def up_axis(self) -> int:
-        return self.spec.up_axis
+    def gravity_magnitude(self) -> float:
+        return float(np.linalg.norm(self.gravity))
+
+    @property
+    def body_weight(self) -> float:
+        """``mass * |gravity|`` [N], the unit of every %BW number."""
+        return self.mass * self.gravity_magnitude
+
+    @property
+    def feet(self) -> tuple[FootIndex, ...]:
+        """Both feet, ordered (right, left), with their points from the pytree."""
+        out = []
+        for top, pts in zip(self.foot_topology, self.foot_points):
+            out.append(FootIndex(
+                side=top.side, body_id=top.body_id, heel=(top.heel_body, pts.heel), toe=(top.toe_body, pts.toe),
+                contact_points=tuple((b, pts.contact[i]) for i, b in enumerate(top.contact_bodies)),
+            ))
+        return tuple(out)
 
     def coordinate_index(self, names: Sequence[str]) -> np.ndarray:
         lookup = {n: i for i, n in enumerate(self.coordinate_names)}
@@ -203,30 +335,175 @@ class BodyModel(eqx.Module):
         return np.array([lookup[n] for n in names], dtype=int)
 
     def body_id(self, name: str) -> int:
-        i = mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_BODY, name)
-        if i < 0:
-            raise KeyError(f"model {self.name!r} has no body {name!r}")
-        return int(i)
+        try:
+            return self.body_names.index(name)
+        except ValueError:
+            raise KeyError(f"model {self.name!r} has no body {name!r}") from None
 
     def default_q(self) -> np.ndarray:
         return np.array([self.spec.coordinate(n).default for n in self.coordinate_names])
 
-    @property
-    def body_masses(self) -> jax.Array:
-        return self.mjx_model.body_mass
-
+    # -- editors -------------------------------------------------------------------------------
     def with_body_masses(self, masses: Float[Array, " nbody"]) -> "BodyModel":
-        """The same model with other segment masses (differentiable)."""
+        """The same model with other segment masses [kg] (nbody,); centres of mass and
+        inertias unchanged (differentiable)."""
         new = jnp.asarray(masses, dtype=self.mjx_model.body_mass.dtype)
-        if not isinstance(new, jax.core.Tracer):
-            # keep the original placement so that a jit that saw this model does not recompile
-            new = jax.device_put(new, self.mjx_model.body_mass.sharding)
-        return eqx.tree_at(lambda b: b.mjx_model.body_mass, self, new)
+        if new.shape != self.mjx_model.body_mass.shape:
+            raise ValueError(f"masses must have shape {self.mjx_model.body_mass.shape}, got {new.shape}")
+        return self._with_inertial(mass=new)
 
-    def with_gravity(self, gravity: Sequence[float]) -> "BodyModel":
+    def with_gravity(self, gravity: Sequence[float] | Float[Array, " 3"]) -> "BodyModel":
+        """The same model under another gravity vector [m/s^2], world frame (differentiable)."""
+        g = jnp.asarray(gravity, dtype=self.mjx_model.opt.gravity.dtype)
+        if g.shape != (3,):
+            raise ValueError(f"gravity must be a 3-vector, got shape {g.shape}")
+        g = _keep_placement(g, self.mjx_model.opt.gravity)
         m = self.mjx_model
-        opt = m.opt.replace(gravity=jnp.asarray(gravity, dtype=float))
-        return eqx.tree_at(lambda b: b.mjx_model, self, m.replace(opt=opt))
+        return eqx.tree_at(lambda b: b.mjx_model, self, m.replace(opt=m.opt.replace(gravity=g)))
+
+    def with_added_mass(
+        self,
+        body: str,
+        kg: float | Float[Array, ""],
+        offset: Sequence[float] = (0.0, 0.0, 0.0),
+        inertia: Sequence[float] | None = None,
+    ) -> "BodyModel":
+        """The same model with a rigid load fixed to ``body`` (for example a 10 kg shoe at ``calcn_r``).
+
+        ``kg`` is the load's mass; ``offset`` its centre of mass in the body's own frame (the
+        OpenSim body frame, or the 44-DOF body's segment frame) [m]; ``inertia`` its inertia about
+        its own centre of mass in that frame, ``(xx, yy, zz, xy, xz, yz)`` [kg m^2] (default: a
+        point mass). The segment's mass, centre of mass and inertia become those of the union
+        (parallel-axis theorem); its principal axes are recomputed. Differentiable in ``kg``
+        (and in ``inertia``) wherever the new principal moments are distinct.
+        """
+        i = self.body_id(body)
+        spec_body = next((b for b in self.spec.bodies if b.name == body), None)
+        if spec_body is None:
+            raise KeyError(f"model {self.name!r} has no body {body!r}")
+        rmb = quat_to_mat(spec_body.child_quat)
+        p = jnp.asarray(np.asarray(spec_body.child_pos, float) + rmb @ np.asarray(offset, float))
+        if inertia is None:
+            i_add = jnp.zeros((3, 3))
+        else:
+            xx, yy, zz, xy, xz, yz = (inertia[k] for k in range(6))
+            i_add = jnp.asarray(rmb) @ jnp.asarray([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]]) @ jnp.asarray(rmb).T
+        mx = self.mjx_model
+        kg = jnp.asarray(kg, dtype=mx.body_mass.dtype)
+        m0, c0 = mx.body_mass[i], mx.body_ipos[i]
+        r0 = quat_to_mat_jnp(mx.body_iquat[i])
+        i0 = (r0 * mx.body_inertia[i]) @ r0.T  # about c0, MuJoCo body axes
+        m1 = m0 + kg
+        c1 = (m0 * c0 + kg * p) / m1
+
+        def shift(m, d):  # inertia of mass m at offset d about the new centre
+            return m * (jnp.dot(d, d) * jnp.eye(3) - jnp.outer(d, d))
+
+        i1 = i0 + shift(m0, c0 - c1) + i_add + shift(kg, p - c1)
+        # principal axes, expressed relative to the old ones so that a small load turns them little
+        ev, vec = jnp.linalg.eigh(r0.T @ i1 @ r0)
+        vec = vec * jnp.where(jnp.linalg.det(vec) < 0, -1.0, 1.0)
+        return self._with_inertial(
+            mass=mx.body_mass.at[i].set(m1),
+            ipos=mx.body_ipos.at[i].set(c1),
+            inertia=mx.body_inertia.at[i].set(ev),
+            iquat=mx.body_iquat.at[i].set(mat_to_quat_jnp(r0 @ vec)),
+        )
+
+    def with_segments(
+        self,
+        mass: Float[Array, " nbody"] | None = None,
+        ipos: Float[Array, "nbody 3"] | None = None,
+        inertia: Float[Array, "nbody 3"] | None = None,
+        iquat: Float[Array, "nbody 4"] | None = None,
+    ) -> "BodyModel":
+        """The same model with other segment parameters (any subset; MuJoCo's conventions:
+        centre of mass in the body frame, principal moments about it, principal axes as a
+        quaternion). Differentiable."""
+        return self._with_inertial(mass=mass, ipos=ipos, inertia=inertia, iquat=iquat)
+
+    def _with_inertial(self, mass=None, ipos=None, inertia=None, iquat=None) -> "BodyModel":
+        mx = self.mjx_model
+        upd = {}
+        for name, val in (("body_mass", mass), ("body_ipos", ipos), ("body_inertia", inertia), ("body_iquat", iquat)):
+            if val is not None:
+                upd[name] = _keep_placement(jnp.asarray(val, dtype=getattr(mx, name).dtype), getattr(mx, name))
+        if "body_mass" in upd:
+            upd["body_subtreemass"] = _keep_placement(
+                _subtree_mass(upd["body_mass"], self.host.c_model.body_parentid), mx.body_subtreemass
+            )
+        return eqx.tree_at(lambda b: b.mjx_model, self, mx.replace(**upd))
+
+
+def _keep_placement(new: jax.Array, old: jax.Array) -> jax.Array:
+    """``new`` on ``old``'s device placement, so that a jit that saw the old model does not recompile."""
+    if isinstance(new, jax.core.Tracer) or isinstance(old, jax.core.Tracer):
+        return new
+    return jax.device_put(new, old.sharding)
+
+
+def _subtree_mass(mass: Float[Array, " nbody"], parent: np.ndarray) -> Float[Array, " nbody"]:
+    """Mass of each body's subtree (MuJoCo's ``body_subtreemass``), differentiable."""
+    n = len(parent)
+    anc = np.zeros((n, n))
+    for b in range(n):
+        a = b
+        while True:
+            anc[a, b] = 1.0
+            if a == 0:
+                break
+            a = int(parent[a])
+    return jnp.asarray(anc) @ mass
+
+
+# Fields of the MJX model that hold runtime parameters the host engine must see.
+_HOST_FIELDS = (
+    "body_pos", "body_quat", "body_ipos", "body_iquat", "body_mass", "body_inertia", "body_subtreemass",
+    "jnt_pos", "jnt_axis",
+)
+
+
+def _c_model_of(model: BodyModel) -> mujoco.MjModel:
+    """A copy of the compiled C model with the runtime parameters of ``model.mjx_model``."""
+    mx = model.mjx_model
+    leaves = [getattr(mx, n) for n in _HOST_FIELDS] + [mx.opt.gravity]
+    if any(isinstance(x, jax.core.Tracer) for x in leaves):
+        raise TypeError(
+            f"model {model.name!r}: the host (MuJoCo C) model needs concrete parameters; it was asked "
+            "for inside a jax transformation"
+        )
+    m = copy.copy(model.host.c_model)
+    for n in _HOST_FIELDS:
+        getattr(m, n)[:] = np.asarray(getattr(mx, n), np.float64)
+    m.opt.gravity[:] = np.asarray(mx.opt.gravity, np.float64)
+    # mj_kinematics skips body_ipos / body_iquat of bodies flagged "inertial frame = body frame"
+    m.body_sameframe[:] = 0
+    return m
+
+
+def quat_to_mat_jnp(q: Float[Array, " 4"]) -> Float[Array, "3 3"]:
+    """Rotation matrix of a unit quaternion (w, x, y, z), differentiable."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return jnp.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def mat_to_quat_jnp(r: Float[Array, "3 3"]) -> Float[Array, " 4"]:
+    """Unit quaternion (w, x, y, z) of a rotation matrix (Shepperd's method), differentiable."""
+    t = jnp.trace(r)
+    cands = jnp.stack([
+        jnp.array([1 + t, r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]),
+        jnp.array([r[2, 1] - r[1, 2], 1 + 2 * r[0, 0] - t, r[0, 1] + r[1, 0], r[0, 2] + r[2, 0]]),
+        jnp.array([r[0, 2] - r[2, 0], r[0, 1] + r[1, 0], 1 + 2 * r[1, 1] - t, r[1, 2] + r[2, 1]]),
+        jnp.array([r[1, 0] - r[0, 1], r[0, 2] + r[2, 0], r[1, 2] + r[2, 1], 1 + 2 * r[2, 2] - t]),
+    ])
+    k = jnp.argmax(jnp.array([t, r[0, 0], r[1, 1], r[2, 2]]))
+    q = cands[k]
+    q = q / jnp.linalg.norm(q)
+    return q * jnp.where(q[0] < 0, -1.0, 1.0)
 
 
 def model_to_mjcf(spec: ModelSpec) -> tuple[str, list[tuple[str, int, Function1D]], list[str]]:
@@ -426,34 +703,36 @@ def build_model(spec: ModelSpec) -> BodyModel:
 
     feet = []
     for f in spec.feet:
-        feet.append(
-            FootIndex(
-                side=f.side,
-                body_id=site_point(f.body, (0, 0, 0))[0],
-                heel=site_point(*f.heel),
-                toe=site_point(*f.toe),
-                contact_points=tuple(site_point(b, p) for _, b, p in f.contact_points),
-            )
-        )
-    feet.sort(key=lambda f: FEET.index(f.side))
-    if [f.side for f in feet] != list(FEET):
+        heel, toe = site_point(*f.heel), site_point(*f.toe)
+        contacts = [site_point(b, p) for _, b, p in f.contact_points]
+        feet.append((
+            FootTopology(
+                side=f.side, body_id=site_point(f.body, (0, 0, 0))[0], heel_body=heel[0], toe_body=toe[0],
+                contact_bodies=tuple(c[0] for c in contacts),
+            ),
+            FootPoints(
+                heel=jnp.asarray(heel[1], dtype=float), toe=jnp.asarray(toe[1], dtype=float),
+                contact=jnp.asarray(np.array([c[1] for c in contacts], float).reshape(-1, 3)),
+            ),
+        ))
+    feet.sort(key=lambda f: FEET.index(f[0].side))
+    if [f[0].side for f in feet] != list(FEET):
         raise ModelError("a body model needs exactly one right and one left foot", spec.source or None)
 
     mx = mjx.put_model(mj)
     return BodyModel(
         mjx_model=mx,
         cmap=cmap,
-        mj_model=mj,
-        spec=spec,
-        mjcf=xml,
+        foot_points=tuple(f[1] for f in feet),
+        host=_HostSide(spec, xml, mj, tuple(notes)),
         coordinate_names=tuple(names),
         coordinate_kinds=tuple(c.kind for c in indep),
         dependent_names=tuple(c.name for c in dep),
         root_index=tuple(root),
         actuated_index=tuple(actuated),
-        feet=tuple(feet),
+        foot_topology=tuple(f[0] for f in feet),
         body_names=tuple(mj.body(i).name for i in range(mj.nbody)),
-        notes=tuple(notes),
+        up_axis=int(spec.up_axis),
     )
 
 
@@ -462,6 +741,8 @@ __all__ = [
     "CoordinateMap",
     "FEET",
     "FootIndex",
+    "FootPoints",
+    "FootTopology",
     "FootSpec",
     "PackedFunctions",
     "build_model",

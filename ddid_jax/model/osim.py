@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ddid_jax.constants import STANDARD_GRAVITY
 from ddid_jax.errors import ModelError
 from ddid_jax.model.build import BodyModel, build_model, mat_to_quat
 from ddid_jax.model.spec import (
@@ -173,7 +174,7 @@ def load_osim_spec(path: str | Path) -> ModelSpec:
             path,
         )
     name = model.get("name", p.stem)
-    gravity = _floats(_child_text(model, "gravity") or "0 -9.80665 0", 3, what="gravity", path=path)
+    gravity = _floats(_child_text(model, "gravity") or f"0 {-STANDARD_GRAVITY!r} 0", 3, what="gravity", path=path)
 
     # ---- bodies ------------------------------------------------------------------------------
     bodies: dict[str, dict] = {}

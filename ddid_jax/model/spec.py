@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Literal, Sequence
 
+from ddid_jax.constants import STANDARD_GRAVITY
 import numpy as np
 
 CoordinateKind = Literal["rotational", "translational"]
@@ -283,7 +284,7 @@ class ModelSpec:
     bodies: tuple[BodySpec, ...]
     coordinates: tuple[CoordinateSpec, ...]
     feet: tuple[FootSpec, ...]
-    gravity: tuple[float, float, float] = (0.0, -9.80665, 0.0)
+    gravity: tuple[float, float, float] = (0.0, -STANDARD_GRAVITY, 0.0)
     up_axis: int = 1
     root_coordinates: tuple[str, ...] = ()
     source: str = ""

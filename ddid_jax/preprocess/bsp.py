@@ -39,8 +39,8 @@ Parametrisation (every body with mass, ``SegmentInit.body_ids``)
 
 The fitted values are written with ``eqx.tree_at`` into ``mjx_model.body_mass``, ``body_ipos``,
 ``body_inertia`` and ``body_subtreemass`` (MJX ``com_pos`` and ``rne`` read the first three;
-``body_subtreemass`` is read by ``subtree_vel`` only, kept consistent anyway). The C model
-``BodyModel.mj_model`` (a static field) keeps the original values; only the MJX side changes.
+``body_subtreemass`` is read by ``subtree_vel`` only, kept consistent anyway); the host engine's C
+model (``BodyModel.mj_model``) carries them from there.
 
 Units of the terms (``BSPConfig.units``)
 ----------------------------------------
@@ -107,6 +107,7 @@ from ddid_jax.errors import InputError
 from ddid_jax.evaluation.compare_id import wrench_from_chi
 from ddid_jax.io.records import TrialRecord
 from ddid_jax.model.build import BodyModel
+from ddid_jax.constants import STANDARD_GRAVITY
 
 # ------------------------------------------------------------------------------------------------
 # Configuration
@@ -631,7 +632,7 @@ def make_solver(config: BSPConfig) -> optx.LevenbergMarquardt:
     return optx.LevenbergMarquardt(rtol=config.rtol, atol=config.atol)
 
 
-def plate_weight_ratio(trial: TrialRecord, mass_kg: float, g: float = 9.80665) -> float:
+def plate_weight_ratio(trial: TrialRecord, mass_kg: float, g: float = STANDARD_GRAVITY) -> float:
     """Mean measured vertical force (both feet) / (m g) over whole gait cycles.
 
     Cycles run from the first to the last touch-down of the foot with the most touch-downs (>= 2)

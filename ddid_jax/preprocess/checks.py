@@ -66,9 +66,10 @@ from ddid_jax.errors import InputError
 from ddid_jax.io.grf import wrench_to_cop
 from ddid_jax.io.records import FEET, TrialRecord
 from ddid_jax.model.build import BodyModel
+from ddid_jax.constants import STANDARD_GRAVITY
 
 #: Standard gravity, m/s^2 (body weight = m * G).
-G = 9.80665
+G = STANDARD_GRAVITY
 
 
 @dataclasses.dataclass(frozen=True)

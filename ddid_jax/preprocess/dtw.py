@@ -43,6 +43,7 @@ from jaxtyping import Float
 from ddid_jax.errors import InputError
 from ddid_jax.io import grf as grf_io
 from ddid_jax.io.records import TrialRecord
+from ddid_jax.constants import STANDARD_GRAVITY
 
 __all__ = [
     "CHANNELS",
@@ -58,7 +59,7 @@ __all__ = [
     "plot_patterns",
 ]
 
-GRAVITY = 9.80665
+GRAVITY = STANDARD_GRAVITY
 N_POINTS = 101
 """Samples per normalised gait cycle (0, 1, ..., 100 %)."""
 

@@ -31,7 +31,6 @@ of each stage.
 from __future__ import annotations
 
 import contextlib
-import copy
 import dataclasses
 import json
 import time
@@ -83,19 +82,13 @@ def compile_timer():
 
 
 def scale_mass(model: BodyModel, ratio: float) -> BodyModel:
-    """``model`` with every segment mass and inertia times ``ratio`` (C and MJX sides).
+    """``model`` with every segment mass and inertia times ``ratio``.
 
     Uniform scaling keeps the centres of mass and the mass distribution: the model of the same
     body with the mass the plates imply.
     """
-    mj = copy.copy(model.mj_model)
-    mj.body_mass[:] = np.asarray(model.mjx_model.body_mass) * ratio
-    mj.body_inertia[:] = np.asarray(model.mjx_model.body_inertia) * ratio
-    mj.body_subtreemass[:] = np.asarray(model.mjx_model.body_subtreemass) * ratio
     mx = model.mjx_model
-    new = mx.replace(body_mass=mx.body_mass * ratio, body_inertia=mx.body_inertia * ratio,
-                     body_subtreemass=mx.body_subtreemass * ratio)
-    return dataclasses.replace(model, mj_model=mj, mjx_model=new)
+    return model.with_segments(mass=mx.body_mass * ratio, inertia=mx.body_inertia * ratio)
 
 
 def subject_mass_ratio(tcs, tolerance: float) -> tuple[float, int, bool]:

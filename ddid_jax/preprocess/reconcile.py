@@ -62,7 +62,6 @@ import mujoco
 import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
-from mujoco.mjx._src import smooth
 
 from ddid_jax.preprocess._common import require_trial_for_model
 from ddid_jax.dynamics import host
@@ -281,8 +280,7 @@ def frame_problem(
     """The :class:`FrameProblem` of one frame: one MJX pass (kinematics + RNE), one ``J^T``."""
     m = model.mjx_model
     qpos, qvel, qacc = model.cmap.lift(q, qd, qdd)
-    d = dynamics.position_stage(m, qpos).replace(qvel=qvel, qacc=qacc)
-    d = smooth.rne(m, smooth.com_vel(m, d), flg_acc=True)  # qfrc_bias = M qacc + C + G
+    d = dynamics.inverse_stage(m, qpos, qvel, qacc)  # qfrc_bias = M qacc + C + G
     cols, feet = [d.qfrc_bias[:, None]], []
     for k, foot in enumerate(model.feet):
         p0 = jnp.stack([cop0[k, 0], cop_height[k], cop0[k, 1]])

@@ -242,7 +242,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def cmd_synthesize(args: argparse.Namespace) -> int:
     from rich.progress import Progress
 
-    from ddid_jax import synthetic as S
+    from ddid_jax import synth as S
 
     specs = S.LIBRARY if not args.trials else tuple(
         s for s in S.LIBRARY if s.name in args.trials.split(",") or s.category in args.trials.split(",")

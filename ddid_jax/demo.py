@@ -3,12 +3,12 @@
 :func:`run_demo` runs a short sequence of named stages, each timed and reported as it ends:
 
 1. **Inverse dynamics of one walk**: the 44-DOF skeleton, a synthetic walk
-   (:func:`ddid_jax.synthetic.synthesize_walk`), its derivatives and inverse dynamics without
+   (:func:`ddid_jax.synth.synthesize_walk`), its derivatives and inverse dynamics without
    contact; the root rows are the total external force and moment the motion asks of the ground.
-2. **Synthetic motion database** (:func:`ddid_jax.synthetic.write_valid_database`): the
+2. **Synthetic motion database** (:func:`ddid_jax.synth.write_valid_database`): the
    package's embedded library of physically valid motions (walks at two speeds, turns, runs,
    jumps and hops of four subjects of different height and mass; kinematic motions of
-   :mod:`ddid_jax.motions` corrected by the spacetime optimiser until the root rows of Eq. 3
+   :mod:`ddid_jax.synth` corrected by the spacetime optimiser until the root rows of Eq. 3
    vanish with every force in its friction cone and every COP on its foot).
 3. **Prior**: the database's feature rows (:class:`~ddid_jax.prior.database.PriorDatabase`) on
    the coordinates all subjects share, leaving the test subject out (leave-subject-out).
@@ -39,7 +39,7 @@ from ddid_jax.dynamics import InverseDynamicsResult, inverse_dynamics_sequence
 from ddid_jax.io.tables import write_table
 from ddid_jax.kinematics import derivatives
 from ddid_jax.model.build import BodyModel
-from ddid_jax.synthetic import (
+from ddid_jax.synth import (
     DEMO_DURATION_S,
     DEMO_FPS,
     DEMO_SPEED_M_S,
@@ -304,7 +304,7 @@ def plot_comparison(path: str | Path, model: BodyModel, trial, subject, estimate
 def _database_summary(db_path: Path, models: dict[str, BodyModel]) -> dict:
     from ddid_jax.contact import PRIMITIVES, primitive_codes
     from ddid_jax.io.database import MotionDatabase
-    from ddid_jax.synthetic import EMBEDDED_PATH, load_library
+    from ddid_jax.synth import EMBEDDED_PATH, load_library
 
     with MotionDatabase(db_path) as db:
         trials = db.trials()
@@ -424,8 +424,8 @@ def _report_ddid(d: dict) -> list[str]:
         f"- `synthetic_motions.h5`: {len(db['trials'])} motions ({db['categories']}), {db['frames']} frames at 100 fps,"
         f" subjects {subjects}",
         f"- contact states (frames): {db['primitive_frames']}",
-        "- **Physically valid ground truth.** Kinematic motions (`ddid_jax/motions.py`) corrected by the",
-        "  spacetime optimiser (`ddid_jax/synthetic.py`, `make_valid`): over every library motion the root",
+        "- **Physically valid ground truth.** Kinematic motions (`ddid_jax/synth/`) corrected by the",
+        "  spacetime optimiser (`ddid_jax.synth.make_valid`): over every library motion the root",
         f"  rows of Eq. 3 stay below {v['root_force_max_pct_bw']:.3f} % of body weight (force) and"
         f" {v['root_moment_max_pct_bwh']:.3f} % of weight x height (moment),",
         f"  every loaded foot's force has |horizontal| / vertical <= {v['friction_ratio_max']:.2f} (cone: 0.8), and"

@@ -1,4 +1,4 @@
-"""Tests of the kinematic motion generators (ddid_jax.motions).
+"""Tests of the kinematic motion generators (ddid_jax.synth).
 
 Everything runs on MuJoCo's C engine on the host (no MJX compile). Each motion is generated once
 per module for two body sizes: the standard set (:func:`standard_motions`) for a 1.75 m, 70 kg
@@ -19,16 +19,17 @@ import pytest
 from ddid_jax.errors import InputError
 from ddid_jax.kinematics import derivatives
 from ddid_jax.model.skeleton import skeleton44
-from ddid_jax.synthetic import STRIDE_LENGTH_PER_HEIGHT, required_wrench
-from ddid_jax.motions import (
+from ddid_jax.synth import (
     CATEGORIES,
     MOTION_LIBRARY,
+    STRIDE_LENGTH_PER_HEIGHT,
     Motion,
     com_trajectory,
     contact_points,
     hermite_path,
     hop,
     jump,
+    required_wrench,
     run,
     run_cadence,
     smootherstep,

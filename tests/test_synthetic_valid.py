@@ -1,4 +1,4 @@
-"""The physically valid synthetic motions (ddid_jax.synthetic: make_valid, the embedded library).
+"""The physically valid synthetic motions (ddid_jax.synth: make_valid, the embedded library).
 
 Validity is checked from the stored motion and contact alone, with the host inverse dynamics
 (MuJoCo C), not with anything the generator computed: the root rows of Eq. 3, the friction-cone
@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ddid_jax import synthetic as S
+from ddid_jax import synth as S
 from ddid_jax.contact import labels_from_forces, primitive_codes
 from ddid_jax.errors import InputError
 from ddid_jax.kinematics import finite_differences
@@ -71,16 +71,32 @@ def test_derivatives_are_the_papers_differences(library):
     np.testing.assert_allclose(qdd, fd_qdd[1:-1], atol=1e-6)
 
 
-def test_generator_makes_an_invalid_motion_valid():
-    """A fresh body and a short walk: the kinematic motion needs a COP off the foot (invalid);
-    after make_valid the same checks pass with a deviation of a few degrees."""
-    from ddid_jax import motions
+def _single_support_contact(w: S.RequiredWrench, contact: np.ndarray) -> np.ndarray:
+    """``chi`` (T, 2, 6) that puts the whole required wrench on the one foot in contact, its COP on
+    the floor y = 0: in single support the only contact that satisfies the root rows of Eq. 3."""
+    f, n, c = w.force, w.moment, w.com
+    ry = -c[:, 1]  # COP minus COM, vertical
+    rx = (n[:, 2] + ry * f[:, 0]) / f[:, 1]  # moment about the COM: (r x f)_z = n_z
+    rz = (ry * f[:, 2] - n[:, 0]) / f[:, 1]  # (r x f)_x = n_x
+    tau_y = n[:, 1] - (rz * f[:, 0] - rx * f[:, 2])
+    chi = np.zeros(contact.shape + (6,))
+    rows = np.arange(contact.shape[0])
+    chi[rows, contact.argmax(1)] = np.stack([f[:, 0], f[:, 1], f[:, 2], c[:, 0] + rx, c[:, 2] + rz, tau_y], 1)
+    return chi
 
+
+def test_generator_makes_an_invalid_motion_valid():
+    """A fresh body and a short walk: straight from the generator, the kinematic motion needs a
+    COP off the foot in single support (invalid); after make_valid the same checks pass with a
+    deviation of a few degrees."""
     model = skeleton44(1.66, 61.0)
-    m = motions.walk(model, speed=1.25, duration_s=1.0)
+    m = S.walk(model, speed=1.25, duration_s=1.0)
     qd, qdd = finite_differences(m.q, 1.0 / m.fps)
-    stand_in = S.ground_truth(model, m.q, qd, qdd, m.contact)
-    before = S.physical_validity(model, m.q, qd, qdd, stand_in.chi, m.contact)
+    single = m.contact.sum(1) == 1
+    q1, qd1, qdd1, c1 = m.q[single], qd[single], qdd[single], m.contact[single]
+    chi = _single_support_contact(S.required_wrench(model, q1, qd1, qdd1), c1)
+    before = S.physical_validity(model, q1, qd1, qdd1, chi, c1)
+    assert before.root_force_max_pct_bw < 1e-6 and before.root_moment_max_pct_bwh < 1e-6  # the motion's own contact
     assert before.cop_outside_max_m > 0.05  # the motion itself asks for a COP off the foot
     v = S.make_valid(model, m)
     vqd, vqdd = v.derivatives()

@@ -89,7 +89,7 @@ class KoBadlerResult(NamedTuple):
 
 def ankle_body_ids(model: BodyModel) -> tuple[int, int]:
     """MuJoCo body ids of the right and left ankle joints (see module docstring, step 2)."""
-    parent = model.mj_model.body_parentid
+    parent = model.body_parent
     coords = {
         b.name: [ax.coordinate or "" for ax in (*b.translations, *b.rotations)] for b in model.spec.bodies
     }

@@ -271,6 +271,11 @@ class BodyModel(eqx.Module):
         return int(self.host.c_model.nv)
 
     @property
+    def body_parent(self) -> tuple[int, ...]:
+        """Parent body of each MuJoCo body (topology; usable under a trace)."""
+        return tuple(int(x) for x in self.host.c_model.body_parentid)
+
+    @property
     def mj_model(self) -> mujoco.MjModel:
         """MuJoCo's C model carrying this model's runtime parameters (host engine; not traceable).
 

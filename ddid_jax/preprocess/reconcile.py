@@ -504,8 +504,8 @@ def leg_length(model: BodyModel) -> float:
         for b, pt in (f.heel, f.toe)
     )
     pelvis = int(model.feet[0].body_id)
-    while model.mj_model.body_parentid[pelvis] != 0:
-        pelvis = int(model.mj_model.body_parentid[pelvis])
+    while model.body_parent[pelvis] != 0:
+        pelvis = int(model.body_parent[pelvis])
     return max(float(data.xpos[pelvis][UP]) - low, 0.3)
 
 

@@ -98,8 +98,8 @@ class BodyScales(NamedTuple):
 
 def _root_body(model: BodyModel) -> int:
     b = int(model.feet[0].body_id)
-    while model.mj_model.body_parentid[b] != 0:
-        b = int(model.mj_model.body_parentid[b])
+    while model.body_parent[b] != 0:
+        b = int(model.body_parent[b])
     return b
 
 
@@ -108,8 +108,8 @@ def _hip_bodies(model: BodyModel) -> tuple[int, int]:
     out = []
     for f in model.feet:
         b = int(f.body_id)
-        while model.mj_model.body_parentid[b] != root:
-            b = int(model.mj_model.body_parentid[b])
+        while model.body_parent[b] != root:
+            b = int(model.body_parent[b])
         out.append(b)
     return tuple(out)
 

@@ -98,15 +98,32 @@ class PriorData:
     primitive: np.ndarray  # (N,) int
     trial: tuple[str, ...]  # (N,) trial name per row
     mean: np.ndarray  # (n_kin + n_dyn,) standardisation
-    std: np.ndarray
+    std: np.ndarray  # inf for the features left out (the database does not vary them)
+    feature_names: tuple[str, ...] = ()
 
     @property
     def n_rows(self) -> int:
         return self.kin.shape[0]
 
+    @property
+    def active(self) -> np.ndarray:
+        """``(n_kin + n_dyn,)`` bool: the features the prior uses."""
+        return np.isfinite(self.std)
+
+    @property
+    def left_out(self) -> tuple[str, ...]:
+        """Names of the features the database does not vary (standardised to 0, unused)."""
+        names = self.feature_names or tuple(f"feature_{i}" for i in range(self.std.shape[0]))
+        return tuple(n for n, a in zip(names, self.active) if not a)
+
     def standardized(self) -> np.ndarray:
         z = np.concatenate([self.kin, self.dyn], -1)
         return (z - self.mean) / self.std
+
+    def standardize_kinematics(self, kin: np.ndarray) -> np.ndarray:
+        """A query's kinematic features in the prior's standardised units (left-out ones 0)."""
+        n = self.layout.n_kin
+        return (np.asarray(kin) - self.mean[:n]) / self.std[:n]
 
     def counts(self) -> dict[str, int]:
         from ddid_jax.contact import PRIMITIVES
@@ -174,12 +191,25 @@ class PriorDatabase:
         kin, dyn = np.concatenate(kin), np.concatenate(dyn)
         z = np.concatenate([kin, dyn], -1)
         mean = z.mean(0)
-        std = z.std(0)
-        std = np.where(std > 1e-6 * np.maximum(np.abs(mean), 1.0), std, 1.0)
+        kinds = self.joint_kinds(layout)
+        floor = ft.feature_floors(layout, kinds)
+        raw = z.std(0)
+        # a feature the database varies less than its physical floor is left out (std = inf:
+        # standardised to 0 for database and query alike), never amplified
+        std = np.where(raw >= floor, raw, np.inf)
         return PriorData(
             layout=layout, kin=kin, dyn=dyn, primitive=np.concatenate(prim), trial=tuple(names),
-            mean=mean, std=std,
+            mean=mean, std=std, feature_names=tuple(n for n, _ in ft.feature_kinds(layout, kinds)),
         )
+
+    def joint_kinds(self, layout: ft.FeatureLayout) -> tuple[str, ...]:
+        """"rotational" / "translational" of each layout joint, from the database's models."""
+        out = []
+        for j in layout.joints:
+            kind = next((m.coordinate_kinds[m.coordinate_names.index(j)] for m in self.models.values()
+                         if j in m.coordinate_names), "rotational")
+            out.append(kind)
+        return tuple(out)
 
     def trial(self, name: str) -> TrialRows:
         for r in self.trials:

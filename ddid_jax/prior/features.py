@@ -71,6 +71,68 @@ class FeatureLayout(NamedTuple):
         return np.concatenate([np.full(n, alpha), np.full(n, beta), np.full(n, gamma)])
 
 
+#: The smallest scale (standard deviation) a feature may have in the prior's standardisation, by
+#: physical kind, in the feature's own units. A database that varies a feature less than this
+#: does not teach the prior about it: the feature is left out (standardised to 0 for the database
+#: and the query alike) instead of being amplified, so that a query that moves a coordinate the
+#: database holds still (the arms of a synthetic walk) cannot reach |z| of 1e5. The values are
+#: about a tenth of what walking varies each kind by, well below what any real database does.
+FEATURE_FLOORS: dict[str, float] = {
+    "height_m": 0.005,  # pelvis height
+    "sine": 0.005,  # sine of pelvis pitch / roll in the heading frame
+    "heading_step_rad": 5e-4,  # heading change per frame
+    "step_m": 5e-4,  # pelvis displacement per frame
+    "angle_rad": 0.01,  # a rotational coordinate (0.6 degree)
+    "length_m": 0.001,  # a translational coordinate
+    "velocity_m_s": 0.02,
+    "angular_velocity_rad_s": 0.05,
+    "acceleration_m_s2": 0.2,
+    "angular_acceleration_rad_s2": 0.5,
+    "torque_per_bw_h": 5e-4,  # tau / (g h m): 0.6 N m for 70 kg, 1.75 m
+    "force_per_bw": 0.002,  # F / (g m)
+    "cop_per_leg": 0.002,  # (cop - hip) / leg length
+    "free_moment_per_bw_h": 1e-4,
+}
+"""Scale floors of the prior's features by kind (see :func:`feature_kinds`)."""
+
+_KIND_BY_ORDER = {
+    ("rotational", 0): "angle_rad", ("rotational", 1): "angular_velocity_rad_s",
+    ("rotational", 2): "angular_acceleration_rad_s2", ("translational", 0): "length_m",
+    ("translational", 1): "velocity_m_s", ("translational", 2): "acceleration_m_s2",
+}
+_ROOT_POSE = (("pelvis_height", "height_m"), ("pelvis_pitch_sine", "sine"), ("pelvis_roll_sine", "sine"),
+              ("heading_step", "heading_step_rad"), ("step_forward", "step_m"), ("step_lateral", "step_m"))
+_ROOT_RATE = ("forward", "up", "lateral")
+_CONTACT = (("force_forward", "force_per_bw"), ("force_up", "force_per_bw"), ("force_lateral", "force_per_bw"),
+            ("cop_forward", "cop_per_leg"), ("cop_lateral", "cop_per_leg"), ("free_moment", "free_moment_per_bw_h"))
+
+
+def feature_kinds(layout: FeatureLayout, joint_kinds: Sequence[str]) -> tuple[tuple[str, str], ...]:
+    """``(name, kind)`` of every feature of ``z`` in order; ``joint_kinds`` ("rotational" or
+    "translational") per joint of ``layout``."""
+    if len(joint_kinds) != len(layout.joints):
+        raise ValueError("one kind per layout joint")
+    out: list[tuple[str, str]] = []
+    for order, suffix in enumerate(("", "_vel", "_acc")):
+        if order == 0:
+            out += list(_ROOT_POSE)
+        else:
+            lin = "velocity_m_s" if order == 1 else "acceleration_m_s2"
+            ang = "angular_velocity_rad_s" if order == 1 else "angular_acceleration_rad_s2"
+            out += [(f"pelvis_{a}{suffix}", lin) for a in _ROOT_RATE]
+            out += [(f"pelvis_{a}_rotation{suffix}", ang) for a in _ROOT_RATE]
+        out += [(f"{j}{suffix}", _KIND_BY_ORDER[(k, order)]) for j, k in zip(layout.joints, joint_kinds)]
+    out += [(f"{j}_moment", "torque_per_bw_h") for j in layout.joints]  # Eq. 14 scales every row by g h m
+    for side in ("r", "l"):
+        out += [(f"{name}_{side}", kind) for name, kind in _CONTACT]
+    return tuple(out)
+
+
+def feature_floors(layout: FeatureLayout, joint_kinds: Sequence[str]) -> np.ndarray:
+    """Per-feature scale floors (:data:`FEATURE_FLOORS`) in the order of ``z``."""
+    return np.array([FEATURE_FLOORS[k] for _, k in feature_kinds(layout, joint_kinds)], float)
+
+
 def shared_layout(models: Sequence[BodyModel]) -> FeatureLayout:
     """The non-root coordinates (order of the first model) that every model has."""
     first = models[0]
@@ -262,7 +324,7 @@ def torque_features(tau: Float[Array, " k"], scales: BodyScales) -> Float[Array,
 
 
 __all__ = [
-    "BodyScales", "FeatureLayout", "FrameGeometry", "HIP_HEIGHT_RATIO", "REQUIRED_JOINTS",
+    "BodyScales", "FEATURE_FLOORS", "FeatureLayout", "feature_floors", "feature_kinds", "FrameGeometry", "HIP_HEIGHT_RATIO", "REQUIRED_JOINTS",
     "TrialFeatures", "body_scales", "contact_features", "heading_rotation", "kinematic_features",
     "shared_layout", "torque_features", "trial_features",
 ]

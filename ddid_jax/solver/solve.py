@@ -47,6 +47,12 @@ from ddid_jax.solver import terms
 from ddid_jax.solver.banded import BandedLeastSquares
 from ddid_jax.solver.terms import Clip, Frame, FrameUnknowns, SolverConfig
 
+OUT_OF_REACH = 8.0
+"""Frames whose query lies farther than this from its nearest database example, in the largest
+standardised kinematic feature (``|z_query - z_nearest|``, units of the database's standard
+deviation), are beyond the database's reach: they are reported, and their prior and data terms
+are weighted by ``(OUT_OF_REACH / distance)^2`` so that physics decides there."""
+
 FRAME_BUCKET = 100
 """Clips are padded to a multiple of this many frames (1 s at the paper's 100 Hz), so that
 trials of similar length share a compilation."""
@@ -72,6 +78,9 @@ class SolveResult:
     gmm_components: np.ndarray  # (T,) GMM components chosen
     seconds: dict[str, float]
     method: str
+    query_distance: np.ndarray | None = None  # (T,) largest standardised distance from the nearest example
+    out_of_reach: np.ndarray | None = None  # (T,) bool: query_distance > OUT_OF_REACH (prior weight lowered)
+    left_out_features: tuple[str, ...] = ()  # features the database does not vary (unused by the prior)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -107,7 +116,7 @@ def _init_unknowns(frame: Frame, clip: Clip, nearest_dyn: Array, d: int, m_pts: 
     """Stage-1 start: the nearest example's foot forces, shared over the contact points so that
     their centre of pressure is near the example's COP; ``u`` the projection of the result."""
     s = clip.scales
-    dyn = nearest_dyn * clip.dyn_std + clip.dyn_mean
+    dyn = nearest_dyn  # the example's (tau, chi) features, Eq. 14-17 units (not standardised)
     nt = clip.tau_features.shape[0]
     c = dyn[nt:].reshape(2, ft.N_CONTACT)
     rot = ft.heading_rotation(frame.heading)
@@ -274,6 +283,8 @@ def _stitch(parts: list[SolveResult], starts: list[int], n: int) -> SolveResult:
     owner, local = window_owners([p.chi.shape[0] for p in parts], starts, n)
 
     def pick(field):
+        if getattr(parts[0], field) is None:
+            return None
         return np.stack([getattr(parts[o], field)[i] for o, i in zip(owner, local)])
 
     results = [p.stage2_result for p in parts]
@@ -286,6 +297,8 @@ def _stitch(parts: list[SolveResult], starts: list[int], n: int) -> SolveResult:
         stage2_steps=max(p.stage2_steps for p in parts), nonfinite_frames=pick("nonfinite_frames"),
         subspace_dim=pick("subspace_dim"), gmm_components=pick("gmm_components"),
         seconds=seconds, method=parts[0].method,
+        query_distance=pick("query_distance"), out_of_reach=pick("out_of_reach"),
+        left_out_features=parts[0].left_out_features,
     )
 
 
@@ -327,7 +340,7 @@ def solve_clip(
     tf = ft.trial_features(model, q, qd, qdd, fps, scales)
     kin = ft.kinematic_features(tf, prior.layout, q, qd, qdd)
     n_kin = prior.layout.n_kin
-    kin_std = (kin - prior.mean[:n_kin]) / prior.std[:n_kin]
+    kin_std = prior.standardize_kinematics(kin)
     z_db = prior.standardized()
 
     timings["features_s"] = time.perf_counter() - t0
@@ -365,6 +378,10 @@ def _solve_window(
         prior_config,
     )
     jax.block_until_ready(priors)
+    # how far each query frame lies from its nearest example (left-out features are 0 - 0)
+    z_near = np.asarray(z_db[:, :n_kin])[np.asarray(priors.nearest)]
+    distance = np.max(np.abs(np.asarray(P(kin_std)) - z_near), axis=1)
+    prior_weight = np.minimum(1.0, (OUT_OF_REACH / np.maximum(distance, 1e-12)) ** 2)
     timings["prior_s"] = time.perf_counter() - t0
 
     t1 = time.perf_counter()
@@ -386,10 +403,10 @@ def _solve_window(
         bias=bias, origin=origin, jac=jac, points=points,
         contact=P(contact.astype(float)) * jnp.asarray(valid, float)[:, None],
         heading=P(heading), hip=P(hip), kin=P(kin_std),
-        pca=priors.pca, gmm=priors.gmm,
+        pca=priors.pca, gmm=priors.gmm, prior_weight=jnp.asarray(prior_weight),
     )
     d = priors.pca.mask.shape[1]
-    nearest_dyn = jnp.asarray(z_db[:, n_kin:])[priors.nearest]
+    nearest_dyn = jnp.asarray(prior.dyn)[priors.nearest]
     y0 = _initial_unknowns(frames, clip, nearest_dyn, d, points.shape[2])
     cfg = config.as_arrays()
     if method == "physics-only":
@@ -419,6 +436,9 @@ def _solve_window(
         gmm_components=np.asarray(jnp.isfinite(priors.gmm.log_weight).sum(1))[:n],
         seconds=timings,
         method=method,
+        query_distance=distance[:n],
+        out_of_reach=(distance > OUT_OF_REACH)[:n],
+        left_out_features=prior.left_out,
     )
 
 

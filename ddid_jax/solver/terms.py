@@ -107,6 +107,11 @@ class Frame(NamedTuple):
     kin: Float[Array, " Dk"]  # standardised kinematic features
     pca: pca_mod.PCAModel
     gmm: gmm_mod.GMM
+    prior_weight: Float[Array, ""] | None = None  # scales the prior and data terms (None: 1)
+
+
+def _prior_scale(frame: Frame):
+    return 1.0 if frame.prior_weight is None else jnp.sqrt(frame.prior_weight)
 
 
 class Clip(NamedTuple):
@@ -194,13 +199,14 @@ def prior_residual(y, frame: Frame, clip: Clip, cfg: SolverConfig):
     z = pca_mod.reconstruct(frame.pca, y.u)
     n_kin = frame.kin.shape[0]
     off = (dynamic_features(y, frame, clip) - z[n_kin:]) / jnp.sqrt(frame.pca.residual_variance)
-    return jnp.sqrt(cfg.lambda_prior) * jnp.concatenate([gmm_mod.majorizer_residual(frame.gmm, y.u), off])
+    r = jnp.concatenate([gmm_mod.majorizer_residual(frame.gmm, y.u), off])
+    return jnp.sqrt(cfg.lambda_prior) * _prior_scale(frame) * r
 
 
 def data_residual(y, frame: Frame, clip: Clip, cfg: SolverConfig):
     z = pca_mod.reconstruct(frame.pca, y.u)
     n_kin = frame.kin.shape[0]
-    return jnp.sqrt(2.0 * cfg.lambda_data) * (z[:n_kin] - frame.kin)
+    return jnp.sqrt(2.0 * cfg.lambda_data) * _prior_scale(frame) * (z[:n_kin] - frame.kin)
 
 
 def friction_residual(

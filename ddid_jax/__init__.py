@@ -115,9 +115,33 @@ from ddid_jax.io.records import SubjectRecord, TrialRecord  # noqa: E402
 from ddid_jax.model.build import BodyModel, build_model  # noqa: E402
 from ddid_jax.model.osim import load_osim  # noqa: E402
 from ddid_jax.model.skeleton import skeleton44  # noqa: E402
+from ddid_jax.api import (  # noqa: E402
+    Database,
+    Estimate,
+    Prior,
+    Trial,
+    build_prior,
+    ground_truth,
+    load_trial,
+    score,
+    solve,
+    synthetic_database,
+)
 
 __all__ = [
     "BodyModel",
+    # the public API (ddid_jax.api)
+    "Database",
+    "Estimate",
+    "Prior",
+    "Trial",
+    "build_prior",
+    "ground_truth",
+    "load_trial",
+    "score",
+    "solve",
+    "synthetic_database",
+    # building blocks
     "DDIDError",
     "FootWrench",
     "InputError",

@@ -1,5 +1,6 @@
 # make demo : set up .venv (if needed) and run the end-to-end demo on data the project makes itself
 # make test : set up .venv (if needed) and run the test suite
+# Both install the exact versions of constraints.txt (the lock file the suite passes with).
 PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
@@ -10,10 +11,10 @@ OUT ?= demo_output
 
 venv: $(STAMP)
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e ".[test]"
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[test]"
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -329,6 +329,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    import ddid_jax
+
+    ddid_jax.configure()  # XLA flags, worker pinning, compilation cache: before any computation
     parser = build_parser()
     args = parser.parse_args(argv)
     args.command_line = "ddid " + " ".join(shlex.quote(a) for a in (sys.argv[1:] if argv is None else argv))

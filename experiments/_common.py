@@ -36,6 +36,10 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
+import ddid_jax
+
+ddid_jax.configure()  # XLA flags, worker pinning, compilation cache
+
 from ddid_jax.evaluation.metrics import METRIC_KEYS
 from ddid_jax.evaluation.protocols import CATEGORY_GROUPS
 from ddid_jax.evaluation.report import TITLES

@@ -38,6 +38,10 @@ os.environ.setdefault("DDID_JAX_CACHE", "off")
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
+import ddid_jax  # noqa: E402
+
+ddid_jax.configure()  # XLA flags, worker pinning, compilation cache
+
 from ddid_jax.io.database import MotionDatabase  # noqa: E402
 from ddid_jax.preprocess.pipeline import compile_timer  # noqa: E402
 from ddid_jax.prior.database import PriorDatabase, contact_labels  # noqa: E402

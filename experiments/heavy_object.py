@@ -37,6 +37,10 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+import ddid_jax
+
+ddid_jax.configure()  # XLA flags, worker pinning, compilation cache
+
 from ddid_jax.errors import InputError
 from ddid_jax.evaluation.metrics import external_coronal_moment as coronal_moment
 from ddid_jax.evaluation.protocols import Evaluation, ground_truth, write_json_atomic

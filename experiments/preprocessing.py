@@ -29,6 +29,10 @@ from pathlib import Path
 
 import numpy as np
 
+import ddid_jax
+
+ddid_jax.configure()  # XLA flags, worker pinning, compilation cache
+
 from ddid_jax.io.database import MotionDatabase
 from ddid_jax.io.records import TrialRecord
 from ddid_jax.preprocess import bsp, checks, dtw, pipeline, sync

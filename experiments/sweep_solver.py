@@ -18,6 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
+import ddid_jax
+
+ddid_jax.configure()  # XLA flags, worker pinning, compilation cache
+
 from ddid_jax.evaluation import protocols as P
 from ddid_jax.solver.solve import solve_clip
 from ddid_jax.solver.terms import SolverConfig

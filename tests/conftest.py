@@ -18,7 +18,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ddid_jax import dynamics as dyn
+import ddid_jax
+
+ddid_jax.configure()  # XLA flags, pinning of xdist workers, compilation cache: before any computation
+
+from ddid_jax import dynamics as dyn  # noqa: E402
 from ddid_jax.model.build import BodyModel
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"

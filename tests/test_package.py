@@ -1,0 +1,167 @@
+"""The package as a whole: importing it changes no process state silently, its modules import
+without a cycle, and the README's map of the package names every module and folder there is."""
+
+from __future__ import annotations
+
+import ast
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PKG = ROOT / "ddid_jax"
+
+
+def _modules() -> dict[str, Path]:
+    out = {}
+    for p in PKG.rglob("*.py"):
+        rel = p.relative_to(ROOT).with_suffix("")
+        parts = list(rel.parts)
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        out[".".join(parts)] = p
+    return out
+
+
+def _module_level_imports(path: Path, name: str, modules: dict[str, Path]) -> set[str]:
+    """Modules of the package imported when ``name`` is imported (module level, not in functions)."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    is_pkg = path.name == "__init__.py"
+    out: set[str] = set()
+
+    def visit(nodes):
+        for node in nodes:
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                if isinstance(node, ast.ClassDef):
+                    visit(node.body)
+                continue
+            if isinstance(node, ast.Import):
+                for a in node.names:
+                    if a.name.split(".")[0] == "ddid_jax":
+                        out.add(a.name)
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    pkg = name if is_pkg else name.rsplit(".", 1)[0]
+                    for _ in range(node.level - 1):
+                        pkg = pkg.rsplit(".", 1)[0]
+                    base = f"{pkg}.{base}" if base else pkg
+                if base.split(".")[0] != "ddid_jax":
+                    continue
+                for a in node.names:
+                    sub = f"{base}.{a.name}"
+                    out.add(sub if sub in modules else base)
+            for field in ("body", "orelse", "finalbody", "handlers"):
+                visit(getattr(node, field, []) or [])
+
+    visit(tree.body)
+    return {m for m in out if m in modules and m != name}
+
+
+def test_no_import_cycle():
+    modules = _modules()
+    graph = {n: _module_level_imports(p, n, modules) for n, p in modules.items()}
+    state: dict[str, int] = {}
+    stack: list[str] = []
+    cycles: list[list[str]] = []
+
+    def dfs(n):
+        state[n] = 1
+        stack.append(n)
+        for m in sorted(graph[n]):
+            if state.get(m) == 1:
+                cycles.append(stack[stack.index(m):] + [m])
+            elif m not in state:
+                dfs(m)
+        stack.pop()
+        state[n] = 2
+
+    for n in sorted(graph):
+        if n not in state:
+            dfs(n)
+    assert not cycles, "import cycles: " + "; ".join(" -> ".join(c) for c in cycles[:5])
+
+
+def test_import_changes_no_process_state():
+    code = (
+        "import os, json\n"
+        "before = sorted(os.sched_getaffinity(0)) if hasattr(os, 'sched_getaffinity') else None\n"
+        "import ddid_jax, jax\n"
+        "after = sorted(os.sched_getaffinity(0)) if hasattr(os, 'sched_getaffinity') else None\n"
+        "print(json.dumps({'xla': os.environ.get('XLA_FLAGS'), 'same_cores': before == after,\n"
+        "                  'x64': bool(jax.config.jax_enable_x64), 'cache': jax.config.jax_compilation_cache_dir}))\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_COMPILATION_CACHE_DIR")}
+    env["PYTEST_XDIST_WORKER"] = "gw1"  # even as a test worker, importing pins nothing
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300, check=True)
+    import json
+
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["xla"] is None
+    assert got["same_cores"]
+    assert got["x64"]  # the one documented default
+    assert got["cache"] is None
+
+
+def test_configure_sets_flags_and_float64_switch():
+    code = (
+        "import os, json, ddid_jax, jax\n"
+        "done = ddid_jax.configure(cache_dir='off')\n"
+        "print(json.dumps({'xla': os.environ.get('XLA_FLAGS', '')}))\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300, check=True)
+    flags = out.stdout.strip().splitlines()[-1]
+    assert "xla_cpu_enable_concurrency_optimized_scheduler=false" in flags
+    assert "xla_cpu_multi_thread_eigen=false" in flags
+    # float64 off: a solver says so in one sentence instead of computing in float32
+    code = (
+        "import ddid_jax\n"
+        "try:\n    ddid_jax.require_x64('solve_clip')\nexcept ddid_jax.InputError as e:\n    print('ERR', e)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], env={**env, "DDID_JAX_X64": "0"}, capture_output=True,
+                         text=True, timeout=300, check=True)
+    assert "ERR solve_clip needs float64" in out.stdout
+
+
+def _readme_map() -> str:
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    start = text.index("## Map of the package")
+    end = text.find("\n## ", start + 10)
+    return text[start : end if end > 0 else None]
+
+
+def test_readme_map_matches_the_folders():
+    table = _readme_map()
+    named = set(re.findall(r"`((?:ddid_jax|experiments|notebooks)/[^`\s]*)`", table))
+    missing_files = sorted(p for p in named if not any((ROOT / q).exists() for q in _expand(p)))
+    assert not missing_files, f"the README's map names paths that do not exist: {missing_files}"
+    # every module of the package (and every subpackage) is named, directly or through its folder
+    unnamed = []
+    for p in sorted(PKG.rglob("*.py")):
+        rel = p.relative_to(ROOT).as_posix()
+        if p.name == "__init__.py" and p.parent == PKG:
+            continue
+        folder = p.parent.relative_to(ROOT).as_posix() + "/"
+        if rel in named or folder in named or any(_covers(n, rel) for n in named):
+            continue
+        unnamed.append(rel)
+    assert not unnamed, f"modules the README's map does not name: {unnamed}"
+
+
+def _expand(p: str) -> list[str]:
+    """A map entry may abbreviate siblings: ``ddid_jax/prior/knn.py`` is literal; a trailing
+    ``/`` names a folder."""
+    return [p.rstrip("/")]
+
+
+def _covers(entry: str, rel: str) -> bool:
+    return entry.endswith("/") and rel.startswith(entry)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(pytest.main([__file__, "-q"]))

@@ -135,32 +135,40 @@ def _readme_map() -> str:
     return text[start : end if end > 0 else None]
 
 
+def _map_paths(table: str) -> set[str]:
+    """Paths the map names: a cell's first path, and its bare siblings (``knn.py``, ``pca.py``)."""
+    named: set[str] = set()
+    for line in table.splitlines():
+        if not line.startswith("| `"):
+            continue
+        cell = line.split("|")[1]
+        folder = None
+        for tok in re.findall(r"`([^`]+)`", cell):
+            if "/" in tok:
+                named.add(tok)
+                folder = tok.rsplit("/", 1)[0]
+            elif folder and re.fullmatch(r"[\w.]+\.\w+", tok):
+                named.add(f"{folder}/{tok}")
+    return named
+
+
 def test_readme_map_matches_the_folders():
-    table = _readme_map()
-    named = set(re.findall(r"`((?:ddid_jax|experiments|notebooks)/[^`\s]*)`", table))
-    missing_files = sorted(p for p in named if not any((ROOT / q).exists() for q in _expand(p)))
-    assert not missing_files, f"the README's map names paths that do not exist: {missing_files}"
-    # every module of the package (and every subpackage) is named, directly or through its folder
+    named = _map_paths(_readme_map())
+    missing = sorted(p for p in named if not (ROOT / p.rstrip("/")).exists())
+    assert not missing, f"the README's map names paths that do not exist: {missing}"
+    folders = {p.rsplit("/", 1)[0] for p in named}
     unnamed = []
     for p in sorted(PKG.rglob("*.py")):
         rel = p.relative_to(ROOT).as_posix()
-        if p.name == "__init__.py" and p.parent == PKG:
-            continue
-        folder = p.parent.relative_to(ROOT).as_posix() + "/"
-        if rel in named or folder in named or any(_covers(n, rel) for n in named):
-            continue
-        unnamed.append(rel)
+        if p.name == "__init__.py":  # a package is on the map when its folder is
+            if p.parent == PKG or p.parent.relative_to(ROOT).as_posix() in folders:
+                continue
+        if rel not in named:
+            unnamed.append(rel)
     assert not unnamed, f"modules the README's map does not name: {unnamed}"
-
-
-def _expand(p: str) -> list[str]:
-    """A map entry may abbreviate siblings: ``ddid_jax/prior/knn.py`` is literal; a trailing
-    ``/`` names a folder."""
-    return [p.rstrip("/")]
-
-
-def _covers(entry: str, rel: str) -> bool:
-    return entry.endswith("/") and rel.startswith(entry)
+    subpackages = sorted(d.relative_to(ROOT).as_posix() for d in PKG.iterdir()
+                         if d.is_dir() and (d / "__init__.py").exists())
+    assert not [d for d in subpackages if d not in folders], "a subpackage missing from the map"
 
 
 if __name__ == "__main__":  # pragma: no cover

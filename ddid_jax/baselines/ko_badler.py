@@ -54,6 +54,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from ddid_jax import dynamics
+from ddid_jax.config import require_x64
 from ddid_jax.errors import InputError
 from ddid_jax.model.build import BodyModel
 
@@ -217,6 +218,7 @@ def solve_ko_badler(
 
     Inputs are checked on the host (shapes, finiteness) before tracing.
     """
+    require_x64("solve_ko_badler")
     if model.up_axis != 1:
         raise InputError(f"model {model.name!r}: the Ko & Badler baseline assumes +Y up (chi fields)")
     if len(model.root_index) != 6:

@@ -74,6 +74,7 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Float
 
+from ddid_jax.config import require_x64
 from ddid_jax.contact import friction_basis
 from ddid_jax.errors import InputError
 from ddid_jax.evaluation.metrics import root_force_rows
@@ -329,6 +330,7 @@ def solve_spacetime(
     (default :data:`ddid_jax.solver.solve.WINDOW_FRAMES`) splits long clips into overlapping
     windows; ``window=0`` solves the clip whole. ``progress`` receives a line per outer iteration.
     """
+    require_x64("solve_spacetime")
     from ddid_jax.solver.solve import FRAME_BUCKET, WINDOW_FRAMES, check_kinematics, pad_frames, result_name
     from ddid_jax.solver.solve import window_owners, window_starts
 

@@ -60,6 +60,7 @@ from ddid_jax.dynamics.mjx_engine import FootWrench
 from ddid_jax.dynamics.wrench import chi_to_wrench
 from ddid_jax.errors import InputError
 from ddid_jax.evaluation.metrics import METRIC_KEYS, root_force_rows, score_trial
+from ddid_jax.evaluation.plausibility import check_estimate
 from ddid_jax.io.database import MotionDatabase
 from ddid_jax.io.records import FEET, SubjectRecord, TrialRecord
 from ddid_jax.model.build import BodyModel
@@ -159,6 +160,7 @@ class Estimate:
     cop_height: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(2))
     status: np.ndarray | None = None
     timings: dict[str, float] = dataclasses.field(default_factory=dict)
+    failure_reasons: tuple[str, ...] = ()  # one sentence per failed plausibility check
 
     @property
     def n_frames(self) -> int:
@@ -221,6 +223,7 @@ class Estimate:
             "torques": np.asarray(self.tau).tolist(),
             "root_residual": np.asarray(self.root_residual).tolist(),
             "failed_frames": self.failed_frames.tolist(),
+            "failure_reasons": list(self.failure_reasons),
             "status": [str(s) for s in self.frame_status],
             "timings": dict(self.timings),
             "stats": dict(self.stats),
@@ -261,6 +264,10 @@ def _solve_clip_method(name: str) -> Callable[[SolveInput], Estimate]:
                 "subspace_dim_mean": float(np.mean(res.subspace_dim)),
                 "gmm_components_mean": float(np.mean(res.gmm_components)),
                 "breakdown_s": {k: float(v) for k, v in res.seconds.items()},
+                # how far the query lies from the database (left-out features: the database never varies them)
+                "query_distance_max": float(np.max(res.query_distance)) if res.query_distance is not None else None,
+                "out_of_reach_frames": int(np.sum(res.out_of_reach)) if res.out_of_reach is not None else 0,
+                "left_out_features": list(res.left_out_features),
             },
         )
 
@@ -368,9 +375,20 @@ def run_method(method: Method | str, x: SolveInput) -> Estimate:
     compile_s = float(compiled["s"])
     solve_s = max(wall - compile_s, 0.0)
     n = int(np.shape(est.chi)[0])
-    status = est.status if est.status is not None else np.full(n, STATUS_OK, dtype=object)
+    status = np.array(est.status if est.status is not None else np.full(n, STATUS_OK, dtype=object), dtype=object)
+    # every method's output is checked against what no human motion reaches
+    check = check_estimate(
+        np.asarray(est.chi)[..., 0:3], est.tau, est.root_residual, mass_kg=x.mass_kg,
+        gravity=x.model.gravity_magnitude,
+        coordinate_kinds=[x.model.coordinate_kinds[i] for i in x.model.actuated_index],
+        root_force_rows=root_force_rows(x.model), up_axis=x.model.up_axis,
+    )
+    if check.n_failed:
+        implausible = "implausible: " + "; ".join(check.reasons)
+        status[check.failed & (status == STATUS_OK)] = implausible
     return dataclasses.replace(
         est,
+        failure_reasons=tuple(est.failure_reasons) + check.reasons,
         method=spec.name,
         coordinate_names=tuple(x.model.coordinate_names[i] for i in x.model.actuated_index),
         cop_height=np.asarray(x.cop_height, float),
@@ -642,6 +660,8 @@ class Evaluation:
             label_agreement=label_agreement(labels, truth.contact, truth.mask),
             tau_ground_truth=truth.tau_source,
             prior_rows=None if prior is None else int(prior.n_rows),
+            failed_frames=int(np.sum(est.failed_frames)),
+            failure_reasons=list(est.failure_reasons),
             **est.stats,
         )
         return TrialOutcome(name, method, record, est, truth, np.asarray(trial.time), labels)
@@ -683,6 +703,8 @@ def summarize(per_trial: dict[str, dict]) -> dict[str, Any]:
     out["compile_s_total"] = float(sum(r.get("compile_s") or 0.0 for r in records))
     out["solve_s_total"] = float(sum(r.get("solve_s") or 0.0 for r in records))
     out["stage1_failed_frames"] = int(sum(r.get("stage1_failed_frames") or 0 for r in records))
+    out["failed_frames"] = int(sum(r.get("failed_frames") or 0 for r in records))
+    out["failure_reasons"] = {t: r["failure_reasons"] for t, r in per_trial.items() if r.get("failure_reasons")}
     return out
 
 
@@ -798,6 +820,12 @@ def _one_line(out: TrialOutcome) -> str:
         return "n/a" if not _finite(v) else format(v, fmt)
 
     extra = f", stage-1 failed {r['stage1_failed_frames']}" if "stage1_failed_frames" in r else ""
+    if r.get("out_of_reach_frames"):
+        extra += f", {r['out_of_reach_frames']} frame(s) beyond the database's reach"
+    if r.get("left_out_features"):
+        extra += f", {len(r['left_out_features'])} feature(s) the database does not vary left out"
+    if r.get("failed_frames"):
+        extra += f"; FAILED {r['failed_frames']} frame(s): " + "; ".join(r.get("failure_reasons") or ["see status"])
     return (
         f"{out.trial} {out.method}: grf {f('grf_err_n_per_kg', '.3f')} N/kg, cop {f('cop_err_cm', '.2f')} cm, "
         f"tau_hka {f('tau_hka_rmse_n_m_per_kg', '.3f')} N m/kg, root {f('root_residual_pct_bw', '.2f')} %BW, "

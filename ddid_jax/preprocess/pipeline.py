@@ -40,6 +40,7 @@ from typing import Callable
 import jax.monitoring
 import numpy as np
 
+from ddid_jax.config import require_x64
 from ddid_jax.io.database import MotionDatabase, update_database
 from ddid_jax.io.records import TrialRecord
 from ddid_jax.model.build import BodyModel
@@ -142,6 +143,7 @@ def preprocess_database(
     on_event: Callable[[str], None] | None = None,
 ) -> dict:
     """Run the pipeline on every subject of the database; returns the DESIGN.md summary dict."""
+    require_x64("ddid preprocess")
     say = on_event or (lambda msg: None)
     out: dict = {"subjects": {}, "trials": {}, "timing_s": {}}
     derived: dict[str, dict[str, np.ndarray]] = {}

@@ -36,6 +36,7 @@ from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, Float
 
 from ddid_jax import dynamics
+from ddid_jax.config import require_x64
 from ddid_jax.contact import contact_points_world, friction_basis, primitive_codes
 from ddid_jax.errors import InputError
 from ddid_jax.model.build import BodyModel
@@ -47,7 +48,7 @@ from ddid_jax.solver import terms
 from ddid_jax.solver.banded import BandedLeastSquares
 from ddid_jax.solver.terms import Clip, Frame, FrameUnknowns, SolverConfig
 
-OUT_OF_REACH = 8.0
+OUT_OF_REACH = 5.0
 """Frames whose query lies farther than this from its nearest database example, in the largest
 standardised kinematic feature (``|z_query - z_nearest|``, units of the database's standard
 deviation), are beyond the database's reach: they are reported, and their prior and data terms
@@ -324,6 +325,7 @@ def solve_clip(
     database the prior learns from (built with a layout the model has). ``method`` picks the
     full method or one of its ablations.
     """
+    require_x64("solve_clip")
     if method not in METHODS:
         raise InputError(f"unknown method {method!r}; choose from {METHODS}")
     check_kinematics(model, q, qd, qdd, contact)

@@ -46,6 +46,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from ddid_jax import dynamics
 from ddid_jax.errors import InputError
+from ddid_jax.kinematics import true_runs
 from ddid_jax.model.build import BodyModel
 from ddid_jax.constants import STANDARD_GRAVITY
 
@@ -272,24 +273,18 @@ class KinematicContactDetail:
     stay: Bool[np.ndarray, "T 2"]
 
 
-def _runs(b: np.ndarray) -> list[tuple[int, int]]:
-    """Half-open index ranges of the True runs of a 1-D boolean array."""
-    d = np.diff(np.concatenate([[0], np.asarray(b, dtype=np.int8), [0]]))
-    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist()))
-
-
 def _hysteresis(enter: np.ndarray, stay: np.ndarray, min_contact: int, min_gap: int) -> np.ndarray:
     """Runs of ``stay | enter`` that contain an ``enter`` frame; short gaps filled, short bouts
     dropped (gaps touching either end of the trial are never filled)."""
     T = enter.shape[0]
     c = np.zeros(T, dtype=bool)
-    for a, b in _runs(stay | enter):
+    for a, b in true_runs(stay | enter):
         if enter[a:b].any():
             c[a:b] = True
-    for a, b in _runs(~c):
+    for a, b in true_runs(~c):
         if b - a < min_gap and a > 0 and b < T:
             c[a:b] = True
-    for a, b in _runs(c):
+    for a, b in true_runs(c):
         if b - a < min_contact:
             c[a:b] = False
     return c

@@ -37,7 +37,7 @@ import numpy as np
 
 from ddid_jax.dynamics import InverseDynamicsResult, inverse_dynamics_sequence
 from ddid_jax.io.tables import write_table
-from ddid_jax.kinematics import derivatives
+from ddid_jax.kinematics import derivatives, true_runs
 from ddid_jax.model.build import BodyModel
 from ddid_jax.synth import (
     DEMO_DURATION_S,
@@ -258,9 +258,7 @@ def score_methods(model: BodyModel, trial, subject, estimates: dict) -> dict[str
 
 
 def _shade_double_support(ax, t, contact) -> None:
-    both = np.concatenate([[0], contact.all(1).astype(int), [0]])
-    d = np.flatnonzero(np.diff(both))
-    for a, b in zip(d[0::2], d[1::2]):
+    for a, b in true_runs(contact.all(1)):
         ax.axvspan(t[a], t[min(b, t.size - 1)], color="0.92", lw=0)
 
 

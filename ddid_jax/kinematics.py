@@ -7,6 +7,7 @@
   interpolating quintic spline that OpenSim's ID tool differentiates; :func:`derivatives`
   selects one of them.
 * :func:`resample_uniform` puts non-uniform or high-rate kinematics on a uniform grid.
+* :func:`true_runs` gives the contiguous runs of a per-frame mask (contact bouts, gaps).
 
 All functions are numpy/scipy, run on the host, and validate their inputs.
 """
@@ -30,6 +31,7 @@ __all__ = [
     "derivatives",
     "resample_uniform",
     "check_uniform",
+    "true_runs",
 ]
 
 
@@ -65,6 +67,18 @@ def check_uniform(t: np.ndarray, rtol: float = 1e-3) -> float:
             f"mean {dt:.6g} s; call resample_uniform first"
         )
     return dt
+
+
+def true_runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """The contiguous runs of True of a 1-D mask as half-open ``(start, stop)`` frame ranges.
+
+    ``true_runs([0, 1, 1, 0, 1]) == [(1, 3), (4, 5)]``; an all-False mask has no runs.
+    """
+    m = np.asarray(mask, dtype=bool)
+    if m.ndim != 1:
+        raise InputError(f"true_runs needs a 1-D mask, got shape {m.shape}")
+    edges = np.flatnonzero(np.diff(np.concatenate([[False], m, [False]]).astype(np.int8)))
+    return [(int(a), int(b)) for a, b in zip(edges[0::2], edges[1::2])]
 
 
 # ----------------------------------------------------------------------------------------

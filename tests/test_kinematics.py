@@ -19,6 +19,7 @@ from ddid_jax.kinematics import (
     opensim_pad,
     resample_uniform,
     spline_derivatives,
+    true_runs,
 )
 
 DATA = Path(__file__).parents[1] / ".." / "shared" / "data"
@@ -256,3 +257,17 @@ def test_resample_nonuniform_sine() -> None:
     assert np.abs(y - np.sin(2 * np.pi * t_new)).max() < 1e-6
     _, yl = resample_uniform(t, x, 50.0, kind="linear")
     assert np.abs(yl - np.sin(2 * np.pi * t_new)).max() < 1e-2
+
+
+def test_true_runs() -> None:
+    assert true_runs(np.array([0, 1, 1, 0, 1], bool)) == [(1, 3), (4, 5)]
+    assert true_runs(np.ones(3, bool)) == [(0, 3)] and true_runs(np.zeros(3, bool)) == []
+    assert true_runs(np.zeros(0, bool)) == []
+    mask = np.random.default_rng(0).random(200) > 0.5
+    back = np.zeros_like(mask)
+    for a, b in true_runs(mask):
+        assert mask[a:b].all() and not mask[a - 1 : a].any() and not mask[b : b + 1].any()
+        back[a:b] = True
+    np.testing.assert_array_equal(back, mask)
+    with pytest.raises(InputError, match="1-D mask"):
+        true_runs(np.zeros((2, 2), bool))

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from ddid_jax.errors import InputError
-from ddid_jax.kinematics import derivatives
+from ddid_jax.kinematics import derivatives, true_runs
 from ddid_jax.model.skeleton import skeleton44
 from ddid_jax.synth import (
     CATEGORIES,
@@ -96,11 +96,6 @@ pelvis-tilt correction brings it from ~22 (jump) to ~2; running is left uncorrec
 see ``RUN_CONSERVE_FLIGHT``)."""
 
 
-def _runs(b: np.ndarray) -> list[tuple[int, int]]:
-    d = np.diff(np.concatenate([[0], b.astype(np.int8), [0]]))
-    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
-
-
 @CASES
 def test_shapes_and_finite(case, motions, models):
     mo = motions[case]
@@ -138,10 +133,10 @@ def test_planted_feet_on_floor_without_slip(case, motions, models):
     assert np.abs(low[mo.contact]).max() < PLANTED_HEIGHT_M
     assert low[~mo.contact].min() > -SWING_BELOW_M if (~mo.contact).any() else True
     for k in range(2):
-        for a, b in _runs(mo.contact[:, k]):
+        for a, b in true_runs(mo.contact[:, k]):
             pts = P[a:b, k]  # (n, P, 3)
             for j in range(pts.shape[1]):
-                for r0, r1 in _runs(pts[:, j, 1] < PLANTED_HEIGHT_M):
+                for r0, r1 in true_runs(pts[:, j, 1] < PLANTED_HEIGHT_M):
                     xz = pts[r0:r1, j][:, [0, 2]]
                     assert np.linalg.norm(xz - xz[0], axis=1).max() < SLIP_M, (k, a, j)
             # the whole stance keeps some point on the floor, and the foot rolls: heel or toe
@@ -156,13 +151,13 @@ def test_flight_only_where_the_motion_has_it(case, motions):
         assert not flight.any()
         assert mo.contact.all(1).any() and (mo.contact.sum(1) == 1).any()  # double and single support
         for k in range(2):  # both feet step
-            assert len(_runs(~mo.contact[:, k])) >= 1
+            assert len(true_runs(~mo.contact[:, k])) >= 1
     else:
         assert flight.sum() >= 10
     if mo.category == "hop":
-        assert not mo.contact[:, 1].any() and len(_runs(mo.contact[:, 0])) >= 2
+        assert not mo.contact[:, 1].any() and len(true_runs(mo.contact[:, 0])) >= 2
     if mo.category == "jump":
-        assert len(_runs(flight)) == 1
+        assert len(true_runs(flight)) == 1
         np.testing.assert_array_equal(mo.contact[:, 0], mo.contact[:, 1])
         assert mo.contact[0].all() and mo.contact[-1].all()
     if mo.category == "run":
@@ -191,7 +186,7 @@ def test_flight_conserves_angular_momentum(case, motions, models):
     qd, qdd = derivatives(mo.time, mo.q, method="spline")
     w = required_wrench(model, mo.q, qd, qdd)
     flight = ~mo.contact.any(1)
-    for a, b in _runs(flight):
+    for a, b in true_runs(flight):
         if a == 0 or b == flight.size:
             continue
         dL = w.moment[a:b].sum(0) / mo.fps

@@ -18,6 +18,7 @@ import numpy as np
 
 from ddid_jax.evaluation.metrics import COP_MIN_LOAD_BW, METRIC_KEYS
 from ddid_jax.constants import STANDARD_GRAVITY
+from ddid_jax.kinematics import true_runs
 
 __all__ = ["figure_name", "trial_figure", "write_markdown"]
 
@@ -47,13 +48,6 @@ def _knee_columns(names: Sequence[str]) -> tuple[int | None, int | None]:
         return hits[0] if hits else None
 
     return find("r"), find("l")
-
-
-def _spans(mask: np.ndarray) -> list[tuple[int, int]]:
-    """Runs of True in a 1-D bool array as (start, stop) index pairs."""
-    m = np.concatenate([[False], np.asarray(mask, bool), [False]])
-    d = np.flatnonzero(np.diff(m.astype(int)))
-    return list(zip(d[0::2], d[1::2]))
 
 
 def trial_figure(outcomes: Sequence[Any], path: str | Path) -> Path | None:
@@ -89,7 +83,7 @@ def trial_figure(outcomes: Sequence[Any], path: str | Path) -> Path | None:
             np.where(truth.chi[:, k, 1] > load, truth.chi[:, k, 4], np.nan),
         ]
         for r, ax in enumerate(axes[:, k]):
-            for a, b in _spans(~truth.mask[:, k]):
+            for a, b in true_runs(~truth.mask[:, k]):
                 ax.axvspan(t[a], t[min(b, len(t) - 1)], color="0.9", lw=0)
             if series_gt[r] is not None:
                 ax.plot(t, series_gt[r], color="k", lw=2.2, label="measured (ground truth)")

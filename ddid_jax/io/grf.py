@@ -22,6 +22,7 @@ import numpy as np
 
 from ddid_jax.errors import InputError
 from ddid_jax.io.tables import Table, read_table
+from ddid_jax.kinematics import true_runs
 
 __all__ = [
     "FEET",
@@ -358,9 +359,7 @@ def foot_from_name(name: str) -> str | None:
 
 def loaded_bouts(fy: np.ndarray, threshold: float = DEFAULT_THRESHOLD_N) -> list[tuple[int, int]]:
     """Contiguous frame ranges ``[start, stop)`` where ``fy > threshold``."""
-    on = np.concatenate([[False], np.asarray(fy) > threshold, [False]])
-    edges = np.flatnonzero(np.diff(on.astype(np.int8)))
-    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2])]
+    return true_runs(np.asarray(fy) > threshold)
 
 
 def wrench_to_cop(

@@ -65,6 +65,7 @@ from jaxtyping import Bool, Float
 from ddid_jax.errors import InputError
 from ddid_jax.io.grf import wrench_to_cop
 from ddid_jax.io.records import FEET, TrialRecord
+from ddid_jax.kinematics import true_runs
 from ddid_jax.model.build import BodyModel
 from ddid_jax.constants import STANDARD_GRAVITY
 
@@ -444,16 +445,9 @@ class MassCheck:
     reliable: bool = True
 
 
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    """Contiguous ``[start, stop)`` runs of True."""
-    on = np.concatenate([[False], np.asarray(mask, bool), [False]])
-    edges = np.flatnonzero(np.diff(on.astype(np.int8)))
-    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2])]
-
-
 def _keep_runs(mask: np.ndarray, min_len: int) -> np.ndarray:
     out = np.zeros_like(np.asarray(mask, bool))
-    for a, b in _runs(mask):
+    for a, b in true_runs(mask):
         if b - a >= min_len:
             out[a:b] = True
     return out
@@ -487,7 +481,7 @@ def check_mass(
     (:class:`Alignment`), which decides ``reliable``.
     """
     t = np.asarray(trial.time, np.float64)
-    runs = _runs(usable)
+    runs = true_runs(usable)
     nan = float("nan")
     if not runs:
         return MassCheck(nan, nan, stated_mass_kg, (nan, nan), 0, nan, False)
@@ -595,7 +589,7 @@ def find_unmeasured_support(
     for f in range(2):
         near = _dilate(~unloaded[:, f], options.transition_frames)
         cand = unloaded[:, f] & low[:, f] & slow[:, f] & ~near & inside[:, f]
-        for a, b in _runs(cand):
+        for a, b in true_runs(cand):
             core = interior[a:b]  # end frames alone carry filter end effects: never enough
             if core.sum() >= options.min_support_frames and (
                 deficit[a:b][core].mean() > options.support_deficit_bw

@@ -21,7 +21,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from ddid_jax.errors import InputError
-from ddid_jax.kinematics import derivatives
+from ddid_jax.kinematics import derivatives, true_runs
 from ddid_jax.synth.body import Body
 from ddid_jax.synth.curves import smootherstep
 from ddid_jax.synth.stance import Stance, Unreachable, fill_footprints, reach_height, realise, stance_contact, stance_samples
@@ -106,7 +106,7 @@ def _flight_tilt_correction(body: Body, t: np.ndarray, q: np.ndarray, contact: n
     within the landing stance (the ground may exert moments there). Exact only to first order
     (the motion's other parts respond to the tilt), hence :data:`FLIGHT_MOMENTUM_PASSES`."""
     flight = ~contact.any(1)
-    runs = [(a, b) for a, b in _runs_of(flight) if a > 1 and b < t.size - 2 and b - a >= 3]
+    runs = [(a, b) for a, b in true_runs(flight) if a > 1 and b < t.size - 2 and b - a >= 3]
     if not runs:
         return np.zeros(t.size)
     L, I = _centroidal_momentum(body, t, q)
@@ -135,11 +135,6 @@ def _flight_tilt_correction(body: Body, t: np.ndarray, q: np.ndarray, contact: n
             delta -= delta[-1] * (t > t[b - 1])
         total += delta
     return total
-
-
-def _runs_of(b: np.ndarray) -> list[tuple[int, int]]:
-    d = np.diff(np.concatenate([[0], b.astype(np.int8), [0]]))
-    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
 
 
 def conserving_flight(body: Body, t: np.ndarray, stances: list[Stance], realise_with) -> np.ndarray:

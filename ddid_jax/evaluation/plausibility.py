@@ -24,7 +24,7 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
-ROOT_FORCE_MAX_BW = 0.25
+ROOT_FORCE_MAX_BW = 0.5
 VERTICAL_FORCE_MAX_BW = 6.0
 PULL_MAX_BW = 0.01
 TORQUE_MAX_N_M_PER_KG = 8.0

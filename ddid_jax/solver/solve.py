@@ -52,7 +52,10 @@ OUT_OF_REACH = 5.0
 """Frames whose query lies farther than this from its nearest database example, in the largest
 standardised kinematic feature (``|z_query - z_nearest|``, units of the database's standard
 deviation), are beyond the database's reach: they are reported, and their prior and data terms
-are weighted by ``(OUT_OF_REACH / distance)^2`` so that physics decides there."""
+are weighted by ``(OUT_OF_REACH / distance)^REACH_POWER`` so that physics decides there."""
+
+REACH_POWER = 4.0
+"""How steeply the prior's weight falls beyond :data:`OUT_OF_REACH` (see there)."""
 
 FRAME_BUCKET = 100
 """Clips are padded to a multiple of this many frames (1 s at the paper's 100 Hz), so that
@@ -383,7 +386,7 @@ def _solve_window(
     # how far each query frame lies from its nearest example (left-out features are 0 - 0)
     z_near = np.asarray(z_db[:, :n_kin])[np.asarray(priors.nearest)]
     distance = np.max(np.abs(np.asarray(P(kin_std)) - z_near), axis=1)
-    prior_weight = np.minimum(1.0, (OUT_OF_REACH / np.maximum(distance, 1e-12)) ** 2)
+    prior_weight = np.minimum(1.0, (OUT_OF_REACH / np.maximum(distance, 1e-12)) ** REACH_POWER)
     timings["prior_s"] = time.perf_counter() - t0
 
     t1 = time.perf_counter()

@@ -478,7 +478,16 @@ def test_select_rows_features_and_exclusion(skeleton):
     np.testing.assert_array_equal(data.primitive, r.contact[u, 0] + 2 * r.contact[u, 1])
     z = data.standardized()
     np.testing.assert_allclose(z.mean(0), 0.0, atol=1e-9)
-    np.testing.assert_allclose(z.std(0)[data.std != 1.0], 1.0, rtol=1e-9)
+    # features the database varies are unit-scaled; those it varies less than their physical
+    # floor are left out (0 for every row), never amplified
+    active = data.active
+    np.testing.assert_allclose(z.std(0)[active], 1.0, rtol=1e-9)
+    assert (z[:, ~active] == 0.0).all()
+    raw = np.concatenate([data.kin, data.dyn], -1).std(0)
+    joint_kinds = db.joint_kinds(layout)
+    np.testing.assert_array_equal(active, raw >= ft.feature_floors(layout, joint_kinds))
+    assert len(data.feature_names) == z.shape[1] and set(data.left_out) == {
+        n for n, a in zip(data.feature_names, active) if not a}
     assert db.select(layout).n_rows == int(rows[0].usable.sum() + rows[1].usable.sum())
     with pytest.raises(InputError, match="no database frames left"):
         db.select(layout, keep=lambda r: False)

@@ -440,6 +440,19 @@ class BodyModel(eqx.Module):
         return eqx.tree_at(lambda b: b.mjx_model, self, mx.replace(**upd))
 
 
+# Static (numpy) fields of the MJX model that depend on geometry sizes, not on the topology; they
+# serve collision detection, which these models never run (contacts are disabled), so they are
+# zeroed: otherwise two bodies of one topology but other sizes would compile twice.
+_SIZE_DEPENDENT_STATICS = ("geom_rbound_hfield",)
+
+
+def _topology_only_statics(mx: mjx.Model) -> mjx.Model:
+    impl = mx._impl
+    upd = {n: np.zeros_like(getattr(impl, n)) for n in _SIZE_DEPENDENT_STATICS
+           if isinstance(getattr(impl, n, None), np.ndarray)}
+    return mx.replace(_impl=impl.replace(**upd)) if upd else mx
+
+
 def _keep_placement(new: jax.Array, old: jax.Array) -> jax.Array:
     """``new`` on ``old``'s device placement, so that a jit that saw the old model does not recompile."""
     if isinstance(new, jax.core.Tracer) or isinstance(old, jax.core.Tracer):
@@ -724,7 +737,7 @@ def build_model(spec: ModelSpec) -> BodyModel:
     if [f[0].side for f in feet] != list(FEET):
         raise ModelError("a body model needs exactly one right and one left foot", spec.source or None)
 
-    mx = mjx.put_model(mj)
+    mx = _topology_only_statics(mjx.put_model(mj))
     return BodyModel(
         mjx_model=mx,
         cmap=cmap,

@@ -555,8 +555,8 @@ def ground_truth(trial: Trial) -> Estimate:
 
     _require_measured(trial)
     truth = _ground_truth(trial.record, trial.model)
-    w = chi_to_wrench(truth.chi, trial.cop_height)
-    gen = host.generalized_forces(trial.model, trial.q, trial.qd, trial.qdd, np.asarray(w.force), np.asarray(w.cop), np.asarray(w.free_moment))
+    w = chi_to_wrench(truth.chi, trial.cop_height, xp=np)
+    gen = host.generalized_forces(trial.model, trial.q, trial.qd, trial.qdd, w.force, w.cop, w.free_moment)
     status = np.where(truth.mask.all(axis=1), STATUS_OK, "not measured").astype(object)
     return Estimate(
         chi=truth.chi,

@@ -99,6 +99,14 @@ def test_chi_wrench_round_trip_and_vmap():
     np.testing.assert_array_equal(np.asarray(wrench_to_chi(w)), chi)  # exact: a rearrangement
     per_frame = jax.vmap(lambda c: wrench_to_chi(chi_to_wrench(c, height)))(jnp.asarray(chi))
     np.testing.assert_array_equal(np.asarray(per_frame), chi)
+    host = chi_to_wrench(chi, height, xp=np)  # the same numbers as host arrays, never views of chi
+    assert all(isinstance(a, np.ndarray) and a.dtype == np.float64 for a in host)
+    for a, b in zip(host, w):
+        np.testing.assert_array_equal(a, np.asarray(b))
+    assert not any(np.shares_memory(a, chi) for a in host)
+    back = wrench_to_chi(host, xp=np)
+    assert isinstance(back, np.ndarray)
+    np.testing.assert_array_equal(back, chi)
 
 
 def test_estimate_views_and_json():

@@ -54,6 +54,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from ddid_jax import dynamics
+from ddid_jax.dynamics.wrench import wrench_to_chi
 from ddid_jax.config import require_x64
 from ddid_jax.errors import InputError
 from ddid_jax.model.build import BodyModel
@@ -184,7 +185,7 @@ def ko_badler_frame(
         moment = jnp.cross(cop[k] - com, force[k]) + free_moment[k] * up
         qfrc = qfrc + jacp @ force[k] + jacr @ moment
     gen = free - model.cmap.project(q, qfrc)
-    chi = jnp.concatenate([force, cop[:, 0:1], cop[:, 2:3], free_moment[:, None]], axis=-1)
+    chi = wrench_to_chi(dynamics.FootWrench(force, cop, free_moment))
     return KoBadlerResult(
         chi=chi,
         tau=gen[jnp.asarray(model.actuated_index, dtype=int)],

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ddid_jax import dynamics
+from ddid_jax.dynamics.wrench import chi_to_wrench
 from ddid_jax.io.database import MotionDatabase
 from ddid_jax.io.records import TrialRecord
 from ddid_jax.io.importer import RawKinematics, process_kinematics
@@ -31,16 +32,6 @@ class CoordinateError:
     rmse_n_m: float
     rmse_pct_peak: float
     peak_abs_ref: float
-
-
-def wrench_from_chi(chi: np.ndarray, cop_height: np.ndarray) -> dynamics.FootWrench:
-    """FootWrench (T frames) from chi (T, 2, 6) = (fx, fy, fz, cop_x, cop_z, tau_y)."""
-    chi = np.asarray(chi)
-    t = chi.shape[0]
-    cop = np.stack([chi[..., 3], np.broadcast_to(cop_height, (t, 2)), chi[..., 4]], axis=-1)
-    return dynamics.FootWrench(
-        force=jnp.asarray(chi[..., :3]), cop=jnp.asarray(cop), free_moment=jnp.asarray(chi[..., 5])
-    )
 
 
 def reference_cutoff(trial: TrialRecord) -> float | None:
@@ -73,7 +64,7 @@ def compare_trial(
     d = trial.derived
     raw = RawKinematics(d["time_raw"], d["q_raw"], trial.coordinate_names, (), ())
     t, q, qd, qdd = process_kinematics(raw, reference_cutoff(trial), None, "spline")
-    wrench = wrench_from_chi(d["chi_raw"], trial.cop_height)
+    wrench = chi_to_wrench(d["chi_raw"], trial.cop_height)
     res = dynamics.inverse_dynamics_sequence(model, jnp.asarray(q), jnp.asarray(qd), jnp.asarray(qdd), wrench)
     ours = np.asarray(res.generalized)
     ref = trial.reference_id
@@ -113,4 +104,4 @@ def compare_database(db: MotionDatabase, *, trim_s: float = DEFAULT_TRIM_S, on_t
     return result
 
 
-__all__ = ["CoordinateError", "compare_database", "compare_trial", "reference_cutoff", "wrench_from_chi"]
+__all__ = ["CoordinateError", "compare_database", "compare_trial", "reference_cutoff"]

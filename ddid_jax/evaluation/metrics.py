@@ -49,6 +49,7 @@ from typing import Any, Sequence
 import numpy as np
 from jaxtyping import Bool, Float
 
+from ddid_jax.dynamics.wrench import chi_to_wrench
 from ddid_jax.errors import InputError
 from ddid_jax.constants import STANDARD_GRAVITY
 
@@ -410,11 +411,9 @@ def external_coronal_moment(
     (right foot first). The free moment is vertical and adds nothing. The quantity of the
     paper's Fig. 9 (heavy object).
     """
-    chi = np.asarray(chi, float)
-    force = chi[..., 0:3]
-    cop = np.stack([chi[..., 3], np.broadcast_to(np.asarray(cop_height, float), chi.shape[:2]), chi[..., 4]], -1)
+    w = chi_to_wrench(np.asarray(chi, float), np.asarray(cop_height, float), xp=np)
     heading = np.asarray(heading, float)
     forward = np.stack([heading[:, 0], np.zeros(len(heading)), -heading[:, 1]], -1)
-    m = np.cross(cop - np.asarray(hip, float), force)
+    m = np.cross(w.cop - np.asarray(hip, float), w.force)
     return np.einsum("tfi,ti->tf", m, forward) * np.array([1.0, -1.0])[None, :]
 

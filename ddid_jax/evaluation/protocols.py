@@ -169,8 +169,7 @@ class Estimate:
 
     def wrench(self) -> FootWrench:
         """The contact as a :class:`~ddid_jax.dynamics.FootWrench` of host arrays."""
-        w = chi_to_wrench(self.chi, self.cop_height)
-        return FootWrench(*(np.asarray(a) for a in w))
+        return chi_to_wrench(self.chi, self.cop_height, xp=np)
 
     @property
     def force(self) -> np.ndarray:
@@ -440,9 +439,8 @@ def ground_truth(trial: TrialRecord, model: BodyModel) -> GroundTruth:
     else:
         from ddid_jax.dynamics import host
 
-        T = trial.n_frames
-        cop3 = np.stack([chi[..., 3], np.broadcast_to(np.asarray(trial.cop_height, float), (T, 2)), chi[..., 4]], -1)
-        gen = host.generalized_forces(model, trial.q, trial.qd, trial.qdd, chi[..., :3], cop3, chi[..., 5])
+        w = chi_to_wrench(chi, np.asarray(trial.cop_height, float), xp=np)
+        gen = host.generalized_forces(model, trial.q, trial.qd, trial.qdd, w.force, w.cop, w.free_moment)
         tau = np.asarray(gen)[:, act]
         source = "measured-contact inverse dynamics"
     if not np.isfinite(tau[mask.all(axis=1)]).all():

@@ -40,6 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ddid_jax import dynamics, kinematics
+from ddid_jax.dynamics.wrench import wrench_to_chi
 from ddid_jax.errors import InputError, ModelError
 from ddid_jax.io import grf as grf_io
 from ddid_jax.io import tables
@@ -336,9 +337,7 @@ def measured_foot_loads(
 
 def chi_from_loads(loads: grf_io.FootLoads) -> np.ndarray:
     """(T, 2, 6) chi = (fx, fy, fz, cop_x, cop_z, tau_y) from foot loads."""
-    return np.concatenate(
-        [loads.force, loads.cop[..., [0, 2]], loads.free_moment[..., None]], axis=-1
-    )
+    return wrench_to_chi(dynamics.FootWrench(loads.force, loads.cop, loads.free_moment), xp=np)
 
 
 def import_trial(

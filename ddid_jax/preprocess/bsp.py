@@ -104,7 +104,7 @@ from ddid_jax.preprocess._common import require_trial_for_model
 from ddid_jax.dynamics import host
 from ddid_jax import dynamics
 from ddid_jax.errors import InputError
-from ddid_jax.evaluation.compare_id import wrench_from_chi
+from ddid_jax.dynamics.wrench import chi_to_wrench
 from ddid_jax.io.records import TrialRecord
 from ddid_jax.model.build import BodyModel
 from ddid_jax.constants import STANDARD_GRAVITY
@@ -392,7 +392,7 @@ def select_frames(trial: TrialRecord, n_frames: int, edge_frames: int = 5) -> np
 def trial_frames(trial: TrialRecord, index: np.ndarray, wrench: dynamics.FootWrench | None = None) -> Frames:
     """:class:`Frames` of ``trial`` at ``index`` (measured contact unless ``wrench`` is given)."""
     if wrench is None:
-        wrench = wrench_from_chi(trial.chi[index], trial.cop_height)
+        wrench = chi_to_wrench(trial.chi[index], trial.cop_height)
     return Frames(jnp.asarray(trial.q[index]), jnp.asarray(trial.qd[index]), jnp.asarray(trial.qdd[index]), wrench)
 
 
@@ -1088,5 +1088,4 @@ __all__ = [
     "trial_frames",
     "valid_frames",
     "with_segments",
-    "wrench_from_chi",
 ]

@@ -62,6 +62,8 @@ import mujoco
 import numpy as np
 from jaxtyping import Bool, Float
 
+from ddid_jax.dynamics import FootWrench
+from ddid_jax.dynamics.wrench import chi_to_wrench, wrench_to_chi
 from ddid_jax.errors import InputError
 from ddid_jax.io.grf import wrench_to_cop
 from ddid_jax.io.records import FEET, TrialRecord
@@ -240,12 +242,11 @@ class _PlateSource(NamedTuple):
 
 
 def _wrench_of_chi(chi: np.ndarray, cop_height: np.ndarray) -> np.ndarray:
-    chi = np.asarray(chi, dtype=np.float64)
-    force = chi[..., :3]
-    cop = np.stack([chi[..., 3], np.broadcast_to(cop_height, chi.shape[:-1]), chi[..., 4]], axis=-1)
-    moment = np.cross(cop, force)
-    moment[..., 1] += chi[..., 5]
-    return np.concatenate([force, moment], axis=-1)
+    """(..., 2, 6): force and moment about the ground origin of the contact ``chi``."""
+    w = chi_to_wrench(np.asarray(chi, dtype=np.float64), cop_height, xp=np)
+    moment = np.cross(w.cop, w.force)
+    moment[..., 1] += w.free_moment
+    return np.concatenate([w.force, moment], axis=-1)
 
 
 def _rate(t: np.ndarray) -> float:
@@ -306,7 +307,7 @@ def shift_chi(trial: TrialRecord, offset_s: float, *, threshold_n: float = 20.0)
     force, cop, free, loaded = wrench_to_cop(
         W[..., :3], W[..., 3:], np.asarray(trial.cop_height)[None, :], threshold_n
     )
-    chi = np.concatenate([force, cop[..., [0, 2]], free[..., None]], axis=-1)
+    chi = wrench_to_chi(FootWrench(force, cop, free), xp=np)
     return ShiftedContact(chi=chi, contact=loaded & valid[:, None], valid=valid)
 
 

@@ -40,6 +40,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from jaxtyping import Float
 
+from ddid_jax.dynamics.wrench import chi_to_wrench
 from ddid_jax.errors import InputError
 from ddid_jax.io import grf as grf_io
 from ddid_jax.io.records import TrialRecord
@@ -248,10 +249,10 @@ def cycle_channels(
         bw = float(np.mean(np.concatenate([fy[a:b] for a, b in cycles])))
     meas = trial.measured[:, 0]
     chi = trial.chi[:, 0]
+    w = chi_to_wrench(trial.chi, trial.cop_height, xp=np)
     loads = grf_io.FootLoads(
-        time=trial.time, force=trial.chi[..., :3].copy(),
-        cop=np.stack([trial.chi[..., 3], np.broadcast_to(trial.cop_height, trial.chi.shape[:2]), trial.chi[..., 4]], -1),
-        free_moment=trial.chi[..., 5].copy(), loaded=trial.contact.copy(), measured=trial.measured.all(1),
+        time=trial.time, force=w.force, cop=w.cop, free_moment=w.free_moment,
+        loaded=trial.contact.copy(), measured=trial.measured.all(1),
         plate_height=np.asarray(trial.cop_height, float), source=trial.name,
     )
     layout = insole_layout(foot_length_m=foot_length_m)

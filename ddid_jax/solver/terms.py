@@ -48,6 +48,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from ddid_jax.dynamics.mjx_engine import FootWrench
+from ddid_jax.dynamics.wrench import wrench_to_chi
 from ddid_jax.prior import features as ft
 from ddid_jax.prior import gmm as gmm_mod
 from ddid_jax.prior import pca as pca_mod
@@ -158,7 +160,7 @@ def contact_state(y: FrameUnknowns, frame: Frame, clip: Clip):
 def chi_of(y: FrameUnknowns, frame: Frame, clip: Clip) -> Float[Array, "2 6"]:
     """The per-foot contact ``(fx, fy, fz, cop_x, cop_z, tau_y)`` of the unknowns."""
     _, force, cop3, tz = contact_state(y, frame, clip)
-    return jnp.concatenate([force, cop3[:, [0, 2]], tz[:, None]], -1)
+    return wrench_to_chi(FootWrench(force, cop3, tz))
 
 
 def contact_generalized_force(y: FrameUnknowns, frame: Frame, clip: Clip) -> Float[Array, " nc"]:

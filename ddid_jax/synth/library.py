@@ -21,6 +21,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from ddid_jax.dynamics import host
+from ddid_jax.dynamics.wrench import chi_to_wrench
 from ddid_jax.errors import InputError
 from ddid_jax.io.database import atomic_write, write_database
 from ddid_jax.io.records import SubjectRecord, TrialRecord
@@ -210,8 +211,8 @@ def valid_trial(v: ValidMotion, model: BodyModel, subject_key: str, frames: int 
         q, qd, qdd, chi = q[:frames], qd[:frames], qdd[:frames], chi[:frames]
     T = q.shape[0]
     cop_height = np.zeros(2)
-    cop3 = np.stack([chi[..., 3], np.zeros((T, 2)), chi[..., 4]], -1)
-    gen = host.generalized_forces(model, q, qd, qdd, chi[..., :3], cop3, chi[..., 5])
+    w = chi_to_wrench(chi, cop_height, xp=np)
+    gen = host.generalized_forces(model, q, qd, qdd, w.force, w.cop, w.free_moment)
     contact = labels_from_forces(chi)
     return TrialRecord(
         name=v.name, subject=subject_key, category=v.category, time=np.arange(T) / v.fps, fps=float(v.fps),

@@ -17,6 +17,7 @@ import numpy as np
 from jaxtyping import Float
 
 from ddid_jax.dynamics import host
+from ddid_jax.dynamics.wrench import chi_to_wrench
 from ddid_jax.evaluation.metrics import root_force_rows
 from ddid_jax.model.build import BodyModel
 from ddid_jax.synth.body import model_height
@@ -82,10 +83,8 @@ def physical_validity(
     """
     q, qd, qdd, chi = (np.asarray(a, float) for a in (q, qd, qdd, chi))
     schedule = np.asarray(schedule, bool)
-    T = q.shape[0]
-    h = np.broadcast_to(np.asarray(cop_height, float), (T, 2))
-    cop3 = np.stack([chi[..., 3], h, chi[..., 4]], -1)
-    gen = host.generalized_forces(model, q, qd, qdd, chi[..., :3], cop3, chi[..., 5])
+    w = chi_to_wrench(chi, np.asarray(cop_height, float), xp=np)
+    gen = host.generalized_forces(model, q, qd, qdd, w.force, w.cop, w.free_moment)
     root = gen[:, list(model.root_index)]
     force = np.isin(np.arange(root.shape[1]), root_force_rows(model))
     bw = model.mass * float(np.linalg.norm(model.gravity))

@@ -258,3 +258,23 @@ def test_one_compilation_for_two_subjects_of_one_base_model():
     s6 = load_osim(osim_path("opencap6"))
     assert s5.mass != s6.mass
     assert _count_traces([s5, s6, s5.with_added_mass("calcn_r", ADDED_KG)]) == 1
+
+
+@pytest.mark.shared
+@pytest.mark.parametrize("key", [pytest.param("rajagopal", marks=pytest.mark.xdist_group(name="rajagopal"))])
+def test_velocity_terms_equal_the_lagrangian_of_the_mass_matrix(key):
+    """A third reference for where MJX and OpenSim part on Rajagopal: the velocity-product
+    terms ``C(q, qd) qd`` must equal the Lagrangian ``(dM/dq . qd) qd - 1/2 d(qd^T M qd)/dq`` of the
+    mass matrix (which agrees with OpenSim to ~1e-16). They do, to ~1e-15, on the unedited model
+    and with 10 kg at ``calcn_r``; OpenSim 4.6's InverseDynamicsSolver does not (a few 1e-4 of the
+    velocity terms, from the walker knee's polynomial rotation functions), which is why the
+    OpenSim comparison above is held to the unedited model's own agreement."""
+    model = load_case(key)
+    for m in (model.with_gravity((0.0, 0.0, 0.0)), model.with_gravity((0.0, 0.0, 0.0)).with_added_mass("calcn_r", ADDED_KG)):
+        q, qd = jnp.asarray(probe_states(key)[0].q), jnp.asarray(probe_states(key)[0].qd)
+        coriolis = _inverse(m, q, qd, jnp.zeros_like(q), dyn.FootWrench(jnp.zeros((2, 3)), jnp.zeros((2, 3)), jnp.zeros(2)))[1]
+        mass = jax.jit(lambda mm, x: dyn.mass_matrix(mm, x))
+        d_mass = jax.jvp(lambda x: mass(m, x), (q,), (qd,))[1]
+        grad = jax.grad(lambda x: 0.5 * qd @ mass(m, x) @ qd)(q)
+        lagrangian = d_mass @ qd - grad
+        assert _rel(coriolis, lagrangian) <= 1e-12, _rel(coriolis, lagrangian)

@@ -173,9 +173,9 @@ def cmd_solve(args: argparse.Namespace) -> int:
         "mass_kg": rec["mass_kg"], "stage2_result": rec.get("stage2_result"),
     }
     _solve_result_file(Path(args.out), out, meta)
-    from ddid_jax.evaluation.protocols import _one_line
+    from ddid_jax.evaluation.protocols import outcome_line
 
-    con.print(_one_line(out))
+    con.print(outcome_line(out))
     con.print(f"wrote {args.out}")
     return 0
 

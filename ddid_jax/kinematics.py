@@ -27,6 +27,7 @@ __all__ = [
     "opensim_pad",
     "butterworth_filtfilt",
     "finite_differences",
+    "natural_quintic_spline",
     "spline_derivatives",
     "derivatives",
     "resample_uniform",
@@ -250,7 +251,13 @@ def finite_differences(q: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray
     return qd, qdd
 
 
-def _natural_quintic(t: np.ndarray, q: np.ndarray) -> interpolate.BSpline:
+def natural_quintic_spline(t: np.ndarray, q: np.ndarray) -> interpolate.BSpline:
+    """The interpolating quintic spline through ``q(t)`` (along axis 0) with zero third and fourth
+    derivatives at both ends: OpenSim's ``GCVSplineSet(5, ...)`` (see :func:`spline_derivatives`).
+
+    ``t`` (T,) increasing, T >= 6; ``q`` (T, ...). The spline's ``(t, nu)`` call gives the
+    ``nu``-th derivative.
+    """
     if t.shape[0] < 6:
         raise InputError(f"need at least 6 frames for a quintic spline, got {t.shape[0]}")
     zero = np.zeros(q.shape[1:])
@@ -284,7 +291,7 @@ def spline_derivatives(t: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.nda
     if (np.diff(tt) <= 0).any():
         i = int(np.argmax(np.diff(tt) <= 0)) + 1
         raise InputError(f"time is not increasing at frame {i} (t={tt[i]:.6g})")
-    spl = _natural_quintic(tt, a)
+    spl = natural_quintic_spline(tt, a)
     qd, qdd = spl.derivative(1)(tt), spl.derivative(2)(tt)
     if squeeze:
         return qd[:, 0].copy(), qdd[:, 0].copy()
@@ -334,7 +341,7 @@ def resample_uniform(
     t_new = tt[0] + np.arange(n) / fps
     t_new[-1] = min(t_new[-1], tt[-1])
     if kind == "quintic":
-        y = _natural_quintic(tt, a)(t_new)
+        y = natural_quintic_spline(tt, a)(t_new)
     elif kind == "linear":
         y = np.stack([np.interp(t_new, tt, a[:, c]) for c in range(a.shape[1])], axis=1)
     else:

@@ -81,6 +81,7 @@ __all__ = [
     "check_methods",
     "evaluate",
     "ground_truth",
+    "outcome_line",
     "run_method",
     "summarize",
     "write_json_atomic",
@@ -794,7 +795,7 @@ def evaluate(
                 out = ev.run(name, m)
                 outcomes.append(out)
                 result["methods"][m]["per_trial"][name] = out.record
-                say(EvalEvent("done", _one_line(out), name, m, i, len(tests), out.record))
+                say(EvalEvent("done", outcome_line(out), name, m, i, len(tests), out.record))
             for m in names:
                 result["methods"][m].update(summarize(result["methods"][m]["per_trial"]))
             result["prior_build_s"] = ev.prior_build_s
@@ -808,7 +809,8 @@ def evaluate(
     return _json_safe(result)
 
 
-def _one_line(out: TrialOutcome) -> str:
+def outcome_line(out: TrialOutcome) -> str:
+    """One line of a trial's outcome: its headline metrics and timings, or why it failed."""
     r = out.record
     if "error" in r:
         return f"{out.trial} {out.method}: failed: {r['error']}"

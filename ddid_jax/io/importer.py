@@ -295,7 +295,7 @@ def process_kinematics(
         n = int(np.floor((t[-1] - t[0]) * fps + 1e-9)) + 1
         tn = t[0] + np.arange(n) / fps
     if method == "spline":
-        spl = kinematics._natural_quintic(t, q)
+        spl = kinematics.natural_quintic_spline(t, q)
         return tn, spl(tn), spl(tn, 1), spl(tn, 2)
     if method == "paper":
         if fps is not None:

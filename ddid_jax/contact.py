@@ -291,8 +291,7 @@ def _hysteresis(enter: np.ndarray, stay: np.ndarray, min_contact: int, min_gap: 
 
 
 #: XLA options of the labeler's jitted kinematics: labelling a clip runs the compiled function
-#: once, so compile time (about a third less at optimisation level 0) outweighs run time
-#: (~0.2 ms per frame at level 0).
+#: once, so compile time outweighs run time, and optimisation level 0 compiles faster.
 LABELER_COMPILER_OPTIONS = {"xla_backend_optimization_level": 0}
 
 

@@ -47,7 +47,7 @@ in the point forces); only the motion's effect is linearised: ``d(M qdd + C + G 
 at the current point forces by forward differences, ``dC / dqd`` by central differences (exact:
 ``C`` is quadratic in ``qd``), ``M`` itself, and the contact points' Jacobian, all on MuJoCo's C
 engine (:func:`ddid_jax.dynamics.host.foot_frames`; a ``jax.jacfwd`` through MJX gives the same
-numbers but costs 85 s of XLA compilation per model). The next iteration relinearises at the
+numbers but takes a long XLA compilation per model). The next iteration relinearises at the
 result (:data:`SpacetimeConfig.outer_iterations`); the reported quantities are evaluated with
 the exact nonlinear dynamics.
 
@@ -57,7 +57,7 @@ estimated contact (the DESIGN.md metric, as for every other method) and that of 
 motion (exact nonlinear dynamics; ~0 once the SQP has converged).
 
 Long clips are solved in overlapping windows (:func:`ddid_jax.solver.solve.window_starts`), as
-the data-driven solver does; ``window=None`` solves a clip whole.
+the data-driven solver does; ``window=0`` solves a clip whole.
 """
 
 from __future__ import annotations

@@ -569,7 +569,7 @@ class Evaluation:
 
     # prior ----------------------------------------------------------------------------------
     def prior_database(self):
-        """Per-trial prior features of all of ``--db`` (built on first use, ~20 s on dev data)."""
+        """Per-trial prior features of all of ``--db`` (built once, on first use)."""
         if self._prior_db is None:
             from ddid_jax.prior.database import PriorDatabase
 

@@ -22,10 +22,9 @@ Parametrisation (every body with mass, ``SegmentInit.body_ids``)
   is its share of its segment group's range in :func:`plausibility` (de Leva 1996 and
   Dempster 1955, +-35 %), widened to include the model's own value (:func:`mass_ranges`).
   ``theta`` has one gauge direction (adding a constant), which the damping handles.
-  ``theta`` starts where the model's masses are. Without the bound the real-data fit of
-  Arnold2013 subject02 moved 11.7 kg from the torso to the pelvis (torso 35.6 -> 20.3 % of body
-  mass, pelvis 15.6 -> 22.4 %), outside both tables: the root rows alone barely separate
-  segments near the root, and the Eq. 4 mass prior is too weak to stop it. A weak pull
+  ``theta`` starts where the model's masses are. Without the bound a real-data fit can move
+  mass between the segments near the root far outside both tables: the root rows alone barely
+  separate them, and the Eq. 4 mass prior is too weak to stop it. A weak pull
   ``MASS_BOUND_PRIOR (theta - theta_init)^2`` keeps the optimum finite when the data push a
   mass against its bound (else Levenberg-Marquardt creeps toward an infinite ``theta``).
 * centre of mass ``com = com_init + delta`` in the MuJoCo body frame (``mjx_model.body_ipos``).
@@ -57,15 +56,12 @@ A 1 % BW residual on each of 30 frames then costs about as much (0.1 x 30 x 1 = 
 change of every mass of a 12-body model (5 x 12 x 0.01 = 0.6) or COM shifts of 20 % of the
 radii of gyration (10 x 12 x 3 x 0.04 = 14).
 
-``"si"``: the paper's literal units (N, N m, kg, m, kg m^2). Measured on Gait2354 walk1 with
-the paper's weights it leaves the COMs practically free (10 x (0.1 m)^2 = 0.1 against residuals of
-~10^4): the pelvis COM moved 25 cm, the calcaneus COMs 18-29 cm and the thigh inertias fell to a
-tenth, an anatomically absurd fit. With ``"normalised"`` the same fit moves no COM by more than
-6.6 cm and converges in ~10-15 Levenberg-Marquardt steps instead of not converging in 200.
-Identifiability (``tests/test_bsp.py``; contact made consistent with the model, masses perturbed by
-up to +-20 %, K = 30): with w3 = 0.5 (the paper's w1, w2, w4) pelvis, torso, thigh and shank masses
-come back within 2.4 % (Gait2354 walk1) and 1.9 % (Hamner2013 run200); with the paper's w3 = 5 the
-mass prior, which pulls toward the perturbed start, leaves the pelvis 10.3 % / 7.7 % off.
+``"si"``: the paper's literal units (N, N m, kg, m, kg m^2). With the paper's weights they leave
+the COMs practically free (10 x (0.1 m)^2 = 0.1 against residuals of ~10^4), so a real-data fit
+moves COMs by decimetres and shrinks inertias, anatomically absurd, and converges poorly.
+Identifiability (``tests/test_bsp.py``; contact made consistent with the model, masses perturbed
+by up to +-20 %, K = 30) needs a weaker mass prior, w3 = 0.5 (with the paper's w1, w2, w4): the
+paper's w3 = 5 pulls toward the perturbed start.
 
 Rotational root rows are the generalised forces of the root's rotational coordinates (N m about
 the root joint's axes), as in Eq. 4 ("the first six elements").
@@ -83,7 +79,7 @@ Speed: for fixed kinematics the root rows are exactly linear in the bodies' iner
 the K frames is computed once on the host (MuJoCo C) and the Levenberg-Marquardt residual is a
 small tensor contraction of it with the parametrised segments (:class:`RootRegressor`). The
 solve compiles once per (number of bodies, K), in seconds, instead of differentiating MJX's
-inverse dynamics (1-2 minutes of compile per model); residuals over whole trials are evaluated
+inverse dynamics (minutes of compile per model); residuals over whole trials are evaluated
 on the host too (:func:`root_residuals`).
 """
 
@@ -122,10 +118,9 @@ class BSPConfig:
 
     Attributes:
         w_residual, w_inertia, w_mass, w_com: w1..w4 of Eq. 4 (paper: 0.1, 10, 5, 10).
-        n_frames: K, equally spaced frames per trial (the paper gives no number). Default 100: with
-            the regressor more frames cost nothing, and on the dev walking trials the Eq. 5 force
-            change falls from 5.08 to 4.86 % BW (Gait2354 walk1) and 4.97 to 4.93 (Arnold walk3)
-            against K = 30 (the tests use K = 30).
+        n_frames: K, equally spaced frames per trial (the paper gives no number). Default 100:
+            with the regressor more frames cost nothing, and they lower the Eq. 5 force change a
+            little against K = 30 (the tests use K = 30).
         edge_frames: frames dropped at each end of a trial before choosing the K frames.
         units: ``"normalised"`` (default) or ``"si"`` (the paper's literal units); module docstring.
         rtol, atol, max_steps: Levenberg-Marquardt stopping criteria.
@@ -147,7 +142,7 @@ class BSPConfig:
     units: Literal["normalised", "si"] = "normalised"
     rtol: float = 1e-6
     atol: float = 1e-6
-    max_steps: int = 500  # cheap since the regressor (slow trials, e.g. Hamner2013 run200, take ~270)
+    max_steps: int = 500  # cheap with the regressor; slow trials need a few hundred
     eval_chunk: int = 256
     mass_ratio_tol: float = 0.05
     spread_tol: float = 0.25

@@ -6,12 +6,12 @@ parameters come from Expectation–Maximisation (Bishop 1995). Choices the paper
 * **Number of components**: 1..``max_components`` (default 3), chosen per local model by the
   Bayesian information criterion ``BIC = -2 log L + p ln N`` with full covariances. With K = 200
   examples the neighbours come from a few trials and lie along their trajectories, so they
-  form clusters: BIC picks three components for most frames of the dev walks.
+  form clusters that one Gaussian describes poorly.
 * **Initialisation**: one component is the weighted sample Gaussian in closed form (EM's fixed
   point); for two or more, deterministic: component means at equally spaced quantiles of the
   first principal coefficient, covariances the pooled covariance;
-  ``EM_ITERATIONS`` (20) iterations, for speed (on a 200-frame dev walk, 256 padded frames,
-  BIC chose three components for 249 frames after 20 iterations and for 242 after 50).
+  ``EM_ITERATIONS`` (20) iterations, for speed: more hardly change the component count BIC
+  picks.
 * **Regularisation**: ``REG`` x (mean variance) added to each covariance diagonal.
 * Dropped subspace directions (the PCA mask) are held at zero with unit variance, so they add
   nothing; :func:`log_density` counts kept directions only.
@@ -168,8 +168,8 @@ def fit_gmm(
     One component is the weighted sample Gaussian (EM's fixed point) in closed form. The counts
     2..``max_components`` run their EM iterations in ``em_dtype`` in one vmapped loop. All counts
     are then scored in the input's precision by one batched E-step. The computation is one
-    chain (statistics -> loop -> scoring): graphs in which an EM loop ran beside independent
-    work have wedged XLA's CPU runtime here.
+    chain (statistics -> loop -> scoring): XLA's CPU runtime can wedge on a graph in which an EM
+    loop runs beside independent work.
     """
     n = jnp.maximum(weight.sum(), 1.0)
     dim = mask.sum()

@@ -73,8 +73,8 @@ def normal_blocks(
     frames = jnp.arange(n_frames)
     eye = jnp.eye(n, dtype=struct.dtype)
 
-    # one batch of probes (one computation: separately scheduled ones have wedged XLA's CPU
-    # runtime): colour c on banded column i for every (c, i), then each other column on all frames
+    # one batch of probes (one computation: XLA's CPU runtime can wedge on separately scheduled
+    # ones): colour c on banded column i for every (c, i), then each other column on all frames
     colour = (frames[None, :] % period == jnp.arange(period)[:, None]).astype(struct.dtype)  # (P, T)
     coloured_probes = colour[:, None, :, None] * eye[:nb][None, :, None, :]  # (P, nb, T, n)
     local_probes = jnp.broadcast_to(eye[nb:][:, None, :], (n - nb, n_frames, n))

@@ -64,12 +64,9 @@ class SolverConfig(eqx.Module):
     recompile the solver.
 
     ``sigma_physics`` (the paper's sigma of Eq. 9, in units of ``m g``; it gives no number for
-    its units) is 0.002, from leave-subject-out runs on the dev data (``ddid evaluate`` and
-    ``experiments/sweep_solver.py``): 0.005 -> 0.002 took the walking GRF error from 0.371 to
-    0.355 N/kg (mean of 4 walks), the walking COP error from 2.86 to 2.75 cm and the walking root
-    residual from 2.14 to about 0.8 % BW, at a cost in running (3 runs: GRF 0.494 -> 0.540 N/kg);
-    0.001 lowered the root residual further but raised the COP error (Arnold walk3 4.21,
-    Gait2354 2.83 cm).
+    its units) is 0.002, chosen on leave-subject-out runs (``experiments/sweep_solver.py``): a
+    tighter physics term lowers the walking force, COP and root-residual errors at some cost in
+    running, and a still tighter one raises the COP error.
     """
 
     lambda_physical: float = 2.0

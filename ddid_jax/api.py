@@ -284,46 +284,8 @@ def load_trial(
         )
         record, _ = importer.import_trial(files, body, options)
     else:
-        record = _kinematics_record(body, model_path, kin, trial_name, cat, options)
+        record = importer.kinematics_record(body, kin, trial_name, cat, options, str(model_path) if model_path else None)
     return Trial(model=body, record=record, mass_kg=mass if mass is not None else float(body.mass), height_m=height)
-
-
-def _kinematics_record(
-    body: BodyModel, model_path: Path | None, kin: Path, name: str, category: str, options
-) -> TrialRecord:
-    """The record ``import_trial`` would write, for kinematics without force plates: the same
-    reading, filter and derivatives; no measured frame; the floor at ground-frame y = 0."""
-    from ddid_jax.io import importer
-
-    raw = importer.read_trial_kinematics(kin, body)
-    # the cutoff rule of importer.import_trial (step 3 of its module docstring)
-    cutoff = importer.DEFAULT_CUTOFF_HZ.get(category, 8.0) if options.cutoff_hz == "auto" else options.cutoff_hz
-    time, q, qd, qdd = importer.process_kinematics(raw, cutoff, options.fps, options.derivatives)
-    T = time.size
-    return TrialRecord(
-        name=name,
-        subject="/".join(name.split("/")[:2]),
-        category=category,
-        time=time,
-        fps=float(options.fps) if options.fps else float(1.0 / np.median(np.diff(time))),
-        coordinate_names=body.coordinate_names,
-        q=q,
-        qd=qd,
-        qdd=qdd,
-        chi=np.zeros((T, 2, 6)),
-        cop_height=np.zeros(2),
-        contact=np.zeros((T, 2), bool),
-        measured=np.zeros((T, 2), bool),
-        sources={"model": str(model_path or body.name), "kinematics": str(kin)},
-        derived={"time_raw": raw.time, "q_raw": raw.q},
-        attrs={
-            "lowpass_cutoff_hz": float(cutoff) if cutoff is not None else -1.0,
-            "derivatives": options.derivatives,
-            "raw_fps": float(1.0 / np.median(np.diff(raw.time))),
-            "filled_coordinates": ",".join(raw.filled),
-            "ignored_coupled_columns": ",".join(raw.dropped),
-        },
-    )
 
 
 # ------------------------------------------------------------------------------------------------

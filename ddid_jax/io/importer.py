@@ -96,6 +96,11 @@ class ImportOptions:
     derivatives: Literal["spline", "paper"] = "spline"
     load_threshold_n: float = 20.0
 
+    def cutoff_for(self, category: str) -> float | None:
+        """The low-pass cutoff [Hz] for a trial of ``category`` (``"auto"``: the category's
+        default of :data:`DEFAULT_CUTOFF_HZ`, else 8 Hz; None: no filter)."""
+        return DEFAULT_CUTOFF_HZ.get(category, 8.0) if self.cutoff_hz == "auto" else self.cutoff_hz
+
 
 def category_from_name(name: str) -> str:
     """Guess a motion category from a trial name (``walk1`` -> walk, ``DJ2`` -> jump)."""
@@ -340,16 +345,49 @@ def chi_from_loads(loads: grf_io.FootLoads) -> np.ndarray:
     return wrench_to_chi(dynamics.FootWrench(loads.force, loads.cop, loads.free_moment), xp=np)
 
 
+def kinematics_record(
+    model: BodyModel, kinematics_path: Path, name: str, category: str,
+    options: ImportOptions = ImportOptions(), model_source: str | None = None,
+) -> TrialRecord:
+    """The record of a trial with kinematics and no force plates: the reading, filter and
+    derivatives of :func:`import_trial`; no measured frame; the floor at ground-frame y = 0."""
+    raw = read_trial_kinematics(kinematics_path, model)
+    cutoff = options.cutoff_for(category)
+    time, q, qd, qdd = process_kinematics(raw, cutoff, options.fps, options.derivatives)
+    T = time.size
+    return TrialRecord(
+        name=name,
+        subject="/".join(name.split("/")[:2]),
+        category=category,
+        time=time,
+        fps=float(options.fps) if options.fps else float(1.0 / np.median(np.diff(time))),
+        coordinate_names=model.coordinate_names,
+        q=q,
+        qd=qd,
+        qdd=qdd,
+        chi=np.zeros((T, 2, 6)),
+        cop_height=np.zeros(2),
+        contact=np.zeros((T, 2), bool),
+        measured=np.zeros((T, 2), bool),
+        sources={"model": str(model_source or model.name), "kinematics": str(kinematics_path)},
+        derived={"time_raw": raw.time, "q_raw": raw.q},
+        attrs={
+            "lowpass_cutoff_hz": float(cutoff) if cutoff is not None else -1.0,
+            "derivatives": options.derivatives,
+            "raw_fps": float(1.0 / np.median(np.diff(raw.time))),
+            "filled_coordinates": ",".join(raw.filled),
+            "ignored_coupled_columns": ",".join(raw.dropped),
+        },
+    )
+
+
 def import_trial(
     files: TrialFiles, model: BodyModel, options: ImportOptions = ImportOptions()
 ) -> tuple[TrialRecord, dict]:
     """Build the database record of one trial; returns it and a report dict."""
     raw = read_trial_kinematics(files.kinematics, model)
     setup_cut = id_setup_cutoff(files.id_setup)
-    if options.cutoff_hz == "auto":
-        cutoff = DEFAULT_CUTOFF_HZ.get(files.category, 8.0)
-    else:
-        cutoff = options.cutoff_hz
+    cutoff = options.cutoff_for(files.category)
     time, q, qd, qdd = process_kinematics(raw, cutoff, options.fps, options.derivatives)
     loads = measured_foot_loads(files, model, raw, options.load_threshold_n)
     at_kin = grf_io.resample_loads(loads, time)
@@ -483,6 +521,7 @@ __all__ = [
     "chi_from_loads",
     "discover_trials",
     "id_setup_cutoff",
+    "kinematics_record",
     "import_trial",
     "import_trials",
     "measured_foot_loads",

@@ -12,7 +12,7 @@ from ddid_jax.io.database import MotionDatabase
 from ddid_jax.prior import features as ft
 from ddid_jax.prior.database import PriorDatabase, contact_labels
 from ddid_jax.prior.features import shared_layout
-from ddid_jax.solver.solve import solve_clip
+from ddid_jax.solver.solve import CLIP_REACH, OUT_OF_REACH, reach_weights, solve_clip
 from ddid_jax.synth.library import write_valid_database
 
 QUIET = "arm_rot_r"  # held still in every synthetic motion
@@ -62,6 +62,8 @@ def test_quiet_coordinate_is_left_out_not_amplified(synthetic):
                       height_m=subject.height_m)
     moved = solve_clip(model, q, qd, qdd, trial.fps, contact, trial.cop_height, prior, height_m=subject.height_m)
     assert QUIET in moved.left_out_features
+    # another synthetic subject's walk is within the database's reach: the prior keeps its full weight
+    assert np.median(base.query_distance) < CLIP_REACH and np.all(base.clip_prior_weight == 1.0)
     assert moved.query_distance.shape == (trial.n_frames,) and np.isfinite(moved.query_distance).all()
     bw = model.mass * 9.80665
     # the arm's swing changes the contact little; what the prior says about the arm is nothing
@@ -71,3 +73,17 @@ def test_quiet_coordinate_is_left_out_not_amplified(synthetic):
     assert total.max() < 2.5, f"vertical force reached {total.max():.3g} body weights"
     print(f"force change {diff:.3f} N/kg, peak vertical {total.max():.2f} BW, "
           f"query distance max {moved.query_distance.max():.2f}, out of reach {int(moved.out_of_reach.sum())}")
+
+
+def test_reach_weights_fall_only_beyond_reach():
+    near = np.full(50, 0.5 * CLIP_REACH)
+    frame, clip = reach_weights(near)
+    assert clip == 1.0 and np.all(frame == 1.0)
+    # a few far frames: only they lose weight, the clip as a whole keeps it
+    mixed = near.copy()
+    mixed[:5] = 2 * OUT_OF_REACH
+    frame, clip = reach_weights(mixed)
+    assert clip == 1.0 and np.all(frame[:5] < 0.1) and np.all(frame[5:] == 1.0)
+    # a clip unlike the database throughout: every frame's weight falls, the farther the lower
+    w = [reach_weights(np.full(50, k * CLIP_REACH))[1] for k in (1.5, 2.0, 3.0)]
+    assert 1.0 > w[0] > w[1] > w[2] > 0.0

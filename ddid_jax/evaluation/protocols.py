@@ -266,6 +266,12 @@ def _solve_clip_method(name: str) -> Callable[[SolveInput], Estimate]:
                 "breakdown_s": {k: float(v) for k, v in res.seconds.items()},
                 # how far the query lies from the database (left-out features: the database never varies them)
                 "query_distance_max": float(np.max(res.query_distance)) if res.query_distance is not None else None,
+                "query_distance_median": (
+                    float(np.median(res.query_distance)) if res.query_distance is not None else None
+                ),
+                "clip_prior_weight": (
+                    float(np.min(res.clip_prior_weight)) if res.clip_prior_weight is not None else None
+                ),
                 "out_of_reach_frames": int(np.sum(res.out_of_reach)) if res.out_of_reach is not None else 0,
                 "left_out_features": list(res.left_out_features),
             },
@@ -822,6 +828,12 @@ def outcome_line(out: TrialOutcome) -> str:
     extra = f", stage-1 failed {r['stage1_failed_frames']}" if "stage1_failed_frames" in r else ""
     if r.get("out_of_reach_frames"):
         extra += f", {r['out_of_reach_frames']} frame(s) beyond the database's reach"
+    cw = r.get("clip_prior_weight")
+    if cw is not None and cw < 1.0:
+        extra += (
+            f", motion unlike the database (median distance {r.get('query_distance_median', float('nan')):.1f}):"
+            f" prior weight x{cw:.3g}"
+        )
     if r.get("left_out_features"):
         extra += f", {len(r['left_out_features'])} feature(s) the database does not vary left out"
     if r.get("failed_frames"):

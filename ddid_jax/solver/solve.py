@@ -57,6 +57,18 @@ are weighted by ``(OUT_OF_REACH / distance)^REACH_POWER`` so that physics decide
 REACH_POWER = 4.0
 """How steeply the prior's weight falls beyond :data:`OUT_OF_REACH` (see there)."""
 
+CLIP_REACH = 3.0
+"""A clip (window) whose *median* query distance exceeds this is, as a whole, motion the database
+has not seen (another lab's marker set, another body, another style): its prior and data terms are
+weighted by a further ``(CLIP_REACH / median)^CLIP_POWER`` on every frame. Measured: the dev data's
+leave-subject-out trials have medians of about 2.3 (largest trial below 3); real walks against the
+synthetic library have 5-9, where the full prior weight pulled the forces towards the library's
+bodies (GRF 0.45-0.69 N/kg, root residual up to 5 % BW) and a weight of about 1/20 lets physics
+decide (GRF 0.32-0.56 N/kg, root residual about 1 % BW)."""
+
+CLIP_POWER = 4.0
+"""How steeply the clip's prior weight falls beyond :data:`CLIP_REACH` (see there)."""
+
 FRAME_BUCKET = 100
 """Clips are padded to a multiple of this many frames (1 s at the paper's 100 Hz), so that
 trials of similar length share a compilation."""
@@ -85,6 +97,7 @@ class SolveResult:
     query_distance: np.ndarray | None = None  # (T,) largest standardised distance from the nearest example
     out_of_reach: np.ndarray | None = None  # (T,) bool: query_distance > OUT_OF_REACH (prior weight lowered)
     left_out_features: tuple[str, ...] = ()  # features the database does not vary (unused by the prior)
+    clip_prior_weight: np.ndarray | None = None  # (T,) the window's weight from its median distance (CLIP_REACH)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -302,7 +315,7 @@ def _stitch(parts: list[SolveResult], starts: list[int], n: int) -> SolveResult:
         subspace_dim=pick("subspace_dim"), gmm_components=pick("gmm_components"),
         seconds=seconds, method=parts[0].method,
         query_distance=pick("query_distance"), out_of_reach=pick("out_of_reach"),
-        left_out_features=parts[0].left_out_features,
+        left_out_features=parts[0].left_out_features, clip_prior_weight=pick("clip_prior_weight"),
     )
 
 
@@ -386,7 +399,8 @@ def _solve_window(
     # how far each query frame lies from its nearest example (left-out features are 0 - 0)
     z_near = np.asarray(z_db[:, :n_kin])[np.asarray(priors.nearest)]
     distance = np.max(np.abs(np.asarray(P(kin_std)) - z_near), axis=1)
-    prior_weight = np.minimum(1.0, (OUT_OF_REACH / np.maximum(distance, 1e-12)) ** REACH_POWER)
+    frame_weight, clip_weight = reach_weights(distance[:n])
+    prior_weight = pad_frames(frame_weight * clip_weight, n_pad)
     timings["prior_s"] = time.perf_counter() - t0
 
     t1 = time.perf_counter()
@@ -444,7 +458,21 @@ def _solve_window(
         query_distance=distance[:n],
         out_of_reach=(distance > OUT_OF_REACH)[:n],
         left_out_features=prior.left_out,
+        clip_prior_weight=np.full(n, clip_weight),
     )
+
+
+def reach_weights(distance: np.ndarray) -> tuple[np.ndarray, float]:
+    """Per-frame and whole-window prior weights from the query distances of a window's frames.
+
+    A frame beyond :data:`OUT_OF_REACH` gets ``(OUT_OF_REACH / d)^REACH_POWER``; a window whose
+    median distance exceeds :data:`CLIP_REACH` gets ``(CLIP_REACH / median)^CLIP_POWER`` on every
+    frame; both are 1 within reach. The solve multiplies them.
+    """
+    d = np.maximum(np.asarray(distance, float), 1e-12)
+    frame = np.minimum(1.0, (OUT_OF_REACH / d) ** REACH_POWER)
+    clip = float(min(1.0, (CLIP_REACH / float(np.median(d))) ** CLIP_POWER)) if d.size else 1.0
+    return frame, clip
 
 
 def result_name(result) -> str:
@@ -457,5 +485,6 @@ def result_name(result) -> str:
 
 __all__ = [
     "FRAME_BUCKET", "METHODS", "pad_frames", "SolveResult", "check_kinematics", "clip_dynamics", "result_name",
-    "solve_clip", "solve_stages", "window_owners", "window_starts",
+    "solve_clip", "solve_stages", "window_owners", "window_starts", "reach_weights", "CLIP_REACH", "CLIP_POWER",
+    "OUT_OF_REACH", "REACH_POWER",
 ]

@@ -43,6 +43,12 @@ def cmd_import(args: argparse.Namespace) -> int:
             prog.advance(task)
             if err:
                 con.print(f"skipped {tf.name}: {err}")
+            elif not rep["force_plates"]:
+                con.print(
+                    f"imported {tf.name}: {tf.category}, {rep['frames']} frames at {rep['fps']:g} fps "
+                    f"(file {rep['raw_fps']:.4g} Hz, low-pass {rep['cutoff_hz']} Hz), kinematics only: "
+                    "no force plates (it can be solved, not scored; the prior does not learn from it)"
+                )
             else:
                 plates = ", ".join(
                     sorted({f"{a['plate']}->{a['foot']}" for a in rep["plate_assignment"]})
@@ -110,7 +116,10 @@ def cmd_preprocess(args: argparse.Namespace) -> int:
 
 
 def _solve_result_file(path: Path, out, meta: dict) -> None:
-    """Writes one solve (``TrialOutcome``) to HDF5, atomically (temporary sibling + rename)."""
+    """Writes one solve (``TrialOutcome``) to HDF5, atomically (temporary sibling + rename).
+
+    A trial without force plates (``out.truth`` None) has no ``chi_measured``,
+    ``tau_ground_truth`` or ``scored_mask``; its attributes say ``scored`` False and why."""
     import h5py
     import numpy as np
 
@@ -132,10 +141,11 @@ def _solve_result_file(path: Path, out, meta: dict) -> None:
         f["tau"] = est.tau
         f["root_residual"] = est.root_residual
         f["contact"] = out.contact
-        f["actuated_names"] = np.array(list(rec["tau_rmse_per_joint"]), dtype=h5py.string_dtype())
-        f["chi_measured"] = truth.chi
-        f["tau_ground_truth"] = truth.tau
-        f["scored_mask"] = truth.mask
+        f["actuated_names"] = np.array(list(est.coordinate_names), dtype=h5py.string_dtype())
+        if truth is not None:
+            f["chi_measured"] = truth.chi
+            f["tau_ground_truth"] = truth.tau
+            f["scored_mask"] = truth.mask
         if est.stage1_failed is not None:
             f["stage1_failed"] = est.stage1_failed
         for k, v in est.arrays.items():  # method-specific outputs (spacetime: its optimised motion)
@@ -144,7 +154,7 @@ def _solve_result_file(path: Path, out, meta: dict) -> None:
         for k, v in rec.items():
             if isinstance(v, (int, float)) and not isinstance(v, bool) or v is None:
                 g.attrs[k] = scalar(v)
-            elif isinstance(v, str):
+            elif isinstance(v, (str, bool)):  # text, and "scored"
                 g.attrs[k] = v
             elif k == "tau_rmse_per_joint":
                 gj = g.create_group(k)
@@ -171,7 +181,10 @@ def cmd_solve(args: argparse.Namespace) -> int:
         "trial": args.trial, "method": method, "exclude": args.exclude, "protocol": protocol,
         "labels": args.labels, "db": str(args.db), "category": rec["category"], "subject": rec["subject"],
         "mass_kg": rec["mass_kg"], "stage2_result": rec.get("stage2_result"),
+        "scored": bool(rec.get("scored", True)), "not_scored_reason": rec.get("not_scored_reason"),
     }
+    if not meta["scored"]:
+        meta["labels"] = rec["labels"]  # the kinematics' labels: there are no plates to take them from
     _solve_result_file(Path(args.out), out, meta)
     from ddid_jax.evaluation.protocols import outcome_line
 
@@ -219,8 +232,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         def f(k, fmt=".3f"):
             return "n/a" if o.get(k) is None else format(o[k], fmt)
 
+        unscored = f", {o['not_scored']} not scored (no force plates)" if o.get("not_scored") else ""
         con.print(
-            f"{m} overall ({o['trials']} trial(s), {o['failed']} failed): grf {f('grf_err_n_per_kg')} N/kg, "
+            f"{m} overall ({o['trials']} trial(s), {o['failed']} failed{unscored}): grf {f('grf_err_n_per_kg')} N/kg, "
             f"cop {f('cop_err_cm', '.2f')} cm, tau_hka {f('tau_hka_rmse_n_m_per_kg')} N m/kg, "
             f"root {f('root_residual_pct_bw', '.2f')} %BW, friction {f('friction_violation_frac')}, "
             f"{f('seconds_per_frame', '.4f')} s/frame"

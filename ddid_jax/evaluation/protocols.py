@@ -32,6 +32,12 @@ an XLA compile per model). Contact labels are the measured ones (vertical force 
 ``labels="ground-truth"``, the paper's protocol) or inferred from the kinematics alone
 (``labels="kinematic"``, :func:`ddid_jax.contact.labels_from_kinematics`).
 
+A trial without force plates (imported with no GRF, :attr:`TrialRecord.has_measured_contact`
+False) has no ground truth: it is solved with contact labels from the kinematics whatever
+``labels`` says, and its record says ``"scored": false`` with ``"not_scored_reason"``
+(:func:`not_scored_reason`); its scores are None (``seconds_per_frame`` is kept, it is a
+timing), and the summaries leave it out of every mean and count it as ``not_scored``.
+
 Timing: each solve runs under a JAX compile timer; ``compile_s`` is the time JAX spent tracing,
 lowering and compiling inside it, ``solve_s`` the rest of the wall time, and
 ``seconds_per_frame`` is ``solve_s / T``.
@@ -81,6 +87,7 @@ __all__ = [
     "check_methods",
     "evaluate",
     "ground_truth",
+    "not_scored_reason",
     "outcome_line",
     "run_method",
     "summarize",
@@ -430,11 +437,27 @@ def _check_coordinates(trial: TrialRecord, model: BodyModel) -> None:
         )
 
 
+def not_scored_reason(trial: TrialRecord) -> str | None:
+    """Why ``trial`` cannot be scored (no force plates measured it), or None when it can."""
+    if trial.has_measured_contact:
+        return None
+    if "grf" in trial.sources:
+        return "no force plates: its GRF recording measures no frame, nothing to score against"
+    return "no force plates: imported without GRF (kinematics only), nothing measured to score against"
+
+
 def ground_truth(trial: TrialRecord, model: BodyModel) -> GroundTruth:
-    """The measured contact, scored mask, labels and ground-truth torques of ``trial``."""
+    """The measured contact, scored mask, labels and ground-truth torques of ``trial``.
+
+    Raises:
+        InputError: the trial has no measured contact (:func:`not_scored_reason`).
+    """
     from ddid_jax.prior.database import contact_labels, scored_mask
 
     _check_coordinates(trial, model)
+    reason = not_scored_reason(trial)
+    if reason is not None:
+        raise InputError(f"trial {trial.name}: {reason}")
     raw = np.asarray(trial.derived.get("chi_aligned", trial.chi), np.float64)
     finite = np.isfinite(raw).all(axis=-1)
     chi = np.where(finite[..., None], raw, 0.0)
@@ -466,7 +489,7 @@ class TrialOutcome:
     method: str
     record: dict[str, Any]  # {"category", metrics..., extras} or {"category", "error"}
     estimate: Estimate | None  # None when the solve failed
-    truth: GroundTruth | None
+    truth: GroundTruth | None  # None when the solve failed or the trial has no force plates
     time: np.ndarray | None
     contact: np.ndarray | None = None  # (T, 2) the labels the method was given
 
@@ -583,7 +606,11 @@ class Evaluation:
             t0 = time.perf_counter()
             self._prior_db = PriorDatabase.from_database(self.db_path)
             self.prior_build_s = time.perf_counter() - t0
-            self._say(EvalEvent("prior", f"prior features of {len(self._prior_db.trials)} trial(s) in {self.prior_build_s:.1f} s"))
+            skipped = self._prior_db.skipped
+            left_out = f"; {len(skipped)} trial(s) without measured contact left out" if skipped else ""
+            self._say(EvalEvent(
+                "prior", f"prior features of {len(self._prior_db.trials)} trial(s) in {self.prior_build_s:.1f} s{left_out}"
+            ))
         return self._prior_db
 
     def keep(self, trial: TrialRecord) -> Callable[[Any], bool]:
@@ -618,15 +645,20 @@ class Evaluation:
         return self._selection[1]
 
     # one solve ------------------------------------------------------------------------------
-    def contact_labels(self, trial: TrialRecord, model: BodyModel, truth: GroundTruth) -> np.ndarray:
-        if self.labels == "ground-truth":
+    def contact_labels(self, trial: TrialRecord, model: BodyModel, truth: GroundTruth | None) -> np.ndarray:
+        """The labels the method must match: the plates' (``labels="ground-truth"``), else, or
+        when the trial has no plates (``truth`` None), inferred from the kinematics."""
+        if self.labels == "ground-truth" and truth is not None:
             return truth.contact
         from ddid_jax.contact import labels_from_kinematics
 
         return np.asarray(labels_from_kinematics(model, trial.q, trial.qd, trial.fps), bool)
 
     def run(self, name: str, method: str) -> TrialOutcome:
-        """Solve ``name`` with ``method`` and score it; an InputError becomes the record's error."""
+        """Solve ``name`` with ``method`` and score it; an InputError becomes the record's error.
+
+        A trial without force plates is solved with kinematic contact labels and not scored
+        (``record["scored"]`` False, ``record["not_scored_reason"]``, scores None)."""
         spec = METHODS[check_methods([method])[0]]
         trial, subject = self.trial(name)
         record: dict[str, Any] = {
@@ -637,7 +669,8 @@ class Evaluation:
             if spec.needs_prior:
                 self.prior_database()
             model = self.model(subject)
-            truth = ground_truth(trial, model)
+            unscored = not_scored_reason(trial)
+            truth = None if unscored else ground_truth(trial, model)
             labels = self.contact_labels(trial, model, truth)
             prior = self.prior(trial, model, ("test:" if self._test is not self._db else "") + subject.key) if spec.needs_prior else None
             x = SolveInput(
@@ -647,10 +680,15 @@ class Evaluation:
             )
             est = run_method(spec, x)
             compile_s, solve_s, wall = (est.timings[k] for k in ("compile_s", "solve_s", "wall_s"))
-            scores = score_trial(
-                est.chi, est.tau, truth.chi, truth.tau, truth.mask, subject.mass_kg, model,
-                est.root_residual, solve_s, compile_seconds=compile_s,
-            )
+            if truth is None:
+                scores = {k: None for k in METRIC_KEYS}
+                scores.update(seconds_per_frame=est.timings["seconds_per_frame"], frames=trial.n_frames,
+                              scored_frames=0, scored_foot_frames=0, compile_s=compile_s)
+            else:
+                scores = score_trial(
+                    est.chi, est.tau, truth.chi, truth.tau, truth.mask, subject.mass_kg, model,
+                    est.root_residual, solve_s, compile_seconds=compile_s,
+                )
         except InputError as exc:
             record.update({k: None for k in METRIC_KEYS})
             record["error"] = str(exc)
@@ -658,12 +696,15 @@ class Evaluation:
         from ddid_jax.contact import label_agreement
 
         record.update(scores)
+        record["scored"] = truth is not None
+        if truth is None:
+            record["not_scored_reason"] = unscored
         record.update(
             solve_s=solve_s,
             wall_s=wall,
-            labels=self.labels,
-            label_agreement=label_agreement(labels, truth.contact, truth.mask),
-            tau_ground_truth=truth.tau_source,
+            labels=self.labels if truth is not None else "kinematic",
+            label_agreement=None if truth is None else label_agreement(labels, truth.contact, truth.mask),
+            tau_ground_truth=None if truth is None else truth.tau_source,
             prior_rows=None if prior is None else int(prior.n_rows),
             failed_frames=int(np.sum(est.failed_frames)),
             failure_reasons=list(est.failure_reasons),
@@ -679,14 +720,20 @@ def _finite(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
+def _scored(r: dict) -> bool:
+    """Whether a per-trial record was solved and scored (not failed, not without plates)."""
+    return "error" not in r and r.get("scored", True)
+
+
 def _means(records: list[dict]) -> dict[str, Any]:
-    ok = [r for r in records if "error" not in r]
+    ok = [r for r in records if _scored(r)]
     out: dict[str, Any] = {}
     for k in METRIC_KEYS + ("root_residual_support_pct_bw", "compile_s", "solve_s"):
         vals = [r[k] for r in ok if _finite(r.get(k))]
         out[k] = float(np.mean(vals)) if vals else None
     out["trials"] = len(ok)
-    out["failed"] = len(records) - len(ok)
+    out["failed"] = sum("error" in r for r in records)
+    out["not_scored"] = sum("error" not in r and not r.get("scored", True) for r in records)
     return out
 
 
@@ -694,7 +741,9 @@ def summarize(per_trial: dict[str, dict]) -> dict[str, Any]:
     """``{"overall", "per_category", "<group>", "failed"}`` of one method's per-trial records.
 
     Overall and per category: the mean over trials of each metric (trials whose metric is
-    undefined, e.g. no loaded frame for the COP, are left out of that metric's mean).
+    undefined, e.g. no loaded frame for the COP, are left out of that metric's mean). Trials
+    solved but not scored (no force plates) are left out of every mean, counted as
+    ``not_scored`` and listed with their reason under ``"not_scored"``.
     """
     records = list(per_trial.values())
     cats = sorted({r["category"] for r in records})
@@ -705,6 +754,9 @@ def summarize(per_trial: dict[str, dict]) -> dict[str, Any]:
     for group, members in CATEGORY_GROUPS.items():
         out[group] = _means([r for r in records if r["category"] in members])
     out["failed"] = {t: r["error"] for t, r in per_trial.items() if "error" in r}
+    out["not_scored"] = {
+        t: r.get("not_scored_reason", "") for t, r in per_trial.items() if "error" not in r and not r.get("scored", True)
+    }
     out["compile_s_total"] = float(sum(r.get("compile_s") or 0.0 for r in records))
     out["solve_s_total"] = float(sum(r.get("solve_s") or 0.0 for r in records))
     out["stage1_failed_frames"] = int(sum(r.get("stage1_failed_frames") or 0 for r in records))
@@ -838,6 +890,11 @@ def outcome_line(out: TrialOutcome) -> str:
         extra += f", {len(r['left_out_features'])} feature(s) the database does not vary left out"
     if r.get("failed_frames"):
         extra += f"; FAILED {r['failed_frames']} frame(s): " + "; ".join(r.get("failure_reasons") or ["see status"])
+    if not r.get("scored", True):
+        return (
+            f"{out.trial} {out.method}: solved, NOT SCORED ({r.get('not_scored_reason')}); contact labels from the "
+            f"kinematics, compile {r['compile_s']:.1f} s, solve {r['solve_s']:.2f} s{extra}"
+        )
     return (
         f"{out.trial} {out.method}: grf {f('grf_err_n_per_kg', '.3f')} N/kg, cop {f('cop_err_cm', '.2f')} cm, "
         f"tau_hka {f('tau_hka_rmse_n_m_per_kg', '.3f')} N m/kg, root {f('root_residual_pct_bw', '.2f')} %BW, "

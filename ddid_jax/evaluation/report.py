@@ -54,7 +54,8 @@ def trial_figure(outcomes: Sequence[Any], path: str | Path) -> Path | None:
     """Fig. 7-style comparison of one trial (all methods); returns the path, None without data.
 
     ``outcomes``: :class:`~ddid_jax.evaluation.protocols.TrialOutcome` of one trial, one per
-    method; failed ones are listed in the title and left out of the curves.
+    method; failed ones are listed in the title and left out of the curves. A trial without
+    force plates (``truth`` None) is drawn without ground truth and said so in the title.
     """
     import matplotlib
 
@@ -68,7 +69,7 @@ def trial_figure(outcomes: Sequence[Any], path: str | Path) -> Path | None:
     first = ok[0]
     truth, t = first.truth, first.time
     mass = float(first.record["mass_kg"])
-    names = list(first.record["tau_rmse_per_joint"])
+    names = list(first.record.get("tau_rmse_per_joint") or first.estimate.coordinate_names)
     knees = _knee_columns(names)
     load = COP_MIN_LOAD_BW * mass * GRAVITY
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -76,14 +77,14 @@ def trial_figure(outcomes: Sequence[Any], path: str | Path) -> Path | None:
     rows = ("knee torque (N m/kg)", "vertical GRF (N/kg)", "COP x, fore-aft (m)", "COP z, lateral (m)")
     fig, axes = plt.subplots(len(rows), 2, figsize=(12, 11), sharex=True, squeeze=False)
     for k, side in enumerate(("right", "left")):
-        series_gt = [
+        series_gt = [None] * len(rows) if truth is None else [
             truth.tau[:, knees[k]] / mass if knees[k] is not None else None,
             truth.chi[:, k, 1] / mass,
             np.where(truth.chi[:, k, 1] > load, truth.chi[:, k, 3], np.nan),
             np.where(truth.chi[:, k, 1] > load, truth.chi[:, k, 4], np.nan),
         ]
         for r, ax in enumerate(axes[:, k]):
-            for a, b in true_runs(~truth.mask[:, k]):
+            for a, b in (true_runs(~truth.mask[:, k]) if truth is not None else ()):
                 ax.axvspan(t[a], t[min(b, len(t) - 1)], color="0.9", lw=0)
             if series_gt[r] is not None:
                 ax.plot(t, series_gt[r], color="k", lw=2.2, label="measured (ground truth)")
@@ -107,7 +108,8 @@ def trial_figure(outcomes: Sequence[Any], path: str | Path) -> Path | None:
         axes[-1, k].set_xlabel("time (s)")
     handles, labels = axes[1, 0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="upper center", ncol=min(len(labels), 6), bbox_to_anchor=(0.5, 0.955), frameon=False)
-    title = f"{first.trial} ({first.record['category']}); grey: not scored"
+    title = f"{first.trial} ({first.record['category']}); " + (
+        "grey: not scored" if truth is not None else "no force plates: no ground truth, not scored")
     if failed:
         title += f"; failed: {', '.join(failed)}"
     fig.suptitle(title, y=0.985)
@@ -152,7 +154,7 @@ def write_markdown(result: dict, folder: str | Path) -> Path:
         "",
         "## Overall (mean over trials)",
         "",
-        *_table([(m, d.get("overall", {})) for m, d in methods.items()], "method", extra=("root_residual_support_pct_bw", "trials", "failed", "compile_s", "solve_s")),
+        *_table([(m, d.get("overall", {})) for m, d in methods.items()], "method", extra=("root_residual_support_pct_bw", "trials", "failed", "not_scored", "compile_s", "solve_s")),
         "",
     ]
     if "ddid" in methods and "ko-badler" in methods:
@@ -180,6 +182,9 @@ def write_markdown(result: dict, folder: str | Path) -> Path:
                 continue
             if "error" in r:
                 lines.append(f"| {trial} | {m} | failed: {r['error']} |" + " |" * (len(head) - 3))
+                continue
+            if not r.get("scored", True):
+                lines.append(f"| {trial} | {m} | not scored: {r.get('not_scored_reason')} |" + " |" * (len(head) - 3))
                 continue
             lines.append(
                 "| " + " | ".join([trial, m, *[_fmt(r.get(k)) for k in METRIC_KEYS], _fmt(r.get("compile_s")),

@@ -5,6 +5,9 @@ forces (a GRF ``.mot``, per foot or per plate, with or without an ExternalLoads 
 optionally, OpenSim's own inverse-dynamics output. The folder's ``trials.csv`` manifest names
 them (columns ``trial, category, model, kinematics, grf, external_loads, reference_id,
 mass_kg, height_m``); without a manifest, files are paired by name inside each subject folder.
+A manifest row whose ``grf`` is empty is a kinematics-only trial: it is stored as
+:func:`kinematics_record` builds it (no measured frame), so it can be solved but not scored, and
+the prior does not learn from it (steps 4-5 below do not apply).
 
 Processing of one trial (every choice is a field of :class:`ImportOptions`):
 
@@ -75,7 +78,7 @@ class TrialFiles:
     category: str
     model: Path
     kinematics: Path
-    grf: Path
+    grf: Path | None  # None: a kinematics-only trial (no force plates)
     external_loads: Path | None = None
     reference_id: Path | None = None
     id_setup: Path | None = None
@@ -127,7 +130,7 @@ def discover_trials(root: str | Path) -> tuple[list[TrialFiles], list[tuple[str,
     if manifest.is_file():
         with open(manifest, newline="") as fh:
             rows = list(csv.DictReader(fh))
-        need = {"trial", "model", "kinematics", "grf"}
+        need = {"trial", "model", "kinematics"}
         if rows and not need <= set(rows[0]):
             raise InputError(f"manifest lacks the column(s) {sorted(need - set(rows[0]))}", str(manifest))
         for i, row in enumerate(rows, start=2):
@@ -152,7 +155,7 @@ def discover_trials(root: str | Path) -> tuple[list[TrialFiles], list[tuple[str,
                     category=(row.get("category") or "").strip() or category_from_name(name),
                     model=path_of("model", True),
                     kinematics=path_of("kinematics", True),
-                    grf=path_of("grf", True),
+                    grf=path_of("grf", False),
                     external_loads=path_of("external_loads", False),
                     reference_id=path_of("reference_id", False),
                     id_setup=_find_id_setup(folder),
@@ -162,6 +165,12 @@ def discover_trials(root: str | Path) -> tuple[list[TrialFiles], list[tuple[str,
             except (InputError, ValueError) as exc:
                 skipped.append((name, str(exc)))
                 continue
+            if tf.grf is None:
+                orphans = [c for c in ("external_loads", "reference_id") if getattr(tf, c) is not None]
+                if orphans:
+                    skipped.append((name, f"{manifest}: row {i}: column(s) {', '.join(map(repr, orphans))} "
+                                          "need the forces but 'grf' is empty; give the GRF file or leave them empty"))
+                    continue
             missing = [str(p) for p in (tf.model, tf.kinematics, tf.grf, tf.external_loads, tf.reference_id) if p is not None and not p.is_file()]
             if missing:
                 skipped.append((name, f"missing file(s): {', '.join(missing)}"))
@@ -384,7 +393,24 @@ def kinematics_record(
 def import_trial(
     files: TrialFiles, model: BodyModel, options: ImportOptions = ImportOptions()
 ) -> tuple[TrialRecord, dict]:
-    """Build the database record of one trial; returns it and a report dict."""
+    """Build the database record of one trial; returns it and a report dict.
+
+    Without a GRF file (``files.grf`` None) the record is :func:`kinematics_record`'s and the
+    report says ``force_plates: False``.
+    """
+    if files.grf is None:
+        trial = kinematics_record(model, files.kinematics, files.name, files.category, options, str(files.model))
+        return trial, {
+            "frames": trial.n_frames,
+            "fps": trial.fps,
+            "raw_fps": trial.attrs["raw_fps"],
+            "cutoff_hz": options.cutoff_for(files.category),
+            "filled": [n for n in str(trial.attrs["filled_coordinates"]).split(",") if n],
+            "force_plates": False,
+            "plate_assignment": [],
+            "flagged_bouts": 0,
+            "unmeasured_frames": trial.n_frames,
+        }
     raw = read_trial_kinematics(files.kinematics, model)
     setup_cut = id_setup_cutoff(files.id_setup)
     cutoff = options.cutoff_for(files.category)
@@ -446,6 +472,7 @@ def import_trial(
         "raw_fps": trial.attrs["raw_fps"],
         "cutoff_hz": cutoff,
         "filled": list(raw.filled),
+        "force_plates": True,
         "plate_assignment": [
             {"plate": a.plate, "foot": a.foot, "start_s": float(a.start_time), "end_s": float(a.end_time),
              "distance_m": float(a.distance_m) if a.distance_m is not None else None, "flagged": bool(a.flagged)}

@@ -43,7 +43,9 @@ stored order is always ``CHI_FIELDS``.
 finite everywhere; where a foot is unloaded its force is 0 and its COP and free moment carry
 no meaning. ``contact[t, foot]`` says the foot is loaded. ``measured[t, foot]`` is False
 where the foot is loaded but not on a plate (off-plate step, box, seat) or where the frame is
-outside the GRF recording: those foot-frames are left out of every score.
+outside the GRF recording: those foot-frames are left out of every score. A trial imported
+without GRF (kinematics only) has ``chi`` 0, ``contact`` and ``measured`` False everywhere
+(:attr:`TrialRecord.has_measured_contact` is False).
 """
 
 from __future__ import annotations
@@ -189,3 +191,9 @@ class TrialRecord:
     def dataset(self) -> str:
         """The DATASET part of the name."""
         return self.name.split("/")[0]
+
+    @property
+    def has_measured_contact(self) -> bool:
+        """Whether force plates measured any foot-frame (False for a kinematics-only trial,
+        imported without GRF: it can be solved, not scored, and the prior does not learn from it)."""
+        return bool(np.asarray(self.measured).any())

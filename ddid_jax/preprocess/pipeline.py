@@ -17,6 +17,11 @@ Per subject, in order (each stage is a module of :mod:`ddid_jax.preprocess`):
    the contact closest to the measured one that makes the root force rows of Eq. 3 hold; the
    joint torques with that contact are the ground truth that the prior learns from.
 
+Every stage needs measured forces: a trial without force plates (kinematics only,
+:attr:`~ddid_jax.io.records.TrialRecord.has_measured_contact` False) is skipped with a message,
+listed with its reason under ``summary["skipped"]`` and left as imported (no derived arrays); a
+subject with no trial with plates gets no fit, and its summary entry says ``skipped``.
+
 Everything is written back atomically: per trial ``derived/chi_aligned``, ``chi_reconciled``,
 ``tau``, ``reconciled``, ``unmeasured_support`` and ``measured_checked``; per subject the fitted
 segment parameters as attribute ``bsp_fit_json`` and its part of the summary as
@@ -101,9 +106,16 @@ def subject_mass_ratio(tcs, tolerance: float) -> tuple[float, int, bool]:
     return r, len(ratios), bool(abs(r - 1.0) > tolerance)
 
 
+#: Why a trial without force plates is left out of every stage.
+NO_PLATES = (
+    "no force plates (kinematics only): time alignment, segment parameters (Eq. 4) and "
+    "reconciliation (Eq. 5) need measured forces"
+)
+
+
 def stored_summary(path: str | Path) -> dict | None:
     """The summary of the last ``preprocess_database(write=True)`` on ``path``, or None."""
-    out: dict = {"subjects": {}, "trials": {}, "timing_s": {}}
+    out: dict = {"subjects": {}, "trials": {}, "skipped": {}, "timing_s": {}}
     with MotionDatabase(path) as db:
         for key in db.subject_keys():
             text = db.subject(key).attrs.get("preprocess_summary_json")
@@ -112,6 +124,7 @@ def stored_summary(path: str | Path) -> dict | None:
             part = json.loads(text)
             out["subjects"][key] = part["subject"]
             out["trials"].update(part["trials"])
+            out["skipped"].update(part.get("skipped", {}))
             out["timing_s"] = part["timing_s"]
     return out
 
@@ -145,7 +158,7 @@ def preprocess_database(
     """Run the pipeline on every subject of the database; returns the DESIGN.md summary dict."""
     require_x64("ddid preprocess")
     say = on_event or (lambda msg: None)
-    out: dict = {"subjects": {}, "trials": {}, "timing_s": {}}
+    out: dict = {"subjects": {}, "trials": {}, "skipped": {}, "timing_s": {}}
     derived: dict[str, dict[str, np.ndarray]] = {}
     subject_attrs: dict[str, dict] = {}
     stage = {"checks": 0.0, "bsp": 0.0, "reconcile": 0.0}
@@ -154,7 +167,26 @@ def preprocess_database(
         for key in db.subject_keys():
             subject = db.subject(key)
             model: BodyModel = subject.body_model()
-            trials = db.trials(subject=key)
+            trials = []
+            for t in db.trials(subject=key):
+                if t.has_measured_contact:
+                    trials.append(t)
+                else:
+                    out["skipped"][t.name] = NO_PLATES
+                    say(f"{t.name}: skipped: {NO_PLATES}")
+            if not trials:
+                out["subjects"][key] = {
+                    "mass_kg": float(subject.mass_kg),
+                    "model_mass_kg": float(model.mass),
+                    "segment_masses_kg": {},
+                    "mass_ratio_plates_over_stated": float("nan"),
+                    "mass_flagged": False,
+                    "mass_correction": None,
+                    "flags": [],
+                    "skipped": "no trial with force plates: nothing to fit or reconcile",
+                }
+                say(f"{key}: skipped: no trial with force plates: nothing to fit or reconcile")
+                continue
             # 1. checks and alignment
             t0 = time.perf_counter()
             tc = {t.name: checks.check_trial(model, t, config.checks, mass_kg=subject.mass_kg) for t in trials}
@@ -269,6 +301,7 @@ def preprocess_database(
     if write:
         for key, sub in out["subjects"].items():
             part = {"subject": sub, "trials": {n: e for n, e in out["trials"].items() if n.startswith(key + "/")},
+                    "skipped": {n: e for n, e in out["skipped"].items() if n.startswith(key + "/")},
                     "timing_s": out["timing_s"]}
             subject_attrs.setdefault(key, {})["preprocess_summary_json"] = json.dumps(part)
         update_database(path, derived=derived, subject_attrs=subject_attrs)

@@ -5,9 +5,10 @@ reconciled contact ``chi_reconciled`` and the ground-truth joint torques ``tau``
 dynamics with it) as the dynamic part, contact labels from the time-aligned measured plates
 (``chi_aligned``, vertical force > 20 N). A frame is usable when it was reconciled (or is a flight
 frame), no foot bears load off the plates there, and both feet are measured. Features are computed once per trial with
-its own model; :meth:`PriorDatabase.select` picks the columns of a layout and the rows a
-protocol allows (leave trial / subject / category out), so cross-validation never recomputes
-them.
+its own model; trials without force plates (kinematics only: no contact ground truth) are left
+out and listed in :attr:`PriorDatabase.skipped`. :meth:`PriorDatabase.select` picks the columns
+of a layout and the rows a protocol allows (leave trial / subject / category out), so
+cross-validation never recomputes them.
 """
 
 from __future__ import annotations
@@ -133,10 +134,14 @@ class PriorData:
 
 @dataclasses.dataclass(frozen=True)
 class PriorDatabase:
-    """Per-trial feature rows of a whole preprocessed database."""
+    """Per-trial feature rows of a whole preprocessed database.
+
+    ``skipped``: (trial, reason) of the trials left out, those without measured contact (the
+    prior learns contact from the plates; a kinematics-only trial has none)."""
 
     trials: tuple[TrialRows, ...]
     models: dict[str, BodyModel]
+    skipped: tuple[tuple[str, str], ...] = ()
 
     @classmethod
     def from_database(
@@ -145,11 +150,14 @@ class PriorDatabase:
         trials: Iterable[str] | None = None,
         on_trial: Callable[[str], None] | None = None,
     ) -> "PriorDatabase":
-        rows, models = [], {}
+        rows, models, skipped = [], {}, []
         with MotionDatabase(path) as db:
             names = list(trials) if trials is not None else db.trial_names()
             for name in names:
                 tr = db.trial(name)
+                if not tr.has_measured_contact:
+                    skipped.append((name, "no force plates: no measured contact to learn from"))
+                    continue
                 if tr.subject not in models:
                     models[tr.subject] = db.subject(tr.subject).body_model()
                 subj = db.subject(tr.subject)
@@ -157,8 +165,9 @@ class PriorDatabase:
                     on_trial(name)
                 rows.append(trial_rows(tr, models[tr.subject], subj.height_m))
         if not rows:
-            raise InputError(f"{path}: no trials to build a prior from")
-        return cls(trials=tuple(rows), models=models)
+            without = f" ({len(skipped)} trial(s) without force plates left out)" if skipped else ""
+            raise InputError(f"{path}: no trials with measured contact to build a prior from{without}")
+        return cls(trials=tuple(rows), models=models, skipped=tuple(skipped))
 
     def select(
         self,

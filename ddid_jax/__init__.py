@@ -43,12 +43,14 @@ from ddid_jax.api import (  # noqa: E402
     Prior,
     Trial,
     build_prior,
+    default_prior,
     ground_truth,
     load_trial,
     score,
     solve,
     synthetic_database,
 )
+from ddid_jax.estimate import EstimateResult, estimate_kinematics  # noqa: E402
 
 __all__ = [
     "BodyModel",
@@ -58,11 +60,15 @@ __all__ = [
     "Prior",
     "Trial",
     "build_prior",
+    "default_prior",
     "ground_truth",
     "load_trial",
     "score",
     "solve",
     "synthetic_database",
+    # the main job (ddid_jax.estimate)
+    "EstimateResult",
+    "estimate_kinematics",
     # building blocks
     "DDIDError",
     "FootWrench",

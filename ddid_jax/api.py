@@ -48,6 +48,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 from jaxtyping import Bool, Float
 
+from ddid_jax.contact import FloorEstimate
 from ddid_jax.errors import InputError
 from ddid_jax.evaluation.metrics import score_trial
 from ddid_jax.evaluation.protocols import (
@@ -72,6 +73,7 @@ __all__ = [
     "Prior",
     "Trial",
     "build_prior",
+    "default_prior",
     "ground_truth",
     "load_trial",
     "score",
@@ -96,6 +98,9 @@ class Trial:
         mass_kg: body mass, kg.
         height_m: standing height, m, or None when unknown (the prior then estimates it from
             the model).
+        floor: for a trial without force plates, how its floor height (``cop_height``) was
+            found from the feet (:func:`ddid_jax.contact.floor_height_from_kinematics`); None
+            when plates give it.
 
     The per-frame arrays are properties of ``record``: ``time`` (T,) s, ``q``, ``qd``, ``qdd``
     (T, C) in rad / m and their rates, on :attr:`coordinate_names` (the model's order).
@@ -105,6 +110,7 @@ class Trial:
     record: TrialRecord
     mass_kg: float
     height_m: float | None = None
+    floor: FloorEstimate | None = None
 
     @property
     def name(self) -> str:
@@ -174,6 +180,10 @@ class Trial:
 
 _OSIM_MODELS: dict[tuple[str, int, int], BodyModel] = {}
 
+MIN_MODEL_MASS_KG = 1.0
+"""A model whose segments weigh less than this in all has no usable mass (an unscaled or
+kinematics-only model): :func:`load_trial` refuses it, whatever ``mass_kg`` says."""
+
 
 def _file(path: PathLike, role: str) -> Path:
     if not isinstance(path, (str, os.PathLike)):
@@ -228,6 +238,7 @@ def load_trial(
     fps: float | None = 100.0,
     cutoff_hz: float | None | Literal["auto"] = "auto",
     derivatives: Literal["spline", "paper"] = "spline",
+    floor_height_m: float | None = None,
 ) -> Trial:
     """A trial from files, processed exactly as ``ddid import`` processes it.
 
@@ -254,6 +265,10 @@ def load_trial(
             None no filter.
         derivatives: ``"spline"`` (one interpolating quintic spline, OpenSim's ID tool) or
             ``"paper"`` (the paper's backward / central differences).
+        floor_height_m: without ``grf``, the floor's height (ground-frame y), m, when known;
+            default found from where the feet rest in contact
+            (:func:`ddid_jax.contact.floor_height_from_kinematics`; :attr:`Trial.floor` says
+            how). With ``grf`` the plates' surface is the floor.
 
     Returns:
         The :class:`Trial`: ``q``, ``qd``, ``qdd`` (T, C) filtered and sampled at ``fps``; with
@@ -268,10 +283,18 @@ def load_trial(
     kin = _file(kinematics, "kinematics")
     grf_path = None if grf is None else _file(grf, "GRF")
     loads_path = None if external_loads is None else _file(external_loads, "ExternalLoads")
+    if grf_path is not None and floor_height_m is not None:
+        raise InputError("floor_height_m goes with a trial without force plates (the plates' surface is the floor)")
     if grf_path is None and loads_path is not None:
         raise InputError("external_loads goes with a GRF file: pass grf= as well", loads_path)
     mass = _positive(mass_kg, "mass_kg")
     height = _positive(height_m, "height_m")
+    if not float(body.mass) >= MIN_MODEL_MASS_KG:
+        raise InputError(
+            f"the model's segments carry no mass ({float(body.mass):.3g} kg in all): inverse dynamics needs a model with "
+            "segment masses and inertias (e.g. a generic OpenSim model scaled to the subject)",
+            model_path,
+        )
     trial_name = str(name) if name is not None else kin.stem
     if not trial_name.strip() or any(c.isspace() for c in trial_name):
         raise InputError(f"trial name {trial_name!r} must be non-empty without white space")
@@ -283,9 +306,15 @@ def load_trial(
             kinematics=kin, grf=grf_path, external_loads=loads_path, mass_kg=mass, height_m=height,
         )
         record, _ = importer.import_trial(files, body, options)
+        floor = None
     else:
-        record = importer.kinematics_record(body, kin, trial_name, cat, options, str(model_path) if model_path else None)
-    return Trial(model=body, record=record, mass_kg=mass if mass is not None else float(body.mass), height_m=height)
+        record = importer.kinematics_record(
+            body, kin, trial_name, cat, options, str(model_path) if model_path else None, floor_height_m=floor_height_m
+        )
+        floor = FloorEstimate.from_attrs(record.attrs)
+    return Trial(
+        model=body, record=record, mass_kg=mass if mass is not None else float(body.mass), height_m=height, floor=floor
+    )
 
 
 # ------------------------------------------------------------------------------------------------
@@ -313,7 +342,10 @@ class Database(MotionDatabase):
         """The stored trial ``DATASET/SUBJECT/TRIAL`` with its subject's model, mass and height."""
         record = self.trial(name)
         subject = self.subject(record.subject)
-        return Trial(model=self.model(record.subject), record=record, mass_kg=float(subject.mass_kg), height_m=subject.height_m)
+        return Trial(
+            model=self.model(record.subject), record=record, mass_kg=float(subject.mass_kg), height_m=subject.height_m,
+            floor=FloorEstimate.from_attrs(record.attrs),
+        )
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -423,6 +455,54 @@ def synthetic_database(
         raise InputError("cannot write a database here (a folder, or its folder does not exist)", p)
     write_valid_database(p, None if motions is None else list(motions), duration_s=duration_s)
     return p
+
+
+def _prior_cache_dir() -> Path:
+    """Where :func:`default_prior` keeps its database: ``DDID_JAX_DATA`` if set, else
+    ``~/.cache/ddid_jax/priors`` (a temporary folder when the home folder is not writable)."""
+    env = os.environ.get("DDID_JAX_DATA")
+    folder = Path(env) if env else Path.home() / ".cache" / "ddid_jax" / "priors"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        return folder
+    except OSError:
+        import tempfile
+
+        return Path(tempfile.gettempdir()) / "ddid_jax_priors"
+
+
+_DEFAULT_PRIOR: dict[str, Prior] = {}
+
+
+def default_prior() -> Prior:
+    """The prior of the package's embedded library of physically valid synthetic motions
+    (4 subjects of the 44-DOF body; walks at two speeds, turns, runs, jumps, hops): the default
+    of ``ddid estimate`` for a user who brings no database.
+
+    The library is written once as a preprocessed database (:func:`synthetic_database`, about
+    10 s) into ``~/.cache/ddid_jax/priors`` (``DDID_JAX_DATA`` overrides), keyed by the library's
+    content and the package version, and reused by every later process; within a process the
+    :class:`Prior` itself is reused.
+
+    On real motion of another body and marker set the synthetic motions are far from the query
+    (median standardised distances 5-9 on the development walks), and the solver weights the
+    prior down accordingly (:func:`ddid_jax.solver.solve.reach_weights`); a database of
+    measured motion like the user's (:func:`build_prior`) is the more accurate prior.
+    """
+    import hashlib
+
+    import ddid_jax
+    from ddid_jax.synth.library import EMBEDDED_PATH
+
+    lib = Path(EMBEDDED_PATH)
+    digest = hashlib.sha256(lib.read_bytes()).hexdigest()[:16]
+    key = f"synthetic_{ddid_jax.__version__}_{digest}"
+    if key not in _DEFAULT_PRIOR:
+        path = _prior_cache_dir() / f"{key}.h5"
+        if not path.is_file():
+            synthetic_database(path)  # atomic: an interrupted write leaves no file behind
+        _DEFAULT_PRIOR[key] = build_prior(path)
+    return _DEFAULT_PRIOR[key]
 
 
 # ------------------------------------------------------------------------------------------------

@@ -243,6 +243,74 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_estimate(args: argparse.Namespace) -> int:
+    from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+    from ddid_jax.estimate import check_output_path, estimate_kinematics, write_report, write_result
+
+    con = _console()
+    # every output place is checked before the work starts; nothing is written unless all succeeds
+    out = check_output_path(args.out, "result")
+    js = None if args.json is None else check_output_path(args.json, "JSON")
+    rep = None if args.report is None else check_output_path(args.report, "report", folder=True)
+    osim = None if args.opensim is None else check_output_path(args.opensim, "OpenSim", folder=True)
+    if args.external_loads and not args.grf:
+        raise DDIDError("--external-loads goes with --grf")
+    if osim is not None and not str(args.model).lower().endswith(".osim"):
+        raise DDIDError("--opensim needs an OpenSim .osim model")
+    model = args.model
+    if model == "skeleton44":  # the package's 44-DOF body, built for this subject
+        if args.height is None or args.mass is None:
+            raise DDIDError("--model skeleton44 needs the subject's --height M and --mass KG")
+        from ddid_jax.api import _positive
+        from ddid_jax.model.skeleton import skeleton44
+
+        model = skeleton44(_positive(args.height, "--height"), _positive(args.mass, "--mass"))
+    with Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(), console=con, transient=True) as prog:
+        task = prog.add_task("starting", total=None)
+        result = estimate_kinematics(
+            model, args.kinematics, mass_kg=args.mass, height_m=args.height, prior=args.prior,
+            prior_exclude=args.prior_exclude.split(",") if args.prior_exclude else None, method=args.method,
+            grf=args.grf, external_loads=args.external_loads, floor_height_m=args.floor_height, name=args.name,
+            category=args.category, on_stage=lambda text: prog.update(task, description=text),
+        )
+        prog.update(task, description="writing")
+        s = result.summary()
+        if osim is not None:  # first: it refuses what OpenSim could not take (e.g. non-finite torques)
+            from ddid_jax.io.opensim_export import write_opensim
+
+            write_opensim(osim, args.model, result.trial.model, result.trial.time, result.trial.q, result.estimate)
+        write_result(out, result)
+        if js is not None:
+            from ddid_jax.evaluation.protocols import write_json_atomic
+
+            write_json_atomic(js, s)
+        if rep is not None:
+            write_report(rep, result)
+    con.print(
+        f"{s['trial']}: {s['method']} on {s['frames']} frames, prior {s['prior'] or 'none'}; {s['floor']}; "
+        f"contact frames r {s['contact_frames']['r']}, l {s['contact_frames']['l']}; "
+        f"solve {result.seconds['solve_s']:.1f} s of {result.seconds['total_s']:.1f} s"
+    )
+    st = s.get("stats") or {}
+    if st.get("clip_prior_weight") is not None and st["clip_prior_weight"] < 1.0:
+        con.print(
+            f"the motion is unlike the prior's (median distance {st['query_distance_median']:.1f} standard deviations): "
+            f"prior weight x{st['clip_prior_weight']:.3g}, physics decides"
+        )
+    if s["failed_frames"]:
+        con.print(f"FAILED {s['failed_frames']} frame(s): " + "; ".join(s["failure_reasons"] or ["see status"]))
+    if s["scored"]:
+        con.print(
+            f"against the plates: grf {s['grf_err_n_per_kg']:.3f} N/kg, cop {s['cop_err_cm']:.2f} cm, "
+            f"tau_hka {s['tau_hka_rmse_n_m_per_kg']:.3f} N m/kg, root {s['root_residual_pct_bw']:.2f} %BW, "
+            f"floor error {100 * s['floor_height_error_m']:.2f} cm, contact agreement {s['contact_agreement']:.3f}"
+        )
+    written = [str(out)] + [str(p) for p in (js, rep, osim) if p is not None]
+    con.print("wrote " + ", ".join(written))
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from ddid_jax.demo import run_demo
 
@@ -330,6 +398,25 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--trials", help="comma-separated DATASET/SUBJECT/TRIAL names (default: every test trial)")
     s.add_argument("--labels", choices=["ground-truth", "kinematic"], default="ground-truth")
     s.set_defaults(func=cmd_evaluate)
+
+    s = sub.add_parser("estimate", help="forces and torques of your own recording from a model and its kinematics alone")
+    s.add_argument("--model", required=True, help="OpenSim .osim model of the subject, or skeleton44 (the package's 44-DOF body; needs --height, --mass)")
+    s.add_argument("--kinematics", required=True, help=".mot/.sto of the model's coordinates (e.g. OpenSim IK output)")
+    s.add_argument("--mass", type=float, help="body mass, kg (default: the model's)")
+    s.add_argument("--height", type=float, help="standing height, m (default: unknown)")
+    s.add_argument("--prior", help="preprocessed motion database for the prior (default: the embedded synthetic library)")
+    s.add_argument("--prior-exclude", help="comma-separated trials or subjects of --prior to leave out")
+    s.add_argument("--method", default="ddid", help="ddid (default), physics-only, ko-badler, spacetime, prior-only, global-pca")
+    s.add_argument("--floor-height", type=float, help="floor height (ground-frame y), m (default: found from the feet)")
+    s.add_argument("--name", help="trial name (default: the motion file's stem)")
+    s.add_argument("--category", help="walk, run, sprint, jump, hop, ... (default: guessed from the name; picks the filter)")
+    s.add_argument("--out", required=True, help="HDF5 result file (per-foot force, COP, free moment, torques)")
+    s.add_argument("--json", help="summary JSON (with --grf: the DESIGN.md metrics, floor and contact checks)")
+    s.add_argument("--report", help="folder for report.md and estimate.png")
+    s.add_argument("--opensim", help="folder for OpenSim files: model.osim, motion.mot, grf.mot, external_loads.xml, torques.sto")
+    s.add_argument("--grf", help="force plates of the same recording, used only to score the result afterwards")
+    s.add_argument("--external-loads", help="OpenSim ExternalLoads .xml that goes with --grf")
+    s.set_defaults(func=cmd_estimate)
 
     s = sub.add_parser("synthesize", help="generate the physically valid synthetic motion library (spacetime-corrected)")
     s.add_argument("--out", required=True, help="HDF5 library file to write (resumed if it holds some motions already)")

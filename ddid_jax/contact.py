@@ -58,11 +58,15 @@ __all__ = [
     "DOUBLE",
     "DEFAULT_MU",
     "FORCE_THRESHOLD_N",
+    "FloorEstimate",
     "KinematicContactOptions",
+    "LAB_FLOOR_TOLERANCE",
+    "SOLE_OFFSET",
     "KinematicContactDetail",
     "contact_from_codes",
     "contact_point_kinematics",
     "contact_points_world",
+    "floor_height_from_kinematics",
     "friction_basis",
     "kinematic_contact_detail",
     "label_agreement",
@@ -408,3 +412,121 @@ def label_agreement(
     m = np.ones_like(a) if mask is None else np.asarray(mask, bool)
     n = int(m.sum())
     return float(((a == b) & m).sum() / n) if n else float("nan")
+
+
+# ------------------------------------------------------------------------------------------------
+# Floor height from the feet
+# ------------------------------------------------------------------------------------------------
+LAB_FLOOR_TOLERANCE = 0.08
+"""When the feet's floor (:func:`floor_height_from_kinematics`) lies within this many metres of
+ground-frame y = 0, the floor is taken to be y = 0: the convention of OpenSim, C3D force plates
+and every lab in the development data (plate surfaces at -0.75 to +0.6 cm). The feet cannot place
+the floor more tightly than that: in the 10 development trials the lowest contact point during
+stance sits -1 to +6.5 cm above the plate surface (shoe soles, marker offsets and scaling put the
+model's foot bones where they are), so a floor from the feet alone is good to a few cm only."""
+
+SOLE_OFFSET = 0.025
+"""Height of the lowest foot contact point above the floor during stance, m: the median over the
+development trials (range -1 to +6.5 cm). Subtracted from the feet's height when the floor is
+not the ground frame's y = 0 (a raised walkway, a lab with its origin elsewhere)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class FloorEstimate:
+    """The floor height :func:`floor_height_from_kinematics` chose and what it saw.
+
+    Attributes:
+        height_m: the floor (ground-frame y) used for both feet, m.
+        feet_height_m: median height of the lowest contact point over the contact frames, m.
+        per_foot_m: (2,) the same per foot (NaN for a foot never in contact), m.
+        source: ``"ground-plane"`` (the feet agree with y = 0 within
+            :data:`LAB_FLOOR_TOLERANCE`), ``"feet"`` (``feet_height_m - SOLE_OFFSET``) or
+            ``"given"`` (the caller's value).
+        contact_frames: number of foot-frames in contact behind the estimate.
+    """
+
+    height_m: float
+    feet_height_m: float
+    per_foot_m: tuple[float, float]
+    source: str
+    contact_frames: int
+
+    def to_attrs(self) -> dict[str, object]:
+        """The estimate as a trial record's attributes (HDF5-safe scalars)."""
+        return {
+            "floor_source": self.source, "floor_height_m": self.height_m, "floor_feet_height_m": self.feet_height_m,
+            "floor_feet_height_r_m": self.per_foot_m[0], "floor_feet_height_l_m": self.per_foot_m[1],
+            "floor_contact_frames": self.contact_frames,
+        }
+
+    @classmethod
+    def from_attrs(cls, attrs: dict) -> "FloorEstimate | None":
+        """The estimate :meth:`to_attrs` stored, or None when the record has none (plates)."""
+        if "floor_source" not in attrs:
+            return None
+        return cls(
+            float(attrs["floor_height_m"]), float(attrs["floor_feet_height_m"]),
+            (float(attrs["floor_feet_height_r_m"]), float(attrs["floor_feet_height_l_m"])),
+            str(attrs["floor_source"]), int(attrs["floor_contact_frames"]),
+        )
+
+    def describe(self) -> str:
+        """One sentence on how the floor height was found."""
+        feet = f"the lowest foot points rest at y = {100 * self.feet_height_m:.1f} cm over {self.contact_frames} contact foot-frames"
+        if self.source == "ground-plane":
+            return f"floor at the ground plane y = 0 ({feet}, within {100 * LAB_FLOOR_TOLERANCE:.0f} cm of it)"
+        if self.source == "feet":
+            return f"floor at y = {100 * self.height_m:.1f} cm from the feet ({feet}, less the sole offset {100 * SOLE_OFFSET:.1f} cm)"
+        return f"floor at y = {100 * self.height_m:.1f} cm as given ({feet})"
+
+
+def floor_height_from_kinematics(
+    model: BodyModel,
+    q: Float[np.ndarray, "T nc"],
+    qd: Float[np.ndarray, "T nc"],
+    fps: float,
+    contact: Bool[np.ndarray, "T 2"] | None = None,
+    *,
+    given: float | None = None,
+) -> FloorEstimate:
+    """The floor's height (ground-frame y, m) from where the feet rest while in contact.
+
+    Per contact frame of a foot (``contact``, default :func:`labels_from_kinematics`), the
+    height of its lowest contact point; their median over all contact foot-frames is the feet's
+    floor. If it lies within :data:`LAB_FLOOR_TOLERANCE` of y = 0, the floor is y = 0 (the
+    ground frame's floor, as recorded by nearly every lab; the feet cannot do better, see
+    there); else it is the feet's floor less :data:`SOLE_OFFSET`. ``given`` overrides the choice
+    (the feet are still measured and reported).
+
+    Raises:
+        InputError: no foot is in contact in any frame (nothing says where the floor is).
+    """
+    q = np.asarray(q, dtype=np.float64)
+    qd = np.asarray(qd, dtype=np.float64)
+    if contact is None:
+        contact = labels_from_kinematics(model, q, qd, fps)
+    contact = np.asarray(contact, bool)
+    if contact.shape != (q.shape[0], 2):
+        raise InputError(f"contact must be ({q.shape[0]}, 2), got {contact.shape}")
+    if not contact.any() and given is not None:
+        if not np.isfinite(given):
+            raise InputError(f"floor height must be finite, got {given!r}")
+        return FloorEstimate(float(given), float("nan"), (float("nan"), float("nan")), "given", 0)
+    if not contact.any():
+        raise InputError(
+            "no foot contact was detected in any frame (no contact point of either foot is ever low and at rest), "
+            "so neither the floor nor the contact states can be inferred; is this ground-contact motion?"
+        )
+    pos, _ = _point_kinematics_sequence(model, q, qd)
+    lowest = pos[..., model.up_axis].min(axis=-1)  # (T, 2)
+    per_foot = tuple(float(np.median(lowest[contact[:, f], f])) if contact[:, f].any() else float("nan") for f in range(2))
+    feet = float(np.median(lowest[contact]))
+    if given is not None:
+        if not np.isfinite(given):
+            raise InputError(f"floor height must be finite, got {given!r}")
+        height, source = float(given), "given"
+    elif abs(feet) <= LAB_FLOOR_TOLERANCE:
+        height, source = 0.0, "ground-plane"
+    else:
+        height, source = feet - SOLE_OFFSET, "feet"
+    return FloorEstimate(height, feet, per_foot, source, int(contact.sum()))  # type: ignore[arg-type]

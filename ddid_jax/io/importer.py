@@ -357,30 +357,44 @@ def chi_from_loads(loads: grf_io.FootLoads) -> np.ndarray:
 def kinematics_record(
     model: BodyModel, kinematics_path: Path, name: str, category: str,
     options: ImportOptions = ImportOptions(), model_source: str | None = None,
+    floor_height_m: float | None = None,
 ) -> TrialRecord:
     """The record of a trial with kinematics and no force plates: the reading, filter and
-    derivatives of :func:`import_trial`; no measured frame; the floor at ground-frame y = 0."""
+    derivatives of :func:`import_trial`; no measured frame; the floor (``cop_height``) where the
+    feet rest in contact (:func:`ddid_jax.contact.floor_height_from_kinematics`, or
+    ``floor_height_m`` when given), said in ``attrs`` (``floor_source``, ``floor_feet_height_m``,
+    ``floor_contact_frames``; :meth:`ddid_jax.contact.FloorEstimate.from_attrs` reads them).
+
+    Raises:
+        InputError: besides the reading's errors, a motion in which no foot is ever in contact
+            (and no ``floor_height_m``): nothing says where the floor is.
+    """
+    from ddid_jax.contact import floor_height_from_kinematics
+
     raw = read_trial_kinematics(kinematics_path, model)
     cutoff = options.cutoff_for(category)
     time, q, qd, qdd = process_kinematics(raw, cutoff, options.fps, options.derivatives)
     T = time.size
+    fps = float(options.fps) if options.fps else float(1.0 / np.median(np.diff(time)))
+    floor = floor_height_from_kinematics(model, q, qd, fps, given=floor_height_m)
     return TrialRecord(
         name=name,
         subject="/".join(name.split("/")[:2]),
         category=category,
         time=time,
-        fps=float(options.fps) if options.fps else float(1.0 / np.median(np.diff(time))),
+        fps=fps,
         coordinate_names=model.coordinate_names,
         q=q,
         qd=qd,
         qdd=qdd,
         chi=np.zeros((T, 2, 6)),
-        cop_height=np.zeros(2),
+        cop_height=np.full(2, floor.height_m),
         contact=np.zeros((T, 2), bool),
         measured=np.zeros((T, 2), bool),
         sources={"model": str(model_source or model.name), "kinematics": str(kinematics_path)},
         derived={"time_raw": raw.time, "q_raw": raw.q},
         attrs={
+            **floor.to_attrs(),
             "lowpass_cutoff_hz": float(cutoff) if cutoff is not None else -1.0,
             "derivatives": options.derivatives,
             "raw_fps": float(1.0 / np.median(np.diff(raw.time))),

@@ -2,7 +2,9 @@
 
 Each notebook is executed in a fresh kernel of this interpreter, from the notebooks folder, with
 the Agg backend; a cell that raises fails the test with the cell's traceback. The quickstart's
-``scores`` cell (tagged) is read back and checked: the solve produced finite scores.
+and 06's ``scores`` cells (tagged) are read back and checked: the solve produced finite scores.
+A notebook of the development data (``NEEDS_SHARED_DATA``) is skipped when ../shared/data, next
+to the repository, is absent.
 """
 
 from __future__ import annotations
@@ -19,6 +21,20 @@ nbclient = pytest.importorskip("nbclient")
 
 NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
 CELL_TIMEOUT_S = 900
+SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+NEEDS_SHARED_DATA = {"06_your_own_kinematics.ipynb"}  # they read ../../shared/data from notebooks/
+
+
+def _param(path: Path):
+    marks = []
+    if path.name in NEEDS_SHARED_DATA:
+        marks += [
+            pytest.mark.shared,
+            pytest.mark.skipif(
+                not SHARED_DATA.is_dir(), reason=f"{path.name} needs the development data in {SHARED_DATA} (absent)"
+            ),
+        ]
+    return pytest.param(path, id=path.stem, marks=marks)
 
 
 def _execute(path: Path):
@@ -46,7 +62,7 @@ def test_notebooks_exist():
 
 @pytest.mark.slow
 @pytest.mark.xdist_group(name="notebooks")
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+@pytest.mark.parametrize("path", [_param(p) for p in NOTEBOOKS])
 def test_notebook_executes(path):
     nb = _execute(path)
     errors = [o for c in nb.cells for o in c.get("outputs", []) if o.get("output_type") == "error"]
@@ -56,3 +72,7 @@ def test_notebook_executes(path):
         for key in ("grf_err_n_per_kg", "cop_err_cm", "tau_hka_rmse_n_m_per_kg", "root_residual_pct_bw"):
             assert math.isfinite(scores[key]), (key, scores)
         assert scores["friction_violation_frac"] == 0.0
+    if path.name == "06_your_own_kinematics.ipynb":
+        scores = ast.literal_eval(_tagged_output(nb, "scores"))
+        for key in ("grf_err_n_per_kg", "cop_err_cm", "tau_hka_rmse_n_m_per_kg", "root_residual_pct_bw"):
+            assert math.isfinite(scores[key]), (key, scores)

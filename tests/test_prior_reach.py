@@ -12,7 +12,7 @@ from ddid_jax.io.database import MotionDatabase
 from ddid_jax.prior import features as ft
 from ddid_jax.prior.database import PriorDatabase, contact_labels
 from ddid_jax.prior.features import shared_layout
-from ddid_jax.solver.solve import CLIP_REACH, OUT_OF_REACH, reach_weights, solve_clip
+from ddid_jax.solver.solve import CLIP_REACH, CLIP_WEIGHT_MIN, OUT_OF_REACH, reach_weights, solve_clip
 from ddid_jax.synth.library import write_valid_database
 
 QUIET = "arm_rot_r"  # held still in every synthetic motion
@@ -85,5 +85,7 @@ def test_reach_weights_fall_only_beyond_reach():
     frame, clip = reach_weights(mixed)
     assert clip == 1.0 and np.all(frame[:5] < 0.1) and np.all(frame[5:] == 1.0)
     # a clip unlike the database throughout: every frame's weight falls, the farther the lower
-    w = [reach_weights(np.full(50, k * CLIP_REACH))[1] for k in (1.5, 2.0, 3.0)]
-    assert 1.0 > w[0] > w[1] > w[2] > 0.0
+    w = [reach_weights(np.full(50, k * CLIP_REACH))[1] for k in (1.2, 1.4, 1.6)]
+    assert 1.0 > w[0] > w[1] > w[2] > CLIP_WEIGHT_MIN
+    # ... but never below the floor: the prior does not fall silent
+    assert reach_weights(np.full(50, 100 * CLIP_REACH))[1] == CLIP_WEIGHT_MIN

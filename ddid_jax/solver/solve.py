@@ -60,14 +60,19 @@ REACH_POWER = 4.0
 CLIP_REACH = 3.0
 """A clip (window) whose *median* query distance exceeds this is, as a whole, motion the database
 has not seen (another lab's marker set, another body, another style): its prior and data terms are
-weighted by a further ``(CLIP_REACH / median)^CLIP_POWER`` on every frame. Measured: the dev data's
-leave-subject-out trials have medians of about 2.3 (largest trial below 3); real walks against the
-synthetic library have 5-9, where the full prior weight pulled the forces towards the library's
-bodies (GRF 0.45-0.69 N/kg, root residual up to 5 % BW) and a weight of about 1/20 lets physics
-decide (GRF 0.32-0.56 N/kg, root residual about 1 % BW)."""
+weighted by a further ``max(CLIP_WEIGHT_MIN, (CLIP_REACH / median)^CLIP_POWER)`` on every frame.
+Measured: the dev data's leave-subject-out walks and runs have medians of 1.7 to 3.5; real walks
+against the package's synthetic library have 5 to 9, where the full prior weight pulled the forces
+towards the library's bodies (GRF 0.45-0.69 N/kg, root residual up to 5 % BW)."""
 
-CLIP_POWER = 4.0
+CLIP_POWER = 6.0
 """How steeply the clip's prior weight falls beyond :data:`CLIP_REACH` (see there)."""
+
+CLIP_WEIGHT_MIN = 0.05
+"""The least weight a clip's prior keeps, however far the clip lies from the database. The prior
+never falls silent: with weights of 0.001-0.005 the four real walks against the synthetic library
+came out worse than at 0.01-0.05 (Arnold 2013 walk3 GRF 0.605 against 0.563 N/kg, tau_hka 0.329
+against 0.292 N m/kg): physics alone leaves the split of double support between the feet open."""
 
 FRAME_BUCKET = 100
 """Clips are padded to a multiple of this many frames (1 s at the paper's 100 Hz), so that
@@ -466,12 +471,12 @@ def reach_weights(distance: np.ndarray) -> tuple[np.ndarray, float]:
     """Per-frame and whole-window prior weights from the query distances of a window's frames.
 
     A frame beyond :data:`OUT_OF_REACH` gets ``(OUT_OF_REACH / d)^REACH_POWER``; a window whose
-    median distance exceeds :data:`CLIP_REACH` gets ``(CLIP_REACH / median)^CLIP_POWER`` on every
-    frame; both are 1 within reach. The solve multiplies them.
+    median distance exceeds :data:`CLIP_REACH` gets ``max(CLIP_WEIGHT_MIN, (CLIP_REACH /
+    median)^CLIP_POWER)`` on every frame; both are 1 within reach. The solve multiplies them.
     """
     d = np.maximum(np.asarray(distance, float), 1e-12)
     frame = np.minimum(1.0, (OUT_OF_REACH / d) ** REACH_POWER)
-    clip = float(min(1.0, (CLIP_REACH / float(np.median(d))) ** CLIP_POWER)) if d.size else 1.0
+    clip = float(min(1.0, max(CLIP_WEIGHT_MIN, (CLIP_REACH / float(np.median(d))) ** CLIP_POWER))) if d.size else 1.0
     return frame, clip
 
 
@@ -485,6 +490,6 @@ def result_name(result) -> str:
 
 __all__ = [
     "FRAME_BUCKET", "METHODS", "pad_frames", "SolveResult", "check_kinematics", "clip_dynamics", "result_name",
-    "solve_clip", "solve_stages", "window_owners", "window_starts", "reach_weights", "CLIP_REACH", "CLIP_POWER",
+    "solve_clip", "solve_stages", "window_owners", "window_starts", "reach_weights", "CLIP_REACH", "CLIP_POWER", "CLIP_WEIGHT_MIN",
     "OUT_OF_REACH", "REACH_POWER",
 ]

@@ -273,6 +273,7 @@ def cmd_estimate(args: argparse.Namespace) -> int:
             prior_exclude=args.prior_exclude.split(",") if args.prior_exclude else None, method=args.method,
             grf=args.grf, external_loads=args.external_loads, floor_height_m=args.floor_height, name=args.name,
             category=args.category, on_stage=lambda text: prog.update(task, description=text),
+            cutoff_hz="auto" if args.cutoff_hz is None else (None if args.cutoff_hz <= 0 else args.cutoff_hz),
         )
         prog.update(task, description="writing")
         s = result.summary()
@@ -410,6 +411,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--floor-height", type=float, help="floor height (ground-frame y), m (default: found from the feet)")
     s.add_argument("--name", help="trial name (default: the motion file's stem)")
     s.add_argument("--category", help="walk, run, sprint, jump, hop, ... (default: guessed from the name; picks the filter)")
+    s.add_argument("--cutoff-hz", type=float, default=None, help="low-pass cutoff for the coordinates; <=0 for none; default per category")
     s.add_argument("--out", required=True, help="HDF5 result file (per-foot force, COP, free moment, torques)")
     s.add_argument("--json", help="summary JSON (with --grf: the DESIGN.md metrics, floor and contact checks)")
     s.add_argument("--report", help="folder for report.md and estimate.png")

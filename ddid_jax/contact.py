@@ -304,10 +304,20 @@ def _point_kinematics_batch(model: BodyModel, q: Float[Array, "T nc"], qd: Float
     return jax.vmap(lambda a, b: contact_point_kinematics(model, a, b))(q, qd)
 
 
+LABELER_FRAME_BUCKET = 100
+"""The labeler's clips are padded to a multiple of this many frames (its last frame repeated), so
+that clips of similar length share one compilation."""
+
+
 def _point_kinematics_sequence(model: BodyModel, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(T, 2, M, 3) positions and velocities of the contact points, as numpy."""
-    p, v = _point_kinematics_batch(model, jnp.asarray(q, dtype=jnp.float64), jnp.asarray(qd, dtype=jnp.float64))
-    return np.asarray(p), np.asarray(v)
+    T = np.shape(q)[0]
+    n = max(LABELER_FRAME_BUCKET, int(np.ceil(T / LABELER_FRAME_BUCKET)) * LABELER_FRAME_BUCKET)
+    pad = lambda x: np.concatenate([x, np.repeat(x[-1:], n - T, axis=0)]) if n > T else x  # noqa: E731
+    p, v = _point_kinematics_batch(
+        model, jnp.asarray(pad(np.asarray(q, float)), dtype=jnp.float64), jnp.asarray(pad(np.asarray(qd, float)), dtype=jnp.float64)
+    )
+    return np.asarray(p)[:T], np.asarray(v)[:T]
 
 
 def kinematic_contact_detail(
@@ -349,6 +359,8 @@ def kinematic_contact_detail(
         raise InputError(
             f"q and qd must both be (T, {model.nc}) for model {model.name!r}; got {q.shape}, {qd.shape}"
         )
+    if q.shape[0] < 2:
+        raise InputError(f"contact labels need at least 2 frames, got {q.shape[0]}")
     if not np.isfinite(q).all() or not np.isfinite(qd).all():
         raise InputError("q and qd must be finite")
     if not fps > 0:

@@ -18,9 +18,14 @@
 5. **Scores** (:func:`ddid_jax.evaluation.metrics.score_trial`) against the ground truth, a
    figure (vertical force per foot, COP, knee torque: ground truth, ddid, Ko & Badler) and
    ``report.md``.
+6. **The main job on a motion file**: the held-out walk written as a ``.mot`` of its
+   coordinates alone, through ``ddid estimate``'s path
+   (:func:`ddid_jax.estimate.estimate_kinematics`: contact and floor from the feet, no ground
+   truth used), scored like step 5.
 
 Step 1's outputs are ``motion.mot``, ``model.xml`` and ``inverse_dynamics.png``; steps 2-5 add
-``synthetic_motions.h5``, ``ddid_vs_ko_badler.png`` and ``scores.json``; ``report.md`` covers both.
+``synthetic_motions.h5``, ``ddid_vs_ko_badler.png`` and ``scores.json``; step 6 ``held_out_walk.mot``,
+``estimate.h5`` and ``estimate_report/``; ``report.md`` covers all.
 """
 
 from __future__ import annotations
@@ -356,7 +361,10 @@ def _data_driven(stage, out: Path, test_trial: str) -> dict:
         estimates = {k: solved[k] for k in ("ddid", "ko-badler", "spacetime")}
         scores = score_methods(model, trial, subject, estimates)
         plot_comparison(out / "ddid_vs_ko_badler.png", model, trial, subject, estimates)
+    with stage("ddid estimate on the walk's motion file"):
+        summary_est = _estimate_motion_file(out, db_path, model, trial, subject)
     summary = {
+        "estimate": summary_est,
         "database": _database_summary(db_path, models),
         "test_trial": test_trial,
         "test_subject": {"key": subject.key, "height_m": subject.height_m, "mass_kg": subject.mass_kg},
@@ -368,6 +376,44 @@ def _data_driven(stage, out: Path, test_trial: str) -> dict:
     }
     (out / "scores.json").write_text(json.dumps(summary, indent=1, default=float), encoding="utf-8")
     return summary
+
+
+def _estimate_motion_file(out: Path, db_path: Path, model: BodyModel, trial, subject) -> dict:
+    """Step 6 (module docstring): the held-out walk as a user would bring it, a ``.mot`` of its
+    coordinates and nothing else, through ``ddid estimate``'s path
+    (:func:`ddid_jax.estimate.estimate_kinematics`: filter, contact and floor from the feet, the
+    prior without the subject, the solve), scored against the database's ground truth."""
+    from ddid_jax.api import build_prior
+    from ddid_jax.estimate import estimate_kinematics, write_report, write_result
+    from ddid_jax.evaluation.metrics import score_trial
+    from ddid_jax.contact import label_agreement
+    from ddid_jax.prior.database import scored_mask
+
+    rot = np.array([k == "rotational" for k in model.coordinate_kinds])
+    mot = out / "held_out_walk.mot"
+    write_table(mot, time=trial.time, columns=model.coordinate_names, data=np.where(rot, np.rad2deg(trial.q), trial.q),
+                in_degrees=True, name=trial.name.replace("/", "_"))
+    prior = build_prior(db_path, exclude=subject.key)
+    # the motion is exact (no marker noise): no low-pass filter (`ddid estimate --cutoff-hz 0`);
+    # a 6 Hz filter of this 1 s synthetic clip cost 0.56 N/kg of GRF error (0.809 against 0.249)
+    res = estimate_kinematics(model, mot, mass_kg=subject.mass_kg, height_m=subject.height_m, prior=prior,
+                              category="walk", name=trial.name, cutoff_hz=None)
+    write_result(out / "estimate.h5", res)
+    write_report(out / "estimate_report", res)
+    est = res.estimate
+    n = min(est.n_frames, trial.n_frames)
+    mask = scored_mask(trial)[:n]
+    tau_gt = np.asarray(trial.derived["tau"])[:n, list(model.actuated_index)]
+    scores = score_trial(est.chi[:n], est.tau[:n], np.asarray(trial.derived["chi_aligned"])[:n], tau_gt, mask,
+                         subject.mass_kg, model, est.root_residual[:n], float(est.timings.get("solve_s", float("nan"))))
+    return {
+        "motion_file": str(mot), "frames": est.n_frames, "floor": res.floor.describe(),
+        "floor_height_m": res.floor.height_m,
+        "contact_agreement": label_agreement(res.contact[:n], np.asarray(trial.contact, bool)[:n], mask),
+        "scores": {k: scores[k] for k, _ in DEMO_METRICS},
+        "failed_frames": int(est.failed_frames.sum()),
+        "seconds": dict(res.seconds),
+    }
 
 
 # ------------------------------------------------------------------------------------------------
@@ -461,6 +507,19 @@ def _report_ddid(d: dict) -> list[str]:
         " `experiments/bench_solve.py` measures compile and"
         " steady-state solve time apart.",
         "",
+        "### 3. The main job on a motion file: `ddid estimate`",
+        "",
+        f"The same held-out walk written as `{Path(d['estimate']['motion_file']).name}` (its coordinates only) and"
+        " given to `ddid estimate`'s path (`ddid_jax.estimate.estimate_kinematics`): differentiated as `ddid import`"
+        " does (no low-pass filter: the motion is exact; a 6 Hz filter of this 1 s clip cost 0.56 N/kg of GRF error),"
+        " contact states from the kinematics (agreeing with the ground truth's on"
+        f" {100 * d['estimate']['contact_agreement']:.1f} % of the scored foot-frames), {d['estimate']['floor']},"
+        " the prior without the subject, then the solve. Outputs `estimate.h5` and `estimate_report/`.",
+        "",
+        "| metric | ddid estimate |",
+        "|---|---|",
+        *[f"| {title} | {_fmt(d['estimate']['scores'][key])} |" for key, title in DEMO_METRICS],
+        "",
         "### Caveats",
         "- one held-out trial of synthetic data: these numbers show that the pipeline runs end to end;",
         "  they are not evidence about real motion. The real-data evaluations are in",
@@ -511,7 +570,8 @@ def run_demo(
         if ddid:
             summary["ddid"] = _data_driven(stage, out, test_trial)
             files.update(database=out / "synthetic_motions.h5", comparison=out / "ddid_vs_ko_badler.png",
-                         scores=out / "scores.json")
+                         scores=out / "scores.json", estimate=out / "estimate.h5",
+                         estimate_report=out / "estimate_report" / "report.md")
         files["report"] = out / "report.md"
         summary["stage_s"] = dict(stage.times)
         _report(files["report"], summary)

@@ -46,6 +46,7 @@ from ddid_jax.contact import FloorEstimate, label_agreement, labels_from_kinemat
 from ddid_jax.errors import InputError
 from ddid_jax.evaluation.protocols import Estimate, check_methods
 from ddid_jax.io.records import CHI_FIELDS, FEET
+from ddid_jax.prior.database import scored_mask
 
 __all__ = ["EstimateResult", "check_output_path", "estimate_figure", "estimate_kinematics", "write_report", "write_result"]
 
@@ -85,6 +86,24 @@ class EstimateResult:
     measured: Trial | None = None
     seconds: dict[str, float] = dataclasses.field(default_factory=dict)
 
+    def physics(self) -> dict[str, float]:
+        """Checks that need no plates: ``root_residual_all_frames_pct_bw`` (DESIGN.md's root
+        residual over every frame: the force no contact explains), ``root_residual_max_pct_bw`` and
+        ``vertical_force_mean_bw`` (total vertical force over the clip, body weights; about 1 for
+        a clip that starts and ends at the same height and speed)."""
+        from ddid_jax.evaluation.metrics import root_force_rows, root_residual_pct_bw
+
+        model, est = self.trial.model, self.estimate
+        bw = float(self.trial.mass_kg) * float(model.gravity_magnitude)
+        rows = root_force_rows(model)
+        every = np.ones(est.n_frames, bool)
+        res = np.linalg.norm(np.asarray(est.root_residual)[:, rows], axis=-1) / bw * 100.0
+        return {
+            "root_residual_all_frames_pct_bw": root_residual_pct_bw(est.root_residual, every, rows, bw),
+            "root_residual_max_pct_bw": float(np.max(res)),
+            "vertical_force_mean_bw": float(np.asarray(est.force)[..., 1].sum(axis=1).mean() / bw),
+        }
+
     def summary(self) -> dict[str, Any]:
         """The JSON of ``ddid estimate --json``: what was solved, how, and (with plates) the scores."""
         from ddid_jax.evaluation.protocols import _json_safe
@@ -110,10 +129,29 @@ class EstimateResult:
             "timings": dict(est.timings),
             "seconds": dict(self.seconds),
             "scored": self.scores is not None,
+            **self.physics(),
         }
         if self.scores is not None:
             out.update(self.scores)
         return _json_safe(out)
+
+
+def _checked_plates(trial: Trial) -> Trial:
+    """The trial with its plates checked as ``ddid preprocess`` checks a database trial, so that
+    scores here are the evaluations' scores: the plates re-sampled at the kinematics-to-plate
+    time offset (``chi_aligned``), and foot-frames where a loaded foot stands off every plate left
+    out (``measured_checked``) (:func:`ddid_jax.preprocess.checks.check_trial`)."""
+    from ddid_jax.preprocess import checks
+    from ddid_jax.preprocess.pipeline import aligned_trial
+
+    rec = trial.record
+    tc = checks.check_trial(trial.model, rec, mass_kg=trial.mass_kg)
+    al = aligned_trial(rec, tc)
+    rec = dataclasses.replace(
+        rec, derived={**rec.derived, "chi_aligned": al.chi, "measured_checked": al.measured},
+        attrs={**rec.attrs, "plate_time_offset_s": float(tc.alignment.offset_s)},
+    )
+    return dataclasses.replace(trial, record=rec)
 
 
 def _status(on_stage: Callable[[str], None] | None, text: str) -> None:
@@ -154,6 +192,7 @@ def estimate_kinematics(
     floor_height_m: float | None = None,
     name: str | None = None,
     category: str | None = None,
+    cutoff_hz: float | None | str = "auto",
     on_stage: Callable[[str], None] | None = None,
 ) -> EstimateResult:
     """Contact forces per foot and joint torques of a recording from its kinematics alone.
@@ -176,6 +215,9 @@ def estimate_kinematics(
             from the feet.
         name, category: the trial's name (default the motion file's stem) and motion category
             (walk, run, jump, ...; default guessed from the name; it picks the low-pass cutoff).
+        cutoff_hz: low-pass cutoff of the coordinates, Hz: ``"auto"`` the category's (6 Hz
+            walking, 10 Hz running and jumps, 12 Hz sprint), None none (noise-free motion, e.g.
+            synthetic or already filtered).
         on_stage: called with a short description as each step starts (progress display).
 
     Raises:
@@ -191,16 +233,17 @@ def estimate_kinematics(
     needs_prior = METHODS[spec_name].needs_prior
     _status(on_stage, "reading the model and the motion")
     trial = load_trial(
-        model, kinematics, mass_kg=mass_kg, height_m=height_m, name=name, category=category, floor_height_m=floor_height_m
+        model, kinematics, mass_kg=mass_kg, height_m=height_m, name=name, category=category, floor_height_m=floor_height_m,
+        cutoff_hz=cutoff_hz,
     )
     if trial.n_frames < 5:
         raise InputError(f"the motion has {trial.n_frames} frame(s) after resampling; at least 5 are needed", kinematics)
     measured = None
     if grf is not None:
-        measured = load_trial(
+        measured = _checked_plates(load_trial(
             model, kinematics, grf, external_loads=external_loads, mass_kg=mass_kg, height_m=height_m,
-            name=name, category=category,
-        )
+            name=name, category=category, cutoff_hz=cutoff_hz,
+        ))
     seconds["load_s"] = time.perf_counter() - t0
 
     t1 = time.perf_counter()
@@ -235,7 +278,10 @@ def estimate_kinematics(
         scores["floor_height_m"] = floor.height_m
         scores["plate_height_m"] = plate.tolist()
         scores["floor_height_error_m"] = float(np.max(np.abs(plate - floor.height_m)))
-        scores["contact_agreement"] = label_agreement(contact, measured.contact, np.asarray(measured.record.measured, bool))
+        scored = scored_mask(measured.record)
+        scores["contact_agreement"] = label_agreement(contact, measured.contact, scored)
+        scores["plate_time_offset_s"] = float(measured.record.attrs.get("plate_time_offset_s", 0.0))
+        scores["unscored_foot_frames"] = int((np.asarray(measured.record.measured, bool) & ~scored).sum())
     seconds["total_s"] = time.perf_counter() - t0
     model_file = None if not isinstance(model, (str, os.PathLike)) else Path(model)
     return EstimateResult(
@@ -383,10 +429,7 @@ def estimate_figure(result: EstimateResult, path: PathLike) -> Path | None:
     horizontal force (N/kg), the COP path on the foot's outline (the convex hull of its contact
     points, heel and toe tip, in the foot's frame), and the hip, knee and ankle flexion torques
     (N m/kg); contact states from the kinematics shaded, the plates in black when scored."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: the caller's backend and figures stay as they are
 
     from ddid_jax.constants import STANDARD_GRAVITY
     from ddid_jax.evaluation.metrics import COP_MIN_LOAD_BW
@@ -397,7 +440,8 @@ def estimate_figure(result: EstimateResult, path: PathLike) -> Path | None:
     meas = result.measured
     names = list(est.coordinate_names)
     feet = _foot_frame_cop(result, COP_MIN_LOAD_BW * mass * STANDARD_GRAVITY)
-    fig, axes = plt.subplots(4, 2, figsize=(12, 12), squeeze=False)
+    fig = Figure(figsize=(12, 12))
+    axes = fig.subplots(4, 2, squeeze=False)
     for k, (side, s) in enumerate((("right", "r"), ("left", "l"))):
         shade = lambda ax: [ax.axvspan(t[a], t[min(b, len(t) - 1)], color="0.92", lw=0) for a, b in true_runs(result.contact[:, k])]  # noqa: E731
         ax = axes[0, k]
@@ -405,7 +449,7 @@ def estimate_figure(result: EstimateResult, path: PathLike) -> Path | None:
         if meas is not None:
             ax.plot(t, meas.chi[:, k, 1] / mass, "k", lw=2, label="plates (scored only)")
         ax.plot(t, est.force[:, k, 1] / mass, "C0", lw=1.4, label=f"{est.method}")
-        ax.set_title(f"{side} foot: vertical force (N/kg); grey = contact (from the kinematics)")
+        ax.set_title(f"{side} foot: vertical force (N/kg)")
         ax = axes[1, k]
         shade(ax)
         for j, (c, lab) in enumerate(((0, "fore-aft x"), (2, "lateral z"))):
@@ -441,9 +485,11 @@ def estimate_figure(result: EstimateResult, path: PathLike) -> Path | None:
         for r in (0, 1, 3):
             axes[r, k].grid(alpha=0.3)
     axes[0, 0].legend(fontsize=8)
-    fig.suptitle(f"{trial.name}: {est.method}, prior {result.prior or 'none'}\n{result.floor.describe()}", fontsize=9)
+    fig.suptitle(
+        f"{trial.name}: {est.method}, prior {result.prior or 'none'}; grey: contact from the kinematics\n"
+        f"{result.floor.describe()}", fontsize=9,
+    )
     fig.tight_layout(rect=(0, 0, 1, 0.97))
     p = Path(path)
     fig.savefig(p, dpi=90)
-    plt.close(fig)
     return p

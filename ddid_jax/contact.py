@@ -35,7 +35,6 @@ cone along its 4 edges.
 from __future__ import annotations
 
 import dataclasses
-import functools
 from typing import Sequence
 
 import equinox as eqx
@@ -294,30 +293,33 @@ def _hysteresis(enter: np.ndarray, stay: np.ndarray, min_contact: int, min_gap: 
     return c
 
 
-#: XLA options of the labeler's jitted kinematics: labelling a clip runs the compiled function
-#: once, so compile time outweighs run time, and optimisation level 0 compiles faster.
-LABELER_COMPILER_OPTIONS = {"xla_backend_optimization_level": 0}
-
-
-@functools.partial(eqx.filter_jit, compiler_options=LABELER_COMPILER_OPTIONS)
+@eqx.filter_jit
 def _point_kinematics_batch(model: BodyModel, q: Float[Array, "T nc"], qd: Float[Array, "T nc"]):
     return jax.vmap(lambda a, b: contact_point_kinematics(model, a, b))(q, qd)
 
 
-LABELER_FRAME_BUCKET = 100
-"""The labeler's clips are padded to a multiple of this many frames (its last frame repeated), so
-that clips of similar length share one compilation."""
+LABELER_CHUNK = 200
+"""The contact points' kinematics are computed in chunks of this many frames (the last one padded
+by repeating the clip's last frame), so that one compilation per model serves every clip length
+(compiled once: about 25 s for the 44-DOF body, then 0.4 s per 1000 frames and kept in the
+persistent compilation cache)."""
 
 
 def _point_kinematics_sequence(model: BodyModel, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(T, 2, M, 3) positions and velocities of the contact points, as numpy."""
-    T = np.shape(q)[0]
-    n = max(LABELER_FRAME_BUCKET, int(np.ceil(T / LABELER_FRAME_BUCKET)) * LABELER_FRAME_BUCKET)
+    q, qd = np.asarray(q, np.float64), np.asarray(qd, np.float64)
+    T = q.shape[0]
+    n = int(np.ceil(T / LABELER_CHUNK)) * LABELER_CHUNK
     pad = lambda x: np.concatenate([x, np.repeat(x[-1:], n - T, axis=0)]) if n > T else x  # noqa: E731
-    p, v = _point_kinematics_batch(
-        model, jnp.asarray(pad(np.asarray(q, float)), dtype=jnp.float64), jnp.asarray(pad(np.asarray(qd, float)), dtype=jnp.float64)
-    )
-    return np.asarray(p)[:T], np.asarray(v)[:T]
+    qp, qdp = pad(q), pad(qd)
+    ps, vs = [], []
+    for a in range(0, n, LABELER_CHUNK):
+        p, v = _point_kinematics_batch(
+            model, jnp.asarray(qp[a:a + LABELER_CHUNK], dtype=jnp.float64), jnp.asarray(qdp[a:a + LABELER_CHUNK], dtype=jnp.float64)
+        )
+        ps.append(np.asarray(p))
+        vs.append(np.asarray(v))
+    return np.concatenate(ps)[:T], np.concatenate(vs)[:T]
 
 
 def kinematic_contact_detail(

@@ -46,7 +46,6 @@ from ddid_jax.contact import FloorEstimate, label_agreement, labels_from_kinemat
 from ddid_jax.errors import InputError
 from ddid_jax.evaluation.protocols import Estimate, check_methods
 from ddid_jax.io.records import CHI_FIELDS, FEET
-from ddid_jax.prior.database import scored_mask
 
 __all__ = ["EstimateResult", "check_output_path", "estimate_figure", "estimate_kinematics", "write_report", "write_result"]
 
@@ -278,6 +277,8 @@ def estimate_kinematics(
         scores["floor_height_m"] = floor.height_m
         scores["plate_height_m"] = plate.tolist()
         scores["floor_height_error_m"] = float(np.max(np.abs(plate - floor.height_m)))
+        from ddid_jax.prior.database import scored_mask
+
         scored = scored_mask(measured.record)
         scores["contact_agreement"] = label_agreement(contact, measured.contact, scored)
         scores["plate_time_offset_s"] = float(measured.record.attrs.get("plate_time_offset_s", 0.0))

@@ -157,8 +157,8 @@ class Trial:
 
     @property
     def has_measured_contact(self) -> bool:
-        """Whether force plates measured any frame of the trial."""
-        return bool(np.asarray(self.record.measured).any())
+        """Whether force plates measured any frame of the trial (the record's own test)."""
+        return self.record.has_measured_contact
 
     @property
     def chi(self) -> Float[np.ndarray, "T 2 6"] | None:

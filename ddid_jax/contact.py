@@ -515,29 +515,29 @@ def floor_height_from_kinematics(
     Raises:
         InputError: no foot is in contact in any frame (nothing says where the floor is).
     """
+    if given is not None and not np.isfinite(given):
+        raise InputError(f"floor height must be finite, got {given!r}")
     q = np.asarray(q, dtype=np.float64)
     qd = np.asarray(qd, dtype=np.float64)
-    if contact is None:
-        contact = labels_from_kinematics(model, q, qd, fps)
+    if contact is None:  # the labels and the points' heights from one pass over the kinematics
+        detail = kinematic_contact_detail(model, q, qd, fps)
+        contact, y = detail.contact, detail.height + detail.reference_height[None]
+    else:
+        y = _point_kinematics_sequence(model, q, qd)[0][..., model.up_axis]
     contact = np.asarray(contact, bool)
     if contact.shape != (q.shape[0], 2):
         raise InputError(f"contact must be ({q.shape[0]}, 2), got {contact.shape}")
-    if not contact.any() and given is not None:
-        if not np.isfinite(given):
-            raise InputError(f"floor height must be finite, got {given!r}")
-        return FloorEstimate(float(given), float("nan"), (float("nan"), float("nan")), "given", 0)
     if not contact.any():
+        if given is not None:
+            return FloorEstimate(float(given), float("nan"), (float("nan"), float("nan")), "given", 0)
         raise InputError(
             "no foot contact was detected in any frame (no contact point of either foot is ever low and at rest), "
             "so neither the floor nor the contact states can be inferred; is this ground-contact motion?"
         )
-    pos, _ = _point_kinematics_sequence(model, q, qd)
-    lowest = pos[..., model.up_axis].min(axis=-1)  # (T, 2)
+    lowest = y.min(axis=-1)  # (T, 2) the lowest contact point of each foot
     per_foot = tuple(float(np.median(lowest[contact[:, f], f])) if contact[:, f].any() else float("nan") for f in range(2))
     feet = float(np.median(lowest[contact]))
     if given is not None:
-        if not np.isfinite(given):
-            raise InputError(f"floor height must be finite, got {given!r}")
         height, source = float(given), "given"
     elif abs(feet) <= LAB_FLOOR_TOLERANCE:
         height, source = 0.0, "ground-plane"

@@ -41,7 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ddid_jax.dynamics import InverseDynamicsResult, inverse_dynamics_sequence
-from ddid_jax.io.tables import write_table
+from ddid_jax.io.importer import write_trial_kinematics
 from ddid_jax.kinematics import derivatives, true_runs
 from ddid_jax.model.build import BodyModel
 from ddid_jax.synth import (
@@ -182,10 +182,7 @@ def _walk_inverse_dynamics(stage, out: Path, model: BodyModel | None, duration_s
     summary = _summarize(model, t, q, tau, speed)
     summary.update(build_s=stage.times["build model"], synthesize_s=stage.times["synthesize motion"],
                    compile_s=compile_s, run_s=run_s)
-    rot = np.array([k == "rotational" for k in model.coordinate_kinds])
-    q_out = np.where(rot, np.rad2deg(q), q)
-    write_table(out / "motion.mot", time=t, columns=model.coordinate_names, data=q_out, in_degrees=True,
-                name=f"{model.name}_walk")
+    write_trial_kinematics(out / "motion.mot", model, t, q, name=f"{model.name}_walk")
     (out / "model.xml").write_text(model.mjcf, encoding="utf-8")
     _plot(out / "inverse_dynamics.png", model, t, tau)
     return summary
@@ -389,10 +386,7 @@ def _estimate_motion_file(out: Path, db_path: Path, model: BodyModel, trial, sub
     from ddid_jax.contact import label_agreement
     from ddid_jax.prior.database import scored_mask
 
-    rot = np.array([k == "rotational" for k in model.coordinate_kinds])
-    mot = out / "held_out_walk.mot"
-    write_table(mot, time=trial.time, columns=model.coordinate_names, data=np.where(rot, np.rad2deg(trial.q), trial.q),
-                in_degrees=True, name=trial.name.replace("/", "_"))
+    mot = write_trial_kinematics(out / "held_out_walk.mot", model, trial.time, trial.q, name=trial.name.replace("/", "_"))
     prior = build_prior(db_path, exclude=subject.key)
     # the motion is exact (no marker noise): no low-pass filter (`ddid estimate --cutoff-hz 0`);
     # a 6 Hz filter of this 1 s synthetic clip cost 0.56 N/kg of GRF error (0.809 against 0.249)

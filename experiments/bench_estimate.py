@@ -28,18 +28,13 @@ from pathlib import Path
 
 
 def write_walk(folder: Path, seconds: float) -> list[str]:
-    import numpy as np
-
-    from ddid_jax.io.tables import write_table
+    from ddid_jax.io.importer import write_trial_kinematics
     from ddid_jax.model.skeleton import skeleton44
     from ddid_jax.synth import synthesize_walk
 
     model = skeleton44(1.75, 70.0)
     t, q = synthesize_walk(model, seconds, 100.0)
-    rot = np.array([k == "rotational" for k in model.coordinate_kinds])
-    path = folder / "walk10s.mot"
-    write_table(path, time=t, columns=model.coordinate_names, data=np.where(rot, np.rad2deg(q), q), in_degrees=True,
-                name="walk10s")
+    path = write_trial_kinematics(folder / "walk10s.mot", model, t, q, name="walk10s")
     return ["--model", "skeleton44", "--height", "1.75", "--mass", "70", "--kinematics", str(path), "--category", "walk"]
 
 

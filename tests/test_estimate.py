@@ -16,7 +16,7 @@ import pytest
 from ddid_jax import cli
 from ddid_jax.contact import LAB_FLOOR_TOLERANCE, floor_height_from_kinematics, labels_from_kinematics
 from ddid_jax.errors import InputError
-from ddid_jax.io.tables import write_table
+from ddid_jax.io.tables import read_kinematics, write_kinematics
 from ddid_jax.model.skeleton import skeleton44
 from ddid_jax.synth.library import load_library
 
@@ -33,14 +33,11 @@ def walk():
 
 
 def _mot(path: Path, model, q, fps, extra: dict[str, np.ndarray] | None = None) -> Path:
-    rot = np.array([k == "rotational" for k in model.coordinate_kinds])
-    data = np.where(rot, np.rad2deg(q), q)
-    cols = list(model.coordinate_names)
-    for name, col in (extra or {}).items():
-        cols.append(name)
-        data = np.column_stack([data, col])
-    write_table(path, time=np.arange(q.shape[0]) / fps, columns=cols, data=data, in_degrees=True, name="walk")
-    return path
+    """The motion as a user's .mot (degrees), with ``extra`` columns the model does not have."""
+    rotational = [n for n, k in zip(model.coordinate_names, model.coordinate_kinds) if k == "rotational"]
+    cols = list(model.coordinate_names) + list(extra or {})
+    data = np.column_stack([q, *(extra or {}).values()]) if extra else q
+    return write_kinematics(path, np.arange(q.shape[0]) / fps, cols, data, rotational, name="walk")
 
 
 def test_floor_from_the_feet(walk):
@@ -150,3 +147,12 @@ def test_api_load_trial_without_plates_finds_the_floor(walk, tmp_path):
     assert np.all(trial.cop_height == 0.0) and not trial.has_measured_contact
     with pytest.raises(InputError, match="floor_height_m goes with a trial without force plates"):
         ddid_jax.load_trial(model, mot, mot, floor_height_m=0.0)
+
+
+def test_write_kinematics_round_trips(walk, tmp_path):
+    model, v, _, _, _ = walk
+    rotational = [n for n, k in zip(model.coordinate_names, model.coordinate_kinds) if k == "rotational"]
+    path = _mot(tmp_path / "walk.mot", model, v.q, v.fps)
+    table = read_kinematics(path, rotational)
+    assert list(table.columns) == list(model.coordinate_names) and table.header["converted_from_degrees"]
+    np.testing.assert_allclose(table.data, v.q, rtol=0, atol=1e-12)

@@ -261,6 +261,13 @@ class RawKinematics:
     dropped: tuple[str, ...]  # coupled coordinates present in the file and ignored
 
 
+def write_trial_kinematics(path: str | Path, model: BodyModel, time: np.ndarray, q: np.ndarray, name: str | None = None) -> Path:
+    """``q`` (T, nc) of ``model``'s coordinates (rad, m) as a ``.mot`` in degrees that
+    :func:`read_trial_kinematics` reads back (a user's IK file, for ``ddid estimate``)."""
+    rotational = [n for n, k in zip(model.coordinate_names, model.coordinate_kinds) if k == "rotational"]
+    return tables.write_kinematics(path, time, model.coordinate_names, q, rotational, name=name)
+
+
 def read_trial_kinematics(path: Path, model: BodyModel) -> RawKinematics:
     """Kinematics of ``model`` from an IK file (see module docstring, step 2)."""
     rotational = [n for n, k in zip(model.coordinate_names, model.coordinate_kinds) if k == "rotational"]
@@ -563,6 +570,7 @@ __all__ = [
     "discover_trials",
     "id_setup_cutoff",
     "kinematics_record",
+    "write_trial_kinematics",
     "import_trial",
     "import_trials",
     "measured_foot_loads",

@@ -31,7 +31,7 @@ import numpy as np
 
 from ddid_jax.errors import InputError
 
-__all__ = ["Table", "read_table", "write_table", "read_kinematics"]
+__all__ = ["Table", "read_table", "write_table", "read_kinematics", "write_kinematics"]
 
 _STATE_PATH = re.compile(r"^/jointset/(?P<joint>[^/]+)/(?P<coord>[^/]+)/(?P<kind>value|speed)$")
 _SIMM_KEYS = ("name", "datacolumns", "datarows", "range", "units", "wrap", "enforce_loops")
@@ -333,6 +333,23 @@ def write_table(
         f.write("\n".join(head) + "\n")
         np.savetxt(f, body, fmt="%.17g", delimiter="\t")
     return out
+
+
+def write_kinematics(
+    path: str | Path,
+    time: np.ndarray,
+    columns: Sequence[str],
+    q: np.ndarray,
+    rotational: Collection[str],
+    *,
+    name: str | None = None,
+) -> Path:
+    """Write coordinates given in radians (rotational) and meters as a ``.mot`` in degrees
+    (``inDegrees=yes``), the inverse of :func:`read_kinematics`."""
+    q = np.asarray(q, dtype=np.float64)
+    rot = set(rotational)
+    deg = np.array([c in rot for c in columns])
+    return write_table(path, time=time, columns=columns, data=np.where(deg, np.rad2deg(q), q), in_degrees=True, name=name)
 
 
 def read_kinematics(path: str | Path, rotational: Collection[str]) -> Table:

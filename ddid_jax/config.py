@@ -16,6 +16,9 @@ tests call first thing:
 * CPU pinning of parallel workers (``DDID_JAX_PIN``, see :func:`pin_to_one_core`).
 * A persistent compilation cache (``cache_dir`` argument, else ``DDID_JAX_CACHE``, else
   ``~/.cache/ddid_jax/xla``; ``off`` disables it; a cache configured for JAX itself wins).
+  Every executable is kept, however quick its compilation (a cold ``ddid estimate`` compiles
+  about 160 small ones at 15-40 ms each; loading them is faster), and :mod:`ddid_jax.aot` keeps
+  the traced programs of the big solvers beside it (``exported/``).
 """
 
 from __future__ import annotations
@@ -133,7 +136,7 @@ def configure(
         os.environ.get("JAX_COMPILATION_CACHE_DIR") or jax.config.jax_compilation_cache_dir
     ):
         jax.config.update("jax_compilation_cache_dir", cache)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     done["cache_dir"] = jax.config.jax_compilation_cache_dir
     _configured.update(done)
     return done

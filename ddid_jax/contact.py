@@ -44,6 +44,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from ddid_jax import dynamics
+from ddid_jax.aot import cached_jit
 from ddid_jax.errors import InputError
 from ddid_jax.kinematics import true_runs
 from ddid_jax.model.build import BodyModel
@@ -293,7 +294,7 @@ def _hysteresis(enter: np.ndarray, stay: np.ndarray, min_contact: int, min_gap: 
     return c
 
 
-@eqx.filter_jit
+@cached_jit
 def _point_kinematics_batch(model: BodyModel, q: Float[Array, "T nc"], qd: Float[Array, "T nc"]):
     return jax.vmap(lambda a, b: contact_point_kinematics(model, a, b))(q, qd)
 
@@ -305,9 +306,25 @@ by repeating the clip's last frame), so that one compilation per model serves ev
 persistent compilation cache)."""
 
 
+_LAST_POINTS: list = []  # [(model, digest of q and qd, (positions, velocities))], the last clip asked
+
+
 def _point_kinematics_sequence(model: BodyModel, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(T, 2, M, 3) positions and velocities of the contact points, as numpy."""
+    """(T, 2, M, 3) positions and velocities of the contact points, as numpy (the last clip's
+    are kept: the floor estimate and the labels of one recording ask for the same ones)."""
+    import hashlib
+
     q, qd = np.asarray(q, np.float64), np.asarray(qd, np.float64)
+    digest = hashlib.sha1(np.ascontiguousarray(q).tobytes() + np.ascontiguousarray(qd).tobytes() + str(q.shape).encode()).hexdigest()
+    if _LAST_POINTS and _LAST_POINTS[0][0] is model and _LAST_POINTS[0][1] == digest:
+        p, v = _LAST_POINTS[0][2]
+        return p.copy(), v.copy()
+    p, v = _point_kinematics_chunks(model, q, qd)
+    _LAST_POINTS[:] = [(model, digest, (p, v))]
+    return p.copy(), v.copy()
+
+
+def _point_kinematics_chunks(model: BodyModel, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     T = q.shape[0]
     n = int(np.ceil(T / LABELER_CHUNK)) * LABELER_CHUNK
     pad = lambda x: np.concatenate([x, np.repeat(x[-1:], n - T, axis=0)]) if n > T else x  # noqa: E731

@@ -187,6 +187,30 @@ def test_pca_dropped_components_are_masked_in_project():
     np.testing.assert_allclose(u, np.where(np.arange(8) < k, 1.0, 0.0), atol=TOL)
 
 
+@pytest.mark.parametrize("n_varying, d", [(20, 8), (5, 8)])
+def test_pca_on_the_varying_columns_equals_the_full_decomposition(n_varying, d):
+    """Constant features (left out of a database) add only zero eigenvalues: the PCA that skips
+    them (the solver's ``columns``) keeps the same subspace, variances and residual variance."""
+    from ddid_jax.prior.local import varying_columns
+
+    rng = np.random.default_rng(7)
+    x = np.full((60, 30), 0.0)
+    cols = np.sort(rng.choice(30, n_varying, replace=False))
+    x[:, cols] = rng.standard_normal((60, n_varying)) * np.linspace(3.0, 0.1, n_varying)
+    x[:, [c for c in range(30) if c not in cols][:2]] = 0.7  # constant but not zero
+    w = (rng.uniform(size=60) > 0.2).astype(float)
+    np.testing.assert_array_equal(varying_columns(x), cols)
+    fit = jax.jit(pca_mod.fit_pca, static_argnums=(2, 3))
+    full = fit(jnp.asarray(x), jnp.asarray(w), 0.95, d)
+    part = fit(jnp.asarray(x), jnp.asarray(w), 0.95, d, jnp.asarray(cols))
+    keep = np.asarray(full.mask)
+    np.testing.assert_array_equal(np.asarray(part.mask), keep)
+    np.testing.assert_allclose(np.asarray(part.basis)[:, keep], np.asarray(full.basis)[:, keep], atol=1e-12)
+    np.testing.assert_allclose(np.asarray(part.variance)[keep], np.asarray(full.variance)[keep], rtol=1e-12)
+    for f in ("mean", "residual_variance", "energy"):
+        np.testing.assert_allclose(np.asarray(getattr(part, f)), np.asarray(getattr(full, f)), rtol=1e-12, atol=1e-14)
+
+
 def test_fit_pca_batch_equals_a_loop():
     rng = np.random.default_rng(4)
     xs = np.stack([anisotropic(rng, 30, SPECTRUM * s) for s in (1.0, 0.5, 2.0)])

@@ -203,6 +203,10 @@ class _HostSide:
     def __hash__(self) -> int:
         return hash(self._key)
 
+    def cache_key(self) -> tuple:
+        """The topology, by content (:mod:`ddid_jax.aot` keys traced programs with it)."""
+        return self._key
+
     def __repr__(self) -> str:
         return f"_HostSide({self.spec.name!r})"
 

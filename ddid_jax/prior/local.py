@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
+from ddid_jax.aot import cached_jit
 from ddid_jax.contact import PRIMITIVES
 from ddid_jax.errors import InputError
 from ddid_jax.prior import gmm as gmm_mod
@@ -59,14 +60,20 @@ def check_primitives(data: PriorData, query_primitive: np.ndarray) -> None:
             )
 
 
-def _fit(z_nb, w_nb, cfg: PriorConfig):
-    pca = pca_mod.fit_pca(z_nb, w_nb, cfg.energy, cfg.max_dim)
+def _fit(z_nb, w_nb, cfg: PriorConfig, columns=None):
+    pca = pca_mod.fit_pca(z_nb, w_nb, cfg.energy, cfg.max_dim, columns)
     u = jax.vmap(lambda z: pca_mod.project(pca, z))(z_nb)
     g = gmm_mod.fit_gmm(u, w_nb, pca.mask, cfg.max_components, cfg.em_iterations)
     return pca, g
 
 
-@eqx.filter_jit
+def varying_columns(db_z: np.ndarray) -> np.ndarray:
+    """Indices of the columns of ``db_z`` that are not constant over its rows."""
+    z = np.asarray(db_z)
+    return np.flatnonzero(np.ptp(z, axis=0) > 0) if z.shape[0] else np.arange(z.shape[1])
+
+
+@cached_jit
 def local_models(
     query_kin: Float[Array, "T Dk"],
     query_primitive: Int[Array, " T"],
@@ -75,16 +82,21 @@ def local_models(
     db_primitive: Int[Array, " N"],
     kin_weights: Float[Array, " Dk"],
     cfg: PriorConfig,
+    columns: Int[Array, " Dv"] | None = None,
 ) -> PriorModels:
-    """kNN among same-primitive examples, then PCA and GMM per query frame (vmapped)."""
+    """kNN among same-primitive examples, then PCA and GMM per query frame (vmapped).
+
+    ``columns`` (optional): the features of ``db_z`` that vary over the database
+    (:func:`varying_columns`); the PCA's eigendecomposition then skips the constant ones, with
+    the same result (:func:`ddid_jax.prior.pca.fit_pca`)."""
     nb = knn_mod.nearest(query_kin, query_primitive, db_kin, db_primitive, kin_weights, cfg.k)
     z_nb = db_z[nb.index]  # (T, K, D)
     w_nb = nb.valid.astype(db_z.dtype)
-    pca, g = jax.vmap(lambda z, w: _fit(z, w, cfg))(z_nb, w_nb)
+    pca, g = jax.vmap(lambda z, w: _fit(z, w, cfg, columns))(z_nb, w_nb)
     return PriorModels(pca=pca, gmm=g, nearest=nb.index[:, 0])
 
 
-@eqx.filter_jit
+@cached_jit
 def global_models(
     query_kin: Float[Array, "T Dk"],
     query_primitive: Int[Array, " T"],
@@ -93,15 +105,16 @@ def global_models(
     db_primitive: Int[Array, " N"],
     kin_weights: Float[Array, " Dk"],
     cfg: PriorConfig,
+    columns: Int[Array, " Dv"] | None = None,
 ) -> PriorModels:
     """One PCA + GMM per primitive over all of its examples; the nearest example as in kNN."""
     nb = knn_mod.nearest(query_kin, query_primitive, db_kin, db_primitive, kin_weights, 1)
     weights = (db_primitive[None, :] == jnp.arange(4)[:, None]).astype(db_z.dtype)  # (4, N)
-    pca, g = jax.vmap(lambda w: _fit(db_z, w, cfg))(weights)
+    pca, g = jax.vmap(lambda w: _fit(db_z, w, cfg, columns))(weights)
     pick = lambda x: x[query_primitive]  # noqa: E731
     return PriorModels(
         pca=jax.tree_util.tree_map(pick, pca), gmm=jax.tree_util.tree_map(pick, g), nearest=nb.index[:, 0]
     )
 
 
-__all__ = ["MIN_EXAMPLES", "PriorConfig", "PriorModels", "check_primitives", "global_models", "local_models"]
+__all__ = ["MIN_EXAMPLES", "PriorConfig", "PriorModels", "check_primitives", "global_models", "local_models", "varying_columns"]

@@ -14,7 +14,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float
+from jaxtyping import Array, Bool, Float, Int
 
 #: The paper's energy kept by each local subspace.
 ENERGY = 0.95
@@ -42,11 +42,22 @@ def fit_pca(
     weight: Float[Array, " K"],
     energy: float = ENERGY,
     max_dim: int = MAX_DIM,
+    columns: Int[Array, " Dv"] | None = None,
 ) -> PCAModel:
-    """Weighted PCA of the rows of ``x`` (rows with weight 0 are ignored)."""
+    """Weighted PCA of the rows of ``x`` (rows with weight 0 are ignored).
+
+    ``columns``: the features that vary in the data (the others are constant over every row,
+    so they add only zero eigenvalues). The eigendecomposition then runs on those columns alone
+    (``(Dv / D)^3`` of the cost) and the basis is embedded back into all ``D``; the result is the
+    full decomposition's (the off-subspace variance still averages over all ``D - d``
+    directions, the constant ones included).
+    """
     w = weight / jnp.maximum(weight.sum(), 1e-12)
     mean = w @ x
-    xc = (x - mean) * jnp.sqrt(w)[:, None]
+    n_total = x.shape[1]
+    if columns is not None:
+        x = x[:, columns]
+    xc = (x - mean[columns] if columns is not None else x - mean) * jnp.sqrt(w)[:, None]
     cov = xc.T @ xc
     evals, evecs = jnp.linalg.eigh(cov)
     evals = jnp.maximum(evals[::-1], 0.0)
@@ -56,17 +67,24 @@ def fit_pca(
     # keep component j if the components before it hold less than `energy`
     before = jnp.concatenate([jnp.zeros(1), cum[:-1]])
     keep_all = before < energy
-    d = min(max_dim, x.shape[1])
+    d = min(max_dim, n_total)
+    if evals.shape[0] < d:  # fewer varying columns than the subspace: zero eigenvalues after them
+        evals = jnp.concatenate([evals, jnp.zeros(d - evals.shape[0], evals.dtype)])
+        evecs = jnp.concatenate([evecs, jnp.zeros((evecs.shape[0], d - evecs.shape[1]), evecs.dtype)], 1)
+        cum = jnp.concatenate([cum, jnp.ones(d - cum.shape[0], cum.dtype)])
+        keep_all = jnp.concatenate([keep_all, jnp.zeros(d - keep_all.shape[0], bool)])
     mask = keep_all[:d]
     n_keep = mask.sum()
     kept_energy = jnp.where(mask, evals[:d], 0.0).sum() / total
-    n_rest = x.shape[1] - n_keep
+    n_rest = n_total - n_keep
     rest = total - jnp.where(mask, evals[:d], 0.0).sum()
     resid = jnp.maximum(rest / jnp.maximum(n_rest, 1), MIN_RESIDUAL_VARIANCE)
     # a deterministic sign per eigenvector (largest |entry| positive)
     basis = evecs[:, :d]
     sign = jnp.sign(basis[jnp.argmax(jnp.abs(basis), axis=0), jnp.arange(d)])
     basis = basis * jnp.where(sign == 0, 1.0, sign)
+    if columns is not None:
+        basis = jnp.zeros((n_total, d), basis.dtype).at[columns].set(basis)
     return PCAModel(
         mean=mean,
         basis=basis,

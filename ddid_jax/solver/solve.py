@@ -14,7 +14,11 @@ iteration. Clips are padded to a multiple of :data:`FRAME_BUCKET` frames (masked
 batch of trials shares a few compilations.
 
 Clips longer than :data:`WINDOW_FRAMES` are solved in overlapping windows (one compilation
-for all of them), each frame taken from the window where it lies farthest from an edge.
+for all of them), each frame taken from the window where it lies farthest from an edge. What is
+per frame (the local priors, the dynamics of the motion, stage 1) is computed once per frame in
+blocks of one window's length; only stage 2 runs per window. The jitted pieces
+(:func:`clip_dynamics`, :func:`stage_one`, :func:`stage_two`, the priors) are
+:func:`ddid_jax.aot.cached_jit` functions: a new process reuses their traced programs from disk.
 
 Failures come back as data: per-frame stage-1 results, the stage-2 result, and frames whose
 output is not finite (never silently NaN: they are reported and the stage-1 value is kept).
@@ -36,6 +40,7 @@ from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, Float
 
 from ddid_jax import dynamics
+from ddid_jax.aot import cached_jit
 from ddid_jax.config import require_x64
 from ddid_jax.contact import contact_points_world, friction_basis, primitive_codes
 from ddid_jax.errors import InputError
@@ -43,7 +48,7 @@ from ddid_jax.model.build import BodyModel
 from ddid_jax.prior import features as ft
 from ddid_jax.prior import pca as pca_mod
 from ddid_jax.prior.database import PriorData
-from ddid_jax.prior.local import PriorConfig, PriorModels, check_primitives, global_models, local_models
+from ddid_jax.prior.local import PriorConfig, PriorModels, check_primitives, global_models, local_models, varying_columns
 from ddid_jax.solver import terms
 from ddid_jax.solver.banded import BandedLeastSquares
 from ddid_jax.solver.terms import Clip, Frame, FrameUnknowns, SolverConfig
@@ -108,7 +113,7 @@ class SolveResult:
 # ------------------------------------------------------------------------------------------------
 # Per-clip precomputation
 # ------------------------------------------------------------------------------------------------
-@eqx.filter_jit
+@cached_jit
 def clip_dynamics(model: BodyModel, q, qd, qdd):
     """``M qdd + C + G`` (no contact), foot origins and wrench Jacobians, contact points; vmapped."""
 
@@ -165,7 +170,7 @@ def _init_unknowns(frame: Frame, clip: Clip, nearest_dyn: Array, d: int, m_pts: 
     return y._replace(u=pca_mod.project(frame.pca, z))
 
 
-@eqx.filter_jit
+@cached_jit
 def _initial_unknowns(frames: Frame, clip: Clip, nearest_dyn: Array, d: int, m_pts: int) -> FrameUnknowns:
     return jax.vmap(lambda f, nd: _init_unknowns(f, clip, nd, d, m_pts))(frames, nearest_dyn)
 
@@ -202,9 +207,10 @@ STAGE1_LINEAR_SOLVER = lx.Normal(lx.Cholesky())
 steps to rounding in float64."""
 
 
-@eqx.filter_jit
-def solve_stages(frames: Frame, clip: Clip, y0: FrameUnknowns, valid: Array, cfg: SolverConfig):
-    """Stage 1 (vmapped per-frame LM) then stage 2 (whole-sequence banded LM)."""
+@cached_jit
+def stage_one(frames: Frame, clip: Clip, y0: FrameUnknowns, cfg: SolverConfig):
+    """Stage 1: one LM per frame (vmapped), no smoothness; a frame that goes non-finite keeps
+    its start. Returns the unknowns, ``ok`` (not diverged and finite), ``converged`` and steps."""
     lm1 = optx.LevenbergMarquardt(rtol=cfg.rtol, atol=cfg.atol, linear_solver=STAGE1_LINEAR_SOLVER)
 
     def one(y, frame):
@@ -216,11 +222,19 @@ def solve_stages(frames: Frame, clip: Clip, y0: FrameUnknowns, valid: Array, cfg
         return sol.value, jnp.stack([ok, sol.result == optx.RESULTS.successful]), sol.stats["num_steps"]
 
     y1, ok1, steps1 = jax.vmap(one)(y0, frames)
-    # a frame whose stage 1 went non-finite restarts stage 2 from its initial value
     finite1 = jax.vmap(lambda y: jnp.all(jnp.isfinite(ravel_pytree(y)[0])))(y1)
     y1 = jax.tree_util.tree_map(
         lambda a, b: jnp.where(finite1.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), y1, y0
     )
+    return y1, ok1[:, 0] & finite1, ok1[:, 1], steps1
+
+
+@cached_jit
+def stage_two(frames: Frame, clip: Clip, y1: FrameUnknowns, valid: Array, cfg: SolverConfig):
+    """Stage 2: every term, one LM over all frames of a window whose linear solve is the
+    block-banded Cholesky, started from (and weakly anchored to) stage 1. Returns the unknowns,
+    the contact ``chi``, the contact's generalized force, the result code, the steps and the
+    frames whose output was not finite (given their stage-1 value)."""
     n_frames = valid.shape[0]
     _, unravel = ravel_pytree(jax.tree_util.tree_map(lambda x: x[0], y1))
     flat1 = jax.vmap(lambda y: ravel_pytree(y)[0])(y1)
@@ -238,7 +252,7 @@ def solve_stages(frames: Frame, clip: Clip, y0: FrameUnknowns, valid: Array, cfg
     y2 = jax.vmap(unravel)(flat2)
     chi = jax.vmap(lambda y, f: terms.chi_of(y, f, clip))(y2, frames)
     gen = jax.vmap(lambda y, f: terms.contact_generalized_force(y, f, clip))(y2, frames)
-    return y2, chi, gen, ok1[:, 0] & finite1, ok1[:, 1], steps1, sol2.result, sol2.stats["num_steps"], ~finite2
+    return y2, chi, gen, result_code(sol2.result), sol2.stats["num_steps"], ~finite2
 
 
 def check_kinematics(model: BodyModel, q, qd, qdd, contact) -> None:
@@ -311,7 +325,7 @@ def _stitch(parts: list[SolveResult], starts: list[int], n: int) -> SolveResult:
 
     results = [p.stage2_result for p in parts]
     worst = next((r for r in results if r != "successful"), "successful")
-    seconds = {k: float(sum(p.seconds[k] for p in parts)) for k in parts[0].seconds}
+    seconds = {k: float(sum(p.seconds.get(k, 0.0) for p in parts)) for k in parts[0].seconds}
     return SolveResult(
         chi=pick("chi"), tau=pick("tau"), root_residual=pick("root_residual"), contact=pick("contact"),
         stage1_failed=pick("stage1_failed"), stage1_converged=pick("stage1_converged"),
@@ -345,6 +359,11 @@ def solve_clip(
     ground truth; :func:`ddid_jax.contact.labels_from_kinematics` infers them). ``prior`` is the
     database the prior learns from (built with a layout the model has). ``method`` picks the
     full method or one of its ablations.
+
+    Everything per frame (the local priors, the dynamics of the motion, stage 1) is computed once
+    per frame, in blocks of one window's padded length (one compilation each); only stage 2 runs
+    per window (:data:`WINDOW_FRAMES`). A frame's prior weight in stage 1 is that of the window
+    it is taken from (:func:`window_owners`); in stage 2 each window weights its own frames.
     """
     require_x64("solve_clip")
     if method not in METHODS:
@@ -353,7 +372,7 @@ def solve_clip(
     missing = [n for n in prior.layout.joints if n not in model.coordinate_names]
     if missing:
         raise InputError(f"model {model.name!r} lacks the prior's coordinates {missing}")
-    timings: dict[str, float] = {}
+    timings = {"prior_s": 0.0, "setup_s": 0.0, "solve_s": 0.0}
     t0 = time.perf_counter()
     q, qd, qdd = (np.asarray(x, float) for x in (q, qd, qdd))
     contact = np.asarray(contact, bool)
@@ -365,51 +384,38 @@ def solve_clip(
     n_kin = prior.layout.n_kin
     kin_std = prior.standardize_kinematics(kin)
     z_db = prior.standardized()
-
-    timings["features_s"] = time.perf_counter() - t0
     n = q.shape[0]
-    windows = window_starts(n)
-    parts = []
-    for start in windows:
-        sl = slice(start, start + min(n, WINDOW_FRAMES))
-        parts.append(_solve_window(
-            model, q[sl], qd[sl], qdd[sl], contact[sl], cop_height, prior, kin[sl], kin_std[sl], prim[sl],
-            tf.geometry.heading[sl], tf.geometry.hip[sl], scales, z_db, method, config, prior_config,
-        ))
-    res = _stitch(parts, windows, n)
-    res.seconds["prior_s"] += timings["features_s"]
-    return res
+    starts = window_starts(n)
+    block = int(np.ceil(min(n, WINDOW_FRAMES) / FRAME_BUCKET) * FRAME_BUCKET)
 
+    def blocks(fn, *arrays):
+        """``fn`` over ``block``-frame pieces of per-frame arrays (the last padded), joined, as numpy."""
+        outs = []
+        for a in range(0, n, block):
+            m = min(block, n - a)
+            outs.append(jax.tree_util.tree_map(
+                lambda x: np.asarray(x)[:m], fn(*(jax.tree_util.tree_map(lambda x: _pad_to(x[a:a + m], block), arr) for arr in arrays))
+            ))
+        return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, 0), *outs)
 
-def _solve_window(
-    model: BodyModel, q, qd, qdd, contact, cop_height, prior: PriorData, kin, kin_std, prim, heading, hip,
-    scales: ft.BodyScales, z_db, method: str, config: SolverConfig, prior_config: PriorConfig,
-) -> SolveResult:
-    """One window of frames (features already computed over the whole clip)."""
-    n_kin = prior.layout.n_kin
-    n = q.shape[0]
-    timings: dict[str, float] = {}
-    t0 = time.perf_counter()
-    n_pad = int(np.ceil(n / FRAME_BUCKET) * FRAME_BUCKET)
-    valid = np.arange(n_pad) < n
-    P = lambda x: jnp.asarray(pad_frames(np.asarray(x), n_pad))  # noqa: E731
+    # -- the local priors of every frame, and how far each frame lies from the database
     builder = global_models if method == "global-pca" else local_models
-    priors: PriorModels = builder(
-        P(kin), P(prim), jnp.asarray(prior.kin),
-        jnp.asarray(z_db), jnp.asarray(prior.primitive),
-        jnp.asarray(prior.layout.kin_weights(prior_config.alpha, prior_config.beta, prior_config.gamma)),
-        prior_config,
-    )
-    jax.block_until_ready(priors)
-    # how far each query frame lies from its nearest example (left-out features are 0 - 0)
-    z_near = np.asarray(z_db[:, :n_kin])[np.asarray(priors.nearest)]
-    distance = np.max(np.abs(np.asarray(P(kin_std)) - z_near), axis=1)
-    frame_weight, clip_weight = reach_weights(distance[:n])
-    prior_weight = pad_frames(frame_weight * clip_weight, n_pad)
-    timings["prior_s"] = time.perf_counter() - t0
+    db = (jnp.asarray(prior.kin), jnp.asarray(z_db), jnp.asarray(prior.primitive),
+          jnp.asarray(prior.layout.kin_weights(prior_config.alpha, prior_config.beta, prior_config.gamma)))
+    columns = jnp.asarray(varying_columns(z_db))
+    priors: PriorModels = blocks(lambda k, p: builder(jnp.asarray(k), jnp.asarray(p), *db, prior_config, columns), kin, prim)
+    z_near = np.asarray(z_db[:, :n_kin])[priors.nearest]
+    distance = np.max(np.abs(kin_std - z_near), axis=1)
+    lengths = [min(n, WINDOW_FRAMES)] * len(starts)
+    owner, _ = window_owners(lengths, starts, n)
+    frame_weight = reach_weights(distance)[0]
+    clip_weights = [reach_weights(distance[s:s + m])[1] for s, m in zip(starts, lengths)]
+    clip_weight = np.asarray(clip_weights)[owner]
+    timings["prior_s"] += time.perf_counter() - t0
 
+    # -- the dynamics of the motion, and the solver's per-clip constants
     t1 = time.perf_counter()
-    bias, origin, jac, points = clip_dynamics(model, P(q), P(qd), P(qdd))
+    bias, origin, jac, points = blocks(lambda a, b, c: clip_dynamics(model, jnp.asarray(a), jnp.asarray(b), jnp.asarray(c)), q, qd, qdd)
     act_names = [model.coordinate_names[i] for i in model.actuated_index]
     clip = Clip(
         row_scale=jnp.asarray(row_scales(model, scales)),
@@ -423,48 +429,75 @@ def _solve_window(
         dyn_std=jnp.asarray(prior.std[n_kin:]),
         weight_scale=jnp.asarray(scales.gravity * scales.mass / (4.0 * points.shape[2])),
     )
-    frames = Frame(
-        bias=bias, origin=origin, jac=jac, points=points,
-        contact=P(contact.astype(float)) * jnp.asarray(valid, float)[:, None],
-        heading=P(heading), hip=P(hip), kin=P(kin_std),
-        pca=priors.pca, gmm=priors.gmm, prior_weight=jnp.asarray(prior_weight),
-    )
-    d = priors.pca.mask.shape[1]
-    nearest_dyn = jnp.asarray(prior.dyn)[priors.nearest]
-    y0 = _initial_unknowns(frames, clip, nearest_dyn, d, points.shape[2])
     cfg = config.as_arrays()
     if method == "physics-only":
         cfg = eqx.tree_at(lambda c: c.lambda_prior, cfg, jnp.asarray(0.0))
     elif method == "prior-only":
         cfg = eqx.tree_at(lambda c: c.lambda_physical, cfg, jnp.asarray(0.0))
-    timings["setup_s"] = time.perf_counter() - t1
-    t2 = time.perf_counter()
-    out = solve_stages(frames, clip, y0, jnp.asarray(valid), cfg)
-    out = jax.block_until_ready(out)
-    timings["solve_s"] = time.perf_counter() - t2
-    y2, chi, gen, ok1, conv1, steps1, res2, steps2, nonfinite = out
-    gen = np.asarray(gen)[:n]
-    root = gen[:, list(model.root_index)]
-    return SolveResult(
-        chi=np.asarray(chi)[:n],
-        tau=gen[:, list(model.actuated_index)],
-        root_residual=root,
-        contact=contact,
-        stage1_failed=~np.asarray(ok1)[:n],
-        stage1_converged=np.asarray(conv1)[:n],
-        stage2_result=result_name(res2),
-        stage1_steps=np.asarray(steps1)[:n],
-        stage2_steps=int(steps2),
-        nonfinite_frames=np.asarray(nonfinite)[:n],
-        subspace_dim=np.asarray(priors.pca.mask.sum(1))[:n],
-        gmm_components=np.asarray(jnp.isfinite(priors.gmm.log_weight).sum(1))[:n],
-        seconds=timings,
-        method=method,
-        query_distance=distance[:n],
-        out_of_reach=(distance > OUT_OF_REACH)[:n],
-        left_out_features=prior.left_out,
-        clip_prior_weight=np.full(n, clip_weight),
+    per_frame = dict(
+        bias=bias, origin=origin, jac=jac, points=points, contact=contact.astype(float),
+        heading=np.asarray(tf.geometry.heading), hip=np.asarray(tf.geometry.hip), kin=kin_std,
+        pca=priors.pca, gmm=priors.gmm,
     )
+    nearest_dyn = np.asarray(prior.dyn)[priors.nearest]
+    d = priors.pca.mask.shape[1]
+    m_pts = points.shape[2]
+    timings["setup_s"] += time.perf_counter() - t1
+
+    def frames_of(sl: slice, weight: np.ndarray) -> tuple[Frame, np.ndarray]:
+        m = sl.stop - sl.start
+        valid = np.arange(block) < m
+        fields = {k: jax.tree_util.tree_map(lambda x: jnp.asarray(_pad_to(x[sl], block)), v) for k, v in per_frame.items()}
+        fields["contact"] = fields["contact"] * jnp.asarray(valid, float)[:, None]
+        return Frame(**fields, prior_weight=jnp.asarray(_pad_to(weight, block))), valid
+
+    # -- stage 1, once per frame
+    t2 = time.perf_counter()
+    s1 = []
+    for a in range(0, n, block):
+        sl = slice(a, min(n, a + block))
+        frames, _ = frames_of(sl, (frame_weight * clip_weight)[sl])
+        y0 = _initial_unknowns(frames, clip, jnp.asarray(_pad_to(nearest_dyn[sl], block)), d, m_pts)
+        s1.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[: sl.stop - sl.start], stage_one(frames, clip, y0, cfg)))
+    y1, ok1, conv1, steps1 = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, 0), *s1)
+
+    # -- stage 2, per window
+    parts = []
+    for k, start in enumerate(starts):
+        sl = slice(start, start + lengths[k])
+        frames, valid = frames_of(sl, frame_weight[sl] * clip_weights[k])
+        y1w = jax.tree_util.tree_map(lambda x: jnp.asarray(_pad_to(x[sl], block)), y1)
+        _, chi, gen, res2, steps2, nonfinite = stage_two(frames, clip, y1w, jnp.asarray(valid), cfg)
+        m = lengths[k]
+        gen = np.asarray(gen)[:m]
+        parts.append(SolveResult(
+            chi=np.asarray(chi)[:m],
+            tau=gen[:, list(model.actuated_index)],
+            root_residual=gen[:, list(model.root_index)],
+            contact=contact[sl],
+            stage1_failed=~ok1[sl],
+            stage1_converged=conv1[sl],
+            stage2_result=result_name(res2),
+            stage1_steps=steps1[sl],
+            stage2_steps=int(steps2),
+            nonfinite_frames=np.asarray(nonfinite)[:m],
+            subspace_dim=priors.pca.mask[sl].sum(1),
+            gmm_components=np.isfinite(priors.gmm.log_weight[sl]).sum(1),
+            seconds={},
+            method=method,
+            query_distance=distance[sl],
+            out_of_reach=distance[sl] > OUT_OF_REACH,
+            left_out_features=prior.left_out,
+            clip_prior_weight=np.full(m, clip_weights[k]),
+        ))
+    timings["solve_s"] += time.perf_counter() - t2
+    res = _stitch(parts, starts, n)
+    return dataclasses.replace(res, seconds=timings)
+
+
+def _pad_to(x, n: int) -> np.ndarray:
+    """``x`` (numpy or JAX) padded to ``n`` frames by repeating its last frame."""
+    return pad_frames(np.asarray(x), n)
 
 
 def reach_weights(distance: np.ndarray) -> tuple[np.ndarray, float]:
@@ -480,16 +513,34 @@ def reach_weights(distance: np.ndarray) -> tuple[np.ndarray, float]:
     return frame, clip
 
 
+RESULT_NAMES: tuple[str, ...] = ("successful", "nonlinear_max_steps_reached", "nonlinear_divergence", "singular")
+"""The optimistix results the reports name; :func:`result_code` numbers them in this order."""
+
+
+def result_code(result) -> Array:
+    """An optimistix ``RESULTS`` value as an integer array (its index in :data:`RESULT_NAMES`,
+    ``len(RESULT_NAMES)`` for any other), so that jitted solvers return plain arrays."""
+    code = jnp.asarray(len(RESULT_NAMES))
+    for i in reversed(range(len(RESULT_NAMES))):
+        if hasattr(optx.RESULTS, RESULT_NAMES[i]):
+            code = jnp.where(result == getattr(optx.RESULTS, RESULT_NAMES[i]), i, code)
+    return code
+
+
 def result_name(result) -> str:
-    """The name of an optimistix ``RESULTS`` value (``"successful"``, ...), for reports."""
-    for name in ("successful", "nonlinear_max_steps_reached", "nonlinear_divergence", "singular"):
+    """The name of an optimistix ``RESULTS`` value (``"successful"``, ...) or of its
+    :func:`result_code`, for reports."""
+    if isinstance(result, (int, np.integer, np.ndarray, jax.Array)):
+        code = int(np.asarray(result))
+        return RESULT_NAMES[code] if 0 <= code < len(RESULT_NAMES) else f"other ({code})"
+    for name in RESULT_NAMES:
         if hasattr(optx.RESULTS, name) and bool(result == getattr(optx.RESULTS, name)):
             return name
     return str(result)
 
 
 __all__ = [
-    "FRAME_BUCKET", "METHODS", "pad_frames", "SolveResult", "check_kinematics", "clip_dynamics", "result_name",
-    "solve_clip", "solve_stages", "window_owners", "window_starts", "reach_weights", "CLIP_REACH", "CLIP_POWER", "CLIP_WEIGHT_MIN",
+    "FRAME_BUCKET", "METHODS", "RESULT_NAMES", "pad_frames", "result_code", "SolveResult", "check_kinematics", "clip_dynamics", "result_name",
+    "solve_clip", "stage_one", "stage_two", "window_owners", "window_starts", "reach_weights", "CLIP_REACH", "CLIP_POWER", "CLIP_WEIGHT_MIN",
     "OUT_OF_REACH", "REACH_POWER",
 ]

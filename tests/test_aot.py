@@ -1,0 +1,133 @@
+"""ddid_jax.aot: traced programs kept on disk and reused by a new process."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ddid_jax import aot
+
+
+class Params(eqx.Module):
+    scale: jax.Array
+    power: int = eqx.field(static=True)
+    table: tuple = eqx.field(static=True)
+
+
+def _f(p: Params, x):
+    return {"y": p.scale * x ** p.power + sum(p.table), "n": jnp.sum(x)}
+
+
+@pytest.fixture
+def folder(tmp_path, monkeypatch):
+    monkeypatch.setenv("DDID_JAX_EXPORT", str(tmp_path))
+    return tmp_path
+
+
+def test_results_equal_plain_jit_and_a_new_instance_loads_without_tracing(folder):
+    p = Params(jnp.asarray(2.0), 3, (0.0, 1.0, 2.0, 3.0))
+    x = jnp.linspace(0.0, 1.0, 5)
+    want = eqx.filter_jit(_f)(p, x)
+    first = aot.CachedFunction(_f, name="tests.f")
+    got = first(p, x)
+    np.testing.assert_array_equal(got["y"], want["y"])
+    assert (first.traced, first.loaded) == (1, 0)
+    assert len(list(folder.glob("f-*.bin"))) == 1
+    first(Params(jnp.asarray(5.0), 3, (0.0, 1.0, 2.0, 3.0)), x)  # new array values: same program
+    assert first.traced == 1
+    second = aot.CachedFunction(_f, name="tests.f")
+    again = second(Params(jnp.asarray(5.0), 3, (0.0, 1.0, 2.0, 3.0)), x)
+    assert (second.traced, second.loaded) == (0, 1)
+    np.testing.assert_allclose(again["y"], 5.0 * x ** 3 + 6.0)
+
+
+def test_static_values_and_shapes_key_the_program(folder):
+    f = aot.CachedFunction(_f, name="tests.g")
+    x = jnp.ones(3)
+    f(Params(jnp.asarray(1.0), 2, (0.0, 1.0, 2.0)), x)
+    f(Params(jnp.asarray(1.0), 2, (1.0, 2.0, 3.0)), x)  # static values by content
+    f(Params(jnp.asarray(1.0), 3, (0.0, 1.0, 2.0)), x)  # static int
+    f(Params(jnp.asarray(1.0), 2, (0.0, 1.0, 2.0)), jnp.ones(4))  # shape
+    out = f(Params(jnp.asarray(1.0), 2, (1.0, 2.0, 3.0)), x)
+    assert f.traced == 4 and len(list(folder.glob("g-*.bin"))) == 4
+    np.testing.assert_allclose(out["y"], 1.0 + 6.0)
+
+
+def test_transformations_and_unkeyable_statics_fall_back_to_plain_tracing(folder):
+    f = aot.CachedFunction(_f, name="tests.h")
+    p = Params(jnp.asarray(2.0), 2, (0.0,) * 1)
+    grad = jax.grad(lambda s: f(Params(s, 2, (0.0,) * 1), jnp.asarray([3.0]))["y"].sum())(jnp.asarray(2.0))
+    assert float(grad) == pytest.approx(9.0)
+    assert f.traced == 0  # under a trace the plain filter_jit ran
+
+    class Holder(eqx.Module):
+        fn: object = eqx.field(static=True)
+
+    g = aot.CachedFunction(lambda h, x: h.fn(x), name="tests.lam")
+    assert float(g(Holder(lambda x: x + 1.0), jnp.asarray(1.0))) == 2.0
+    assert g.traced == 0 and not list(folder.glob("lam-*.bin"))
+    assert f(p, jnp.asarray([1.0]))["y"].shape == (1,)
+
+
+def test_an_unreadable_file_is_written_anew(folder):
+    x = jnp.arange(3.0)
+    p = Params(jnp.asarray(1.0), 1, (0.0,) * 2)
+    aot.CachedFunction(_f, name="tests.k")(p, x)
+    (path,) = folder.glob("k-*.bin")
+    path.write_bytes(b"not a program")
+    again = aot.CachedFunction(_f, name="tests.k")
+    np.testing.assert_allclose(again(p, x)["y"], x)
+    assert again.traced == 1 and path.stat().st_size > 100
+
+
+def test_outputs_must_survive_pickling(folder):
+    import optimistix as optx
+
+    f = aot.CachedFunction(lambda x: (x, optx.RESULTS.successful), name="tests.enum")
+    with pytest.raises(TypeError, match="does not survive pickling"):
+        f(jnp.ones(2))
+
+
+def test_off_means_plain_jit(monkeypatch, tmp_path):
+    monkeypatch.setenv("DDID_JAX_EXPORT", "off")
+    f = aot.CachedFunction(_f, name="tests.off")
+    f(Params(jnp.asarray(1.0), 1, (0.0,) * 1), jnp.ones(2))
+    assert f.traced == 0 and aot.export_dir() is None
+
+
+def test_a_new_process_reuses_the_program(tmp_path):
+    script = textwrap.dedent(
+        """
+        import jax.numpy as jnp
+        import ddid_jax
+        from ddid_jax import aot
+        f = aot.CachedFunction(lambda x: jnp.sin(x) * 2.0, name="tests.proc")
+        print(float(f(jnp.asarray(0.5))), f.traced, f.loaded)
+        """
+    )
+    env = dict(os.environ, DDID_JAX_EXPORT=str(tmp_path))
+    runs = [subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True).stdout.split()
+            for _ in range(2)]
+    assert runs[0][1:] == ["1", "0"] and runs[1][1:] == ["0", "1"]
+    assert float(runs[0][0]) == float(runs[1][0]) == pytest.approx(2.0 * np.sin(0.5))
+
+
+def test_static_numpy_arrays_are_keyed_by_content():
+    class Wrapper:  # MJX keeps static numpy arrays in such hash wrappers
+        def __init__(self, a):
+            self.array = a
+
+    a, b = np.arange(6.0).reshape(2, 3), np.arange(6.0).reshape(2, 3)
+    assert aot._describe(Wrapper(a)) == aot._describe(Wrapper(b))
+    b[1, 2] = -1.0
+    assert aot._describe(Wrapper(a)) != aot._describe(Wrapper(b))
+    with pytest.raises(aot._Uncacheable):
+        aot._describe(object())

@@ -18,11 +18,13 @@ linear operator (the linearised residual, with the damping rows appended). With 
 carry the frame index on its leading axis; a leaf of length ``T - w + 1`` has window ``w``. The
 optimistix damping leaf (shape ``(T, n)``) is window 1 and contributes ``lambda I`` by itself.
 
-When only the first ``banded_columns`` unknowns of a frame reach the multi-frame leaves (the
-caller's promise), the remaining columns are probed once on all frames at the same time, so a
-solve costs ``(bandwidth + 1) * banded_columns + (n - banded_columns)`` products, and those
-columns are eliminated frame by frame before the banded factorisation
-(:func:`schur_banded_solve`).
+Window-1 leaves need no colouring: each unknown probed on all frames at once gives every
+frame's own block, so they are read from ``n`` such probes, and only the multi-frame leaves from
+the coloured ones (under jit XLA drops the unread part of each batch, so the per-frame residuals
+are linearised ``n`` times, not ``(bandwidth + 1) n`` times). When only the first
+``banded_columns`` unknowns of a frame reach the multi-frame leaves (the caller's promise), only
+those are coloured, and the remaining columns are eliminated frame by frame before the banded
+factorisation (:func:`schur_banded_solve`).
 """
 
 from __future__ import annotations
@@ -34,20 +36,6 @@ import jax
 import jax.numpy as jnp
 import lineax as lx
 from jaxtyping import Array, Float, PyTree
-
-
-def _leaves_with_windows(tree: PyTree, n_frames: int) -> list[tuple[Array, int]]:
-    out = []
-    for leaf in jax.tree_util.tree_leaves(tree):
-        length = leaf.shape[0] if leaf.ndim else 0
-        window = n_frames - length + 1
-        if leaf.ndim == 0 or window < 1:
-            raise ValueError(
-                f"banded solve: every residual leaf needs the frame axis first (length {n_frames} "
-                f"- window + 1); got shape {leaf.shape}"
-            )
-        out.append((leaf.reshape(length, -1), window))
-    return out
 
 
 def normal_blocks(
@@ -73,35 +61,46 @@ def normal_blocks(
     frames = jnp.arange(n_frames)
     eye = jnp.eye(n, dtype=struct.dtype)
 
-    # one batch of probes (one computation: XLA's CPU runtime can wedge on separately scheduled
-    # ones): colour c on banded column i for every (c, i), then each other column on all frames
+    # Two batches of probes. Window-1 leaves (a frame's own residuals) need only each column on
+    # all frames at once (n probes); multi-frame leaves need colour c on banded column i for
+    # every (c, i). Only the multi-frame leaves are read from the coloured batch, so under jit
+    # XLA drops the rest of its computation: the per-frame residuals are linearised n times,
+    # not (bandwidth + 1) * nb times.
     colour = (frames[None, :] % period == jnp.arange(period)[:, None]).astype(struct.dtype)  # (P, T)
-    coloured_probes = colour[:, None, :, None] * eye[:nb][None, :, None, :]  # (P, nb, T, n)
-    local_probes = jnp.broadcast_to(eye[nb:][:, None, :], (n - nb, n_frames, n))
-    probes = jnp.concatenate([coloured_probes.reshape(period * nb, n_frames, n), local_probes], 0)
-    responses = jax.vmap(operator.mv)(probes)  # leaves (P nb + n - nb, L, ...)
-    leaves = jax.tree_util.tree_leaves(responses)
-    resp_leaves = _leaves_with_windows(jax.tree_util.tree_map(lambda x: x[0], responses), n_frames)
-    flat_col = [x[: period * nb].reshape(period, nb, x.shape[1], -1) for x in leaves]
-    flat_loc = [x[period * nb :].reshape(n - nb, x.shape[1], -1) if nb < n else None for x in leaves]
+    coloured_probes = (colour[:, None, :, None] * eye[:nb][None, :, None, :]).reshape(period * nb, n_frames, n)
+    all_probes = jnp.broadcast_to(eye[:, None, :], (n, n_frames, n))
+    shapes = jax.eval_shape(operator.mv, jax.ShapeDtypeStruct(struct.shape, struct.dtype))
+    windows = [n_frames - (x.shape[0] if x.ndim else 0) + 1 for x in jax.tree_util.tree_leaves(shapes)]
+    for x, w in zip(jax.tree_util.tree_leaves(shapes), windows):
+        if x.ndim == 0 or w < 1:
+            raise ValueError(
+                f"banded solve: every residual leaf needs the frame axis first (length {n_frames} "
+                f"- window + 1); got shape {x.shape}"
+            )
+    multi = any(w > 1 for w in windows)
+    resp_all = jax.tree_util.tree_leaves(jax.vmap(operator.mv)(all_probes))  # leaves (n, L, ...)
+    resp_col = jax.tree_util.tree_leaves(jax.vmap(operator.mv)(coloured_probes)) if multi and nb else [None] * len(windows)
     vec_leaves = [v.reshape(v.shape[0], -1) for v in jax.tree_util.tree_leaves(vector)]
 
     blocks = jnp.zeros((n_frames, period, n, n), struct.dtype)
     rhs = jnp.zeros((n_frames, n), struct.dtype)
-    for (_, window), resp, loc, vec in zip(resp_leaves, flat_col, flat_loc, vec_leaves):
+    for window, all_leaf, col_leaf, vec in zip(windows, resp_all, resp_col, vec_leaves):
         if window > period:
             raise ValueError(f"banded solve: a residual with window {window} > bandwidth + 1 = {period}")
-        length = resp.shape[2]
+        length = all_leaf.shape[1]
         rows = jnp.arange(length)
-        # jac[o][k] = d r_k / d y_{k+o}, shape (L, n, r)
-        jac = [resp[(rows + o) % period, :, rows, :] for o in range(window)]
-        if nb == n:
-            pass
-        elif window == 1:
-            jac = [jnp.concatenate([jac[0], jnp.swapaxes(loc, 0, 1)], axis=1)]
+        if window == 1:
+            # jac[0][k] = d r_k / d y_k, shape (L, n, r)
+            jac = [jnp.swapaxes(all_leaf.reshape(n, length, -1), 0, 1)]
         else:
-            pad = jnp.zeros((length, n - nb, resp.shape[3]), resp.dtype)
-            jac = [jnp.concatenate([j, pad], axis=1) for j in jac]
+            if nb == 0:
+                raise ValueError("banded solve: a multi-frame residual needs banded_columns > 0")
+            resp = col_leaf.reshape(period, nb, length, -1)
+            # jac[o][k] = d r_k / d y_{k+o} over the banded columns, zero for the others
+            jac = [resp[(rows + o) % period, :, rows, :] for o in range(window)]
+            if nb < n:
+                pad = jnp.zeros((length, n - nb, resp.shape[3]), resp.dtype)
+                jac = [jnp.concatenate([j, pad], axis=1) for j in jac]
         for o in range(window):
             rhs = rhs.at[rows + o].add(jnp.einsum("lir,lr->li", jac[o], vec))
             for o2 in range(o, window):

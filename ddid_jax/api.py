@@ -180,6 +180,9 @@ class Trial:
 
 _OSIM_MODELS: dict[tuple[str, int, int], BodyModel] = {}
 
+MAX_BODY_MASS_KG = 500.0
+"""A body mass above this is refused: no person weighs it (grams typed for kilograms?)."""
+
 MIN_MODEL_MASS_KG = 1.0
 """A model whose segments weigh less than this in all has no usable mass (an unscaled or
 kinematics-only model): :func:`load_trial` refuses it, whatever ``mass_kg`` says."""
@@ -288,6 +291,8 @@ def load_trial(
     if grf_path is None and loads_path is not None:
         raise InputError("external_loads goes with a GRF file: pass grf= as well", loads_path)
     mass = _positive(mass_kg, "mass_kg")
+    if mass is not None and mass > MAX_BODY_MASS_KG:
+        raise InputError(f"mass_kg must be a person's mass in kg (at most {MAX_BODY_MASS_KG:g}), got {mass:g}")
     height = _positive(height_m, "height_m")
     if not float(body.mass) >= MIN_MODEL_MASS_KG:
         raise InputError(

@@ -251,6 +251,8 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     con = _console()
     # every output place is checked before the work starts; nothing is written unless all succeeds
     out = check_output_path(args.out, "result")
+    if out.suffix.lower() not in (".h5", ".hdf5"):
+        raise DDIDError(f"{args.out}: the result file is HDF5; give --out a name ending in .h5")
     js = None if args.json is None else check_output_path(args.json, "JSON")
     rep = None if args.report is None else check_output_path(args.report, "report", folder=True)
     osim = None if args.opensim is None else check_output_path(args.opensim, "OpenSim", folder=True)
@@ -293,6 +295,9 @@ def cmd_estimate(args: argparse.Namespace) -> int:
         f"contact frames r {s['contact_frames']['r']}, l {s['contact_frames']['l']}; "
         f"solve {result.seconds['solve_s']:.1f} s of {result.seconds['total_s']:.1f} s"
     )
+    step = float(result.trial.record.attrs.get("raw_time_resampled_from_s", -1.0))
+    if step > 0:
+        con.print(f"the motion's time stamps are not evenly spaced: resampled at its mean step {step:.6g} s before filtering")
     st = s.get("stats") or {}
     if st.get("clip_prior_weight") is not None and st["clip_prior_weight"] < 1.0:
         con.print(

@@ -297,6 +297,9 @@ def estimate_kinematics(
 def check_output_path(path: PathLike, what: str, *, folder: bool = False) -> Path:
     """``path`` as a Path if something can be written there (checked before any work is done)."""
     p = Path(path)
+    place = p if folder and p.is_dir() else p.parent
+    if place.is_dir() and not os.access(place, os.W_OK | os.X_OK):
+        raise InputError(f"cannot write the {what} {'folder' if folder else 'file'} here (no write permission)", p)
     if folder:
         if p.exists() and not p.is_dir():
             raise InputError(f"the {what} folder is a file", p)

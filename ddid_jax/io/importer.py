@@ -259,6 +259,39 @@ class RawKinematics:
     names: tuple[str, ...]
     filled: tuple[str, ...]  # model coordinates missing from the file, held at their default
     dropped: tuple[str, ...]  # coupled coordinates present in the file and ignored
+    resampled_from_s: float | None = None  # jittered time stamps: the file's mean step before resampling
+
+
+MIN_RAW_FRAMES = 6
+"""Fewest rows a motion file may have (the quintic spline of the derivatives needs 6)."""
+MAX_TRANSLATION_M = 1.0e4
+"""A translational coordinate farther than this from the origin is not a body's recording."""
+MAX_TRANSLATION_SPEED_M_S = 50.0
+"""A translational coordinate faster than this between two rows is a spike or millimetres."""
+MAX_TIME_GAP_STEPS = 2.5
+"""A time step this many times the file's median step is a gap (missing rows): refused."""
+
+
+def _checked_time(path: Path, time: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, float | None]:
+    """The rows on a uniform time base: as they are when the steps agree within 1 %, else
+    (jittered stamps, e.g. video frames) resampled at the mean step by the interpolating quintic
+    spline; a gap of missing rows is refused rather than bridged."""
+    d = np.diff(time)
+    mean = float((time[-1] - time[0]) / (time.size - 1))
+    if np.all(np.abs(d - mean) <= 1e-2 * mean):
+        return time, q, None
+    med = float(np.median(d))
+    i = int(np.argmax(d))
+    if d[i] > MAX_TIME_GAP_STEPS * med:
+        raise InputError(
+            f"has a gap in time of {d[i]:.6g} s after time {time[i]:.6g} (the file's step is {med:.6g} s); "
+            "rows are missing and are not filled in",
+            str(path),
+        )
+    n = int(np.floor((time[-1] - time[0]) / mean + 1e-9)) + 1
+    tn = time[0] + np.arange(n) * mean
+    tn[-1] = min(tn[-1], time[-1])
+    return tn, kinematics.natural_quintic_spline(time, q)(tn), mean
 
 
 def write_trial_kinematics(path: str | Path, model: BodyModel, time: np.ndarray, q: np.ndarray, name: str | None = None) -> Path:
@@ -293,7 +326,26 @@ def read_trial_kinematics(path: Path, model: BodyModel) -> RawKinematics:
             str(path),
         )
     dropped = tuple(c for c in cols if c in model.dependent_names)
-    return RawKinematics(table.time.copy(), q, model.coordinate_names, tuple(filled), dropped)
+    time = table.time.copy()
+    if time.size < MIN_RAW_FRAMES:
+        raise InputError(f"has {time.size} data row(s); at least {MIN_RAW_FRAMES} are needed", str(path))
+    for i, (n, kind) in enumerate(zip(model.coordinate_names, model.coordinate_kinds)):
+        if kind == "rotational" or n not in cols:
+            continue
+        x = q[:, i]
+        far = np.abs(x) > MAX_TRANSLATION_M
+        speed = np.abs(np.diff(x)) / np.diff(time)
+        if far.any() or (speed > MAX_TRANSLATION_SPEED_M_S).any():
+            r = int(np.argmax(far)) if far.any() else int(np.argmax(speed > MAX_TRANSLATION_SPEED_M_S)) + 1
+            raise InputError(
+                f"column '{n}' is {x[r]:.6g} m at time {time[r]:.6g}, "
+                + (f"farther than {MAX_TRANSLATION_M:g} m from the origin" if far.any()
+                   else f"moving faster than {MAX_TRANSLATION_SPEED_M_S:g} m/s")
+                + ": not a body's translation in metres (a spike, or millimetres?)",
+                str(path),
+            )
+    time, q, resampled = _checked_time(path, time, q)
+    return RawKinematics(time, q, model.coordinate_names, tuple(filled), dropped, resampled)
 
 
 def process_kinematics(
@@ -383,7 +435,10 @@ def kinematics_record(
     time, q, qd, qdd = process_kinematics(raw, cutoff, options.fps, options.derivatives)
     T = time.size
     fps = float(options.fps) if options.fps else float(1.0 / np.median(np.diff(time)))
-    floor = floor_height_from_kinematics(model, q, qd, fps, given=floor_height_m)
+    try:
+        floor = floor_height_from_kinematics(model, q, qd, fps, given=floor_height_m)
+    except InputError as e:  # the motion's fault: say which file
+        raise (InputError(str(e), str(kinematics_path)) if e.path is None else e) from None
     return TrialRecord(
         name=name,
         subject="/".join(name.split("/")[:2]),
@@ -407,6 +462,7 @@ def kinematics_record(
             "raw_fps": float(1.0 / np.median(np.diff(raw.time))),
             "filled_coordinates": ",".join(raw.filled),
             "ignored_coupled_columns": ",".join(raw.dropped),
+            "raw_time_resampled_from_s": -1.0 if raw.resampled_from_s is None else float(raw.resampled_from_s),
         },
     )
 

@@ -1,6 +1,6 @@
 """Benchmark (not a test): ``ddid estimate`` of a 10 s walk in a cold process with a warm cache.
 
-    python experiments/bench_estimate.py [--seconds 10] [--json OUT.json] [--model M.osim --kinematics K.mot --mass KG]
+    python experiments/bench_estimate.py [--seconds 10] [--repeats 3] [--json OUT.json] [--model M.osim --kinematics K.mot --mass KG]
 
 Writes a walk of the 44-DOF body (1.75 m, 70 kg; :func:`ddid_jax.synth.synthesize_walk`, the
 kinematic walk of ``make demo``, ``--seconds`` long at 100 Hz) as a ``.mot`` (or takes the given
@@ -9,7 +9,8 @@ one new compilation cache folder (``DDID_JAX_CACHE``) and the default synthetic 
 
 1. ``cold``: empty compilation cache (every XLA program compiled);
 2. ``warm``: a new process, the cache filled by run 1 -- what a user sees from the second
-   recording on.
+   recording on; ``--repeats`` such processes, one after another (the median is the number
+   reported: the wall time of one process on this shared 2-core machine varies by a few seconds).
 
 Prints and writes each run's wall time (process start to exit) and the command's own step times,
 and the warm/cold ratio. The issue's bar: the warm run <= 30 s for 10 s of walking.
@@ -25,6 +26,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 
 def write_walk(folder: Path, seconds: float) -> list[str]:
@@ -45,6 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--model")
     p.add_argument("--kinematics")
     p.add_argument("--mass")
+    p.add_argument("--repeats", type=int, default=3, help="warm processes to run (the median is reported)")
     a = p.parse_args(argv)
     work = Path(tempfile.mkdtemp(prefix="bench_estimate_"))
     if a.model:
@@ -53,7 +57,8 @@ def main(argv: list[str] | None = None) -> int:
         args = write_walk(work, a.seconds)
     env = dict(os.environ, DDID_JAX_CACHE=str(work / "xla"))
     runs = {}
-    for label in ("cold", "warm"):
+    labels = ["cold"] + [f"warm{i + 1}" for i in range(max(1, a.repeats))]
+    for label in labels:
         out = work / label
         out.mkdir()
         cmd = [sys.executable, "-m", "ddid_jax.cli", "estimate", *args, "--out", str(out / "r.h5"), "--json", str(out / "r.json")]
@@ -68,10 +73,14 @@ def main(argv: list[str] | None = None) -> int:
                        "failed_frames": s["failed_frames"]}
         print(f"{label}: {wall:.1f} s wall for {s['frames']} frames; steps "
               + ", ".join(f"{k} {v:.1f} s" for k, v in s["seconds"].items()))
-    ratio = runs["warm"]["wall_s"] / runs["cold"]["wall_s"]
-    print(f"warm / cold wall: {ratio:.3f}")
+    warm = sorted(runs[k]["wall_s"] for k in labels[1:])
+    median = float(np.median(warm))
+    ratio = median / runs["cold"]["wall_s"]
+    print(f"warm wall: median {median:.1f} s of {len(warm)} ({', '.join(f'{w:.1f}' for w in warm)}); "
+          f"warm / cold: {ratio:.3f}")
     result = {"command": "python experiments/bench_estimate.py " + " ".join(argv or sys.argv[1:]),
-              "ddid_estimate_args": args, "runs": runs, "warm_over_cold": ratio}
+              "ddid_estimate_args": args, "runs": runs, "warm_wall_s_median": median,
+              "warm_wall_s_all": warm, "warm_over_cold": ratio}
     Path(a.json).parent.mkdir(parents=True, exist_ok=True)
     Path(a.json).write_text(json.dumps(result, indent=1))
     print(f"wrote {a.json}")

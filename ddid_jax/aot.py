@@ -18,8 +18,10 @@ the shapes and dtypes of the array leaves. A call the cache cannot key safely (a
 whose only description is its address, such as a lambda) or that runs under a transformation
 (a tracer among the inputs: ``jax.grad``, ``jax.vmap``, an enclosing ``jit``) simply runs the
 plain :func:`equinox.filter_jit` function, and so does every call when the compilation cache is
-off, ``DDID_JAX_EXPORT=off``, or ``jax_disable_jit`` / ``jax_debug_nans`` is on. A file that
-cannot be read is written anew; files are written atomically.
+off, ``DDID_JAX_EXPORT=off``, or ``jax_disable_jit`` / ``jax_debug_nans`` is on; a program
+:func:`jax.export.export` cannot serialize (a host callback, say) is traced per process, with a
+warning. A file that cannot be read is written anew; files are written atomically. Each version
+of the package's code writes its own files (a few MB per model and clip length).
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ import os
 import pickle
 import tempfile
 import threading
+import warnings
 from collections.abc import Callable
 from importlib import metadata
 from pathlib import Path
@@ -146,6 +149,7 @@ class CachedFunction:
         self._name = name or f"{fn.__module__}.{fn.__qualname__}"
         self._calls: dict[str, tuple[Callable[..., Any], Any]] = {}
         self._lock = threading.Lock()
+        self._unexportable: set[str] = set()
         self.traced = 0  # programs this process traced (exported) itself
         self.loaded = 0  # programs this process read from disk
         functools.update_wrapper(self, fn)
@@ -161,6 +165,8 @@ class CachedFunction:
         try:
             key = self._key(treedef, leaves, dynamic)
         except _Uncacheable:
+            return self._jit(*args, **kwargs)
+        if key in self._unexportable:
             return self._jit(*args, **kwargs)
         with self._lock:
             entry = self._calls.get(key)
@@ -212,7 +218,15 @@ class CachedFunction:
             return out_leaves
 
         specs = [jax.ShapeDtypeStruct(np.shape(leaves[i]), jax.numpy.result_type(leaves[i])) for i in dynamic]
-        exported = jax.export.export(jax.jit(flat))(*specs)
+        try:
+            exported = jax.export.export(jax.jit(flat))(*specs)
+        except Exception as err:  # noqa: BLE001 - e.g. a custom call jax.export cannot serialize
+            if not out_tree_box:  # the function itself failed to trace: plain jit raises it again
+                return None
+            warnings.warn(f"{self._name}: not kept on disk ({type(err).__name__}: {err}); traced per process",
+                          RuntimeWarning, stacklevel=3)
+            self._unexportable.add(key)
+            return None
         out_tree = out_tree_box[-1]
         self.traced += 1
         if not _round_trips(out_tree):

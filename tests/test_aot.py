@@ -131,3 +131,21 @@ def test_static_numpy_arrays_are_keyed_by_content():
     assert aot._describe(Wrapper(a)) != aot._describe(Wrapper(b))
     with pytest.raises(aot._Uncacheable):
         aot._describe(object())
+
+
+def test_a_program_export_cannot_serialize_runs_plainly_with_a_warning(folder):
+    def with_callback(x):
+        return jax.pure_callback(lambda a: np.asarray(a) * 2.0, jax.ShapeDtypeStruct(x.shape, x.dtype), x)
+
+    f = aot.CachedFunction(with_callback, name="tests.cb")
+    with pytest.warns(RuntimeWarning, match="not kept on disk"):
+        out = f(jnp.arange(3.0))
+    np.testing.assert_allclose(out, [0.0, 2.0, 4.0])
+    np.testing.assert_allclose(f(jnp.arange(3.0)), [0.0, 2.0, 4.0])  # no second warning, no file
+    assert not list(folder.glob("cb-*.bin"))
+
+
+def test_a_function_that_fails_to_trace_raises_its_own_error(folder):
+    f = aot.CachedFunction(lambda x: x @ jnp.ones((5, 2)), name="tests.bad")
+    with pytest.raises(TypeError):
+        f(jnp.ones((2, 3)))

@@ -154,3 +154,55 @@ def test_bad_input_is_one_clear_error(tmp_path):
             read_c3d_plates(f)
         msg = str(e.value)
         assert str(f) in msg and words in msg and "\n" not in msg
+
+
+def test_read_grf_takes_a_c3d_as_per_plate_groups(plates, mot, tmp_path):
+    """``ddid import``'s GRF reader: a .c3d becomes one force group per plate (force, COP with 0
+    where unloaded, free moment about ground Y), the same as the .mot's plates after the shift;
+    an ExternalLoads file beside a .c3d is refused."""
+    from ddid_jax.io.grf import read_grf
+
+    rec = read_grf(C3D)
+    mot_rec = read_grf(MOT)
+    assert [g.name for g in rec.groups] == [f"plate{k + 1}" for k in range(len(plates))]
+    assert len(rec.groups) == len(mot_rec.groups) == 8
+    np.testing.assert_array_equal(rec.time, plates[0].time)
+    for g, m in zip(rec.groups, mot_rec.groups):
+        assert np.isfinite(g.point).all()
+        np.testing.assert_allclose(g.torque[:, [0, 2]], 0.0)
+        np.testing.assert_allclose(_interp(rec.time, mot.time + SHIFT_S, g.force), m.force, atol=1.0)
+        np.testing.assert_allclose(_interp(rec.time, mot.time + SHIFT_S, g.torque[:, 1]), m.torque[:, 1], atol=1e-3)
+    xml = tmp_path / "loads.xml"
+    xml.write_text("<OpenSimDocument/>")
+    with pytest.raises(InputError, match="ExternalLoads"):
+        read_grf(C3D, xml)
+
+
+def test_ddid_import_takes_a_c3d_grf(tmp_path):
+    """A manifest row whose ``grf`` is the .c3d imports: its plates are assigned to the feet from
+    the kinematics, and the trial's vertical impulse equals the .mot import's within 1 % (the
+    frames differ by the files' 8 ms shift and the COP by the origin depth, see above)."""
+    from ddid_jax import cli
+    from ddid_jax.io.database import MotionDatabase
+
+    src = DATA / "Sprint_JA1Gait35" / "JA1"
+    trial = tmp_path / "Sprint_JA1Gait35" / "JA1"
+    trial.mkdir(parents=True)
+    for name in ("rescaled.osim", "JA1Gait35_ik.mot"):
+        (trial / name).symlink_to((src / name).resolve())
+    (trial / "JA1Gait35.c3d").symlink_to(C3D.resolve())
+    (tmp_path / "trials.csv").write_text(
+        "trial,category,model,kinematics,grf,external_loads,reference_id,mass_kg,height_m\n"
+        "Sprint_JA1Gait35/JA1/JA1Gait35,sprint,rescaled.osim,JA1Gait35_ik.mot,JA1Gait35.c3d,,,68.1,\n"
+    )
+    db = tmp_path / "c3d.h5"
+    assert cli.main(["import", str(tmp_path), "--db", str(db)]) == 0
+    with MotionDatabase(db) as d:
+        t = d.trial("Sprint_JA1Gait35/JA1/JA1Gait35")
+        chi, time = np.asarray(t.chi), np.asarray(t.time)
+    ref = read_table(MOT)
+    inside = (ref.time >= time[0]) & (ref.time <= time[-1])
+    fy_ref = sum(ref.select([f"ground_force_{k}_vy"])[:, 0] for k in range(1, 9))
+    impulse_ref = np.trapezoid(fy_ref[inside], ref.time[inside])
+    impulse = np.trapezoid(chi[..., 1].sum(1), time)
+    assert impulse == pytest.approx(impulse_ref, rel=0.01)

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ddid_jax.constants import UP_AXIS
 from ddid_jax.errors import InputError
 from ddid_jax.io.tables import Table, read_table
 from ddid_jax.kinematics import true_runs
@@ -35,6 +36,7 @@ __all__ = [
     "detect_force_groups",
     "read_external_loads",
     "read_grf",
+    "c3d_recording",
     "foot_of_body",
     "foot_from_name",
     "loaded_bouts",
@@ -284,10 +286,29 @@ def read_external_loads(xml_path: str | Path) -> list[ExternalForceSpec]:
     return specs
 
 
+def c3d_recording(path: str | Path) -> GRFRecording:
+    """A C3D file's force plates as a :class:`GRFRecording`: one group per plate (``plate1``,
+    ``plate2``, ...) with its force, COP (0 where the plate is unloaded, as GRF ``.mot`` files
+    write it) and free moment about the ground's vertical, on the analog time base
+    (:func:`ddid_jax.io.c3d.read_c3d_plates`: OpenSim ground frame, time 0 at the file's first
+    frame). The plates are then assigned to the feet from the kinematics like any per-plate file."""
+    from ddid_jax.io.c3d import read_c3d_plates
+
+    plates = read_c3d_plates(path)
+    groups = []
+    for k, p in enumerate(plates):
+        torque = np.zeros_like(p.force)
+        torque[:, UP_AXIS] = p.free_moment
+        point = np.where(np.isfinite(p.cop), p.cop, 0.0)
+        groups.append(ForceGroup(f"plate{k + 1}", np.asarray(p.force, float), point, torque))
+    return GRFRecording(str(path), np.asarray(plates[0].time, float), tuple(groups))
+
+
 def read_grf(
     path: str | Path, external_loads: str | Path | Sequence[ExternalForceSpec] | None = None
 ) -> GRFRecording:
-    """Read a GRF ``.mot`` file and its force groups.
+    """Read a GRF ``.mot`` file (or a ``.c3d``'s force plates, :func:`c3d_recording`) and its
+    force groups.
 
     Without ``external_loads`` every detected group is returned with ``body=None``. With an
     ExternalLoads file (or its parsed specs) exactly the groups it names are returned,
@@ -298,6 +319,14 @@ def read_grf(
         InputError: naming the GRF file (and XML) when a column the XML names is missing,
             plus everything :func:`read_table` and :func:`detect_force_groups` reject.
     """
+    if Path(path).suffix.lower() == ".c3d":
+        if external_loads is not None:
+            raise InputError(
+                "a .c3d holds force plates, not the .mot columns an ExternalLoads file names: "
+                "leave the ExternalLoads file out (the plates are assigned to the feet from the kinematics)",
+                path,
+            )
+        return c3d_recording(path)
     table = read_table(path)
     if external_loads is None:
         return GRFRecording(table.path, table.time, tuple(detect_force_groups(table)))

@@ -215,8 +215,10 @@ def test_spline_matches_opensim_gcvsplineset() -> None:
     sto = _storage(opensim, t, q[:, None])
     splines = opensim.GCVSplineSet(5, sto)  # keep the set alive: get() returns a borrowed pointer
     spl = splines.get("c0")
-    d1 = np.array([spl.calcDerivative(opensim.StdVectorInt([0]), opensim.Vector(1, float(x))) for x in t])
-    d2 = np.array([spl.calcDerivative(opensim.StdVectorInt([0, 0]), opensim.Vector(1, float(x))) for x in t])
+    # the derivative orders as a Python list, not opensim.StdVectorInt: once ezc3d (SWIG too) has
+    # been imported in the process, SWIG's shared type table can reject opensim's own vector type
+    d1 = np.array([spl.calcDerivative([0], opensim.Vector(1, float(x))) for x in t])
+    d2 = np.array([spl.calcDerivative([0, 0], opensim.Vector(1, float(x))) for x in t])
     qd, qdd = spline_derivatives(t, q)
     assert np.abs(qd - d1).max() < 1e-9 * np.abs(d1).max()
     assert np.abs(qdd - d2).max() < 1e-9 * np.abs(d2).max()

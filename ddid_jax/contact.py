@@ -66,6 +66,7 @@ __all__ = [
     "contact_from_codes",
     "contact_point_kinematics",
     "contact_points_world",
+    "distance_outside_polygon",
     "floor_height_from_kinematics",
     "friction_basis",
     "kinematic_contact_detail",
@@ -127,6 +128,27 @@ def contact_from_codes(codes: Int[np.ndarray, " T"]) -> Bool[np.ndarray, "T 2"]:
 # ------------------------------------------------------------------------------------------------
 # Contact points and the friction pyramid (pure JAX, one frame)
 # ------------------------------------------------------------------------------------------------
+def distance_outside_polygon(p: Float[np.ndarray, " 2"], pts: Float[np.ndarray, "M 2"]) -> float:
+    """Distance (same unit as the points) of the 2-D point ``p`` outside the convex hull of
+    ``pts`` (a foot's support polygon); 0 inside or on it. Collinear or coincident points make a
+    segment or a point. Host numpy (scipy's Qhull); used by the synthetic library's and the
+    editors' validity checks."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    p, pts = np.asarray(p, np.float64), np.asarray(pts, np.float64)
+    try:
+        hull = ConvexHull(pts)
+        if (hull.equations[:, :2] @ p + hull.equations[:, 2] <= 1e-12).all():
+            return 0.0
+        verts = pts[hull.vertices]
+    except (QhullError, ValueError):  # degenerate hull: the distance to its edges is still right
+        verts = pts
+    a, b = verts, np.roll(verts, -1, axis=0)
+    ab = b - a
+    u = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-30), 0.0, 1.0)
+    return float(np.min(np.linalg.norm(p - (a + u[:, None] * ab), axis=1)))
+
+
 def friction_basis(mu: float = DEFAULT_MU) -> Float[Array, "4 3"]:
     """The 4 unit edge vectors of the friction pyramid inscribed in the cone of coefficient mu.
 

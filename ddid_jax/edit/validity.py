@@ -25,7 +25,7 @@ from typing import Any, Mapping
 import numpy as np
 from jaxtyping import Bool, Float
 
-from ddid_jax.contact import FORCE_THRESHOLD_N, friction_basis
+from ddid_jax.contact import FORCE_THRESHOLD_N, distance_outside_polygon, friction_basis
 from ddid_jax.dynamics import host
 from ddid_jax.dynamics.wrench import chi_to_wrench
 from ddid_jax.errors import InputError
@@ -133,25 +133,6 @@ def _scalar(x: Any, name: str, positive: bool) -> float:
 # ------------------------------------------------------------------------------------------------
 # Geometry
 # ------------------------------------------------------------------------------------------------
-def distance_outside_polygon(p: Float[np.ndarray, " 2"], pts: Float[np.ndarray, "M 2"]) -> float:
-    """Distance (same unit as the points) of the 2-D point ``p`` outside the convex hull of
-    ``pts``; 0 inside or on it. Collinear or coincident points make a segment or a point."""
-    from scipy.spatial import ConvexHull, QhullError
-
-    p, pts = np.asarray(p, np.float64), np.asarray(pts, np.float64)
-    try:
-        hull = ConvexHull(pts)
-        if (hull.equations[:, :2] @ p + hull.equations[:, 2] <= 0.0).all():
-            return 0.0
-        verts = pts[hull.vertices]
-    except (QhullError, ValueError):  # degenerate hull: the distance to its edges is still right
-        verts = pts
-    a, b = verts, np.roll(verts, -1, axis=0)
-    ab = b - a
-    u = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-30), 0.0, 1.0)
-    return float(np.min(np.linalg.norm(p - (a + u[:, None] * ab), axis=1)))
-
-
 def _pyramid_normals(mu: float) -> np.ndarray:
     """Inward facet normals (4, 3) of the cone spanned by :func:`ddid_jax.contact.friction_basis`:
     a force ``f`` is in the pyramid iff ``normals @ f >= 0``."""

@@ -16,6 +16,7 @@ import mujoco
 import numpy as np
 from jaxtyping import Float
 
+from ddid_jax.contact import distance_outside_polygon
 from ddid_jax.dynamics import host
 from ddid_jax.dynamics.wrench import chi_to_wrench
 from ddid_jax.evaluation.metrics import root_force_rows
@@ -51,26 +52,6 @@ def is_valid(v: Validity) -> bool:
     )
 
 
-def _outside_polygon(p: np.ndarray, pts: np.ndarray) -> float:
-    """Distance of the 2-D point ``p`` outside the convex hull of ``pts`` (0 inside)."""
-    from scipy.spatial import ConvexHull, QhullError
-
-    try:
-        hull = ConvexHull(pts)
-        if (hull.equations[:, :2] @ p + hull.equations[:, 2] <= 1e-12).all():
-            return 0.0
-        verts = pts[hull.vertices]
-    except (QhullError, ValueError):  # collinear points: the polygon is a segment
-        verts = pts
-    best = np.inf
-    for i in range(len(verts)):
-        a, b = verts[i], verts[(i + 1) % len(verts)]
-        ab = b - a
-        u = np.clip(np.dot(p - a, ab) / max(np.dot(ab, ab), 1e-30), 0.0, 1.0)
-        best = min(best, float(np.linalg.norm(p - (a + u * ab))))
-    return best
-
-
 def physical_validity(
     model: BodyModel, q, qd, qdd, chi, schedule, cop_height=(0.0, 0.0), load_n: float = 20.0
 ) -> Validity:
@@ -93,7 +74,7 @@ def physical_validity(
     tangential = np.hypot(chi[..., 0], chi[..., 2])
     ratio = float((tangential[loaded] / chi[..., 1][loaded]).max()) if loaded.any() else 0.0
     pts = host.foot_frames(model, q, qd, qdd).points[..., [0, 2]]  # (T, 2, M, 2)
-    outside = max((_outside_polygon(chi[t, k, [3, 4]], pts[t, k]) for t, k in zip(*np.nonzero(loaded))), default=0.0)
+    outside = max((distance_outside_polygon(chi[t, k, [3, 4]], pts[t, k]) for t, k in zip(*np.nonzero(loaded))), default=0.0)
     off = np.abs(chi[..., [0, 1, 2, 5]])[~schedule]
     return Validity(
         root_force_max_pct_bw=float(100 * np.linalg.norm(root[:, force], axis=1).max() / bw),

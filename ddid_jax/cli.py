@@ -317,6 +317,97 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _parse_added_mass(items: list[str] | None):
+    from ddid_jax.edit.editor import AddedMass
+
+    out = []
+    for it in items or []:
+        body, sep, kg = it.rpartition(":")
+        if not sep or not body:
+            raise DDIDError(f"--add-mass {it!r}: give BODY:KG (e.g. calcn_r:10)")
+        try:
+            value = float(kg)
+        except ValueError:
+            raise DDIDError(f"--add-mass {it!r}: {kg!r} is not a number of kg") from None
+        out.append(AddedMass(body=body, kg=value))
+    return tuple(out)
+
+
+def _edit_progress(con, run):
+    from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+    with Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(), console=con, transient=True) as prog:
+        task = prog.add_task("starting", total=None)
+        return run(lambda text: prog.update(task, description=text))
+
+
+def _edit_outputs(args, con, result, summary) -> None:
+    from ddid_jax.edit.run import write_edit_result
+    from ddid_jax.evaluation.protocols import write_json_atomic
+
+    write_edit_result(args.out, result, summary)
+    write_json_atomic(args.json, summary)
+    i, o = summary["input"], summary["output"]
+    added = ", ".join(f"{a['kg']:g} kg at {a['body']}" for a in summary["added_mass"]) or "nothing"
+    gravity = ", ".join(f"{g:g}" for g in summary["gravity"])
+    con.print(
+        f"{summary['trial']}: mu {summary['mu']:g}, gravity {gravity}, added {added}; "
+        f"optimiser {summary['result']} in {sum(w['steps'] for w in summary['windows'])} steps, {o['seconds']:.1f} s"
+    )
+    for name, v in (("input ", i), ("output", o)):
+        con.print(
+            f"  {name}: root residual {v['root_residual_force_pct_bw_mean']:.2f} % BW mean, "
+            f"{v['root_residual_force_pct_bw_max']:.2f} max; peak friction r {v['peak_friction_ratio'][0]:.3f} "
+            f"l {v['peak_friction_ratio'][1]:.3f}; slip {v['slip_mm_per_frame']:.2f} mm/frame; "
+            f"joint change {v['joint_change_deg_rms']:.2f} deg"
+        )
+    con.print(f"wrote {args.out}, {args.json}")
+
+
+def _check_edit_outputs(args):
+    from ddid_jax.estimate import check_output_path
+
+    out = check_output_path(args.out, "result")
+    if out.suffix.lower() not in (".h5", ".hdf5"):
+        raise DDIDError(f"{args.out}: the result file is HDF5; give --out a name ending in .h5")
+    check_output_path(args.json, "JSON")
+    if out.resolve() == Path(args.db).resolve():
+        raise DDIDError("--out must not be the database")
+
+
+def cmd_edit(args: argparse.Namespace) -> int:
+    import math
+
+    from ddid_jax.edit.editor import Edit
+    from ddid_jax.edit.run import edit_summary, edit_trial
+
+    con = _console()
+    _check_edit_outputs(args)
+    mu = 0.8 if args.friction is None else args.friction
+    if not (math.isfinite(mu) and mu > 0):
+        raise DDIDError(f"--friction must be a positive number, got {args.friction}")
+    edit = Edit(mu=mu, gravity=None if args.gravity is None else tuple(args.gravity), added_mass=_parse_added_mass(args.add_mass))
+    result = _edit_progress(con, lambda say: edit_trial(args.db, args.trial, edit, on_stage=say))
+    summary = edit_summary(result, args.trial)
+    _edit_outputs(args, con, result, summary)
+    return 0
+
+
+def cmd_filter(args: argparse.Namespace) -> int:
+    from ddid_jax.edit.run import edit_summary, filter_trial
+
+    con = _console()
+    _check_edit_outputs(args)
+    result, extras = _edit_progress(con, lambda say: filter_trial(args.db, args.trial, skate_seed=args.skate_noise, on_stage=say))
+    summary = edit_summary(result, args.trial, extras)
+    _edit_outputs(args, con, result, summary)
+    if "foot_lock" in summary:
+        f = summary["foot_lock"]
+        con.print(f"  foot-lock baseline: root residual {f['root_residual_force_pct_bw_mean']:.2f} % BW mean; "
+                  f"slip {f['slip_mm_per_frame']:.2f} mm/frame; joint change {f['joint_change_deg_rms']:.2f} deg")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from ddid_jax.demo import run_demo
 
@@ -424,6 +515,24 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--grf", help="force plates of the same recording, used only to score the result afterwards")
     s.add_argument("--external-loads", help="OpenSim ExternalLoads .xml that goes with --grf")
     s.set_defaults(func=cmd_estimate)
+
+    s = sub.add_parser("edit", help="physics-based motion editing of a database trial (friction, gravity, added mass)")
+    s.add_argument("--db", required=True, help="preprocessed motion database (the prior: its other subjects)")
+    s.add_argument("--trial", required=True, help="DATASET/SUBJECT/TRIAL to edit")
+    s.add_argument("--friction", type=float, help="friction coefficient mu (default 0.8)")
+    s.add_argument("--gravity", type=float, nargs=3, metavar=("GX", "GY", "GZ"), help="gravity vector, m/s^2 (moon: 0 -1.62 0)")
+    s.add_argument("--add-mass", action="append", metavar="BODY:KG", help="a point mass at a body's origin (repeatable), e.g. calcn_r:10")
+    s.add_argument("--out", required=True, help="HDF5 result file (edited motion, contact, torques)")
+    s.add_argument("--json", required=True, help="summary JSON (validity of the input and the output)")
+    s.set_defaults(func=cmd_edit)
+
+    s = sub.add_parser("filter", help="foot-skate filtering of a database trial (physics-based, with the foot-lock baseline)")
+    s.add_argument("--db", required=True, help="preprocessed motion database (the prior: its other subjects)")
+    s.add_argument("--trial", required=True, help="DATASET/SUBJECT/TRIAL to filter")
+    s.add_argument("--skate-noise", type=int, metavar="SEED", help="first corrupt the trial with seeded foot skate and pose noise")
+    s.add_argument("--out", required=True, help="HDF5 result file (filtered motion, contact, torques)")
+    s.add_argument("--json", required=True, help="summary JSON (validity of the input, the output and the foot-lock baseline)")
+    s.set_defaults(func=cmd_filter)
 
     s = sub.add_parser("synthesize", help="generate the physically valid synthetic motion library (spacetime-corrected)")
     s.add_argument("--out", required=True, help="HDF5 library file to write (resumed if it holds some motions already)")

@@ -196,6 +196,47 @@ def foot_jacobians(
     return jnp.stack(origins), jnp.stack(jacs)
 
 
+class FrameDynamics(NamedTuple):
+    """What a solver needs of one frame's dynamics, from one kinematics pass (:func:`frame_dynamics`).
+
+    ``generalized`` (nc,) ``M qdd + C + G`` with no contact; ``origin`` (2, 3) each foot body's
+    origin and ``jac`` (2, nc, 6) the generalized force of a wrench (force, moment) applied there
+    (as :func:`foot_jacobians`); ``points`` (2, M, 3) each foot's contact points in the world
+    (``BodyModel.feet[k].contact_points``); ``xpos`` (nbody, 3) and ``xmat`` (nbody, 3, 3) every
+    body's world position and orientation.
+    """
+
+    generalized: Float[Array, " nc"]
+    origin: Float[Array, "2 3"]
+    jac: Float[Array, "2 nc 6"]
+    points: Float[Array, "2 M 3"]
+    xpos: Float[Array, "nbody 3"]
+    xmat: Float[Array, "nbody 3 3"]
+
+
+def frame_dynamics(
+    model: BodyModel, q: Float[Array, " nc"], qd: Float[Array, " nc"], qdd: Float[Array, " nc"]
+) -> FrameDynamics:
+    """:func:`generalized_force`, :func:`foot_jacobians` and the feet's contact points of one
+    frame from a single kinematics pass (what the data-driven solver precomputes per frame and
+    the motion editor evaluates inside its residual). Both feet need the same number of points."""
+    qpos, qvel, qacc = model.cmap.lift(q, qd, qdd)
+    d = inverse_stage(model.mjx_model, qpos, qvel, qacc)
+    gen = model.cmap.project(q, d.qfrc_bias)
+    origins, jacs, points = [], [], []
+    for foot in model.feet:
+        o = d.xpos[foot.body_id]
+        jacp, jacr = mjx.jac(model.mjx_model, d, o, foot.body_id)
+        cols = jnp.concatenate([jacp, jacr], axis=1)  # (nv, 6)
+        jacs.append(jax.vmap(lambda c: model.cmap.project(q, c), in_axes=1, out_axes=1)(cols))
+        origins.append(o)
+        points.append(jnp.stack([d.xpos[b] + d.xmat[b] @ jnp.asarray(p) for b, p in foot.contact_points]))
+    return FrameDynamics(
+        generalized=gen, origin=jnp.stack(origins), jac=jnp.stack(jacs), points=jnp.stack(points),
+        xpos=d.xpos, xmat=d.xmat,
+    )
+
+
 def contact_generalized_force(
     model: BodyModel, q: Float[Array, " nc"], wrench: FootWrench
 ) -> Float[Array, " nc"]:
@@ -277,6 +318,7 @@ def _com(model: BodyModel, d: mjx.Data) -> Float[Array, " 3"]:
 
 __all__ = [
     "FootWrench",
+    "FrameDynamics",
     "InverseDynamicsResult",
     "bias_force",
     "bias_force_mj",
@@ -286,6 +328,7 @@ __all__ = [
     "contact_qfrc_mj",
     "foot_jacobians",
     "foot_segments",
+    "frame_dynamics",
     "generalized_force",
     "inverse_dynamics",
     "inverse_dynamics_sequence",

@@ -42,7 +42,7 @@ from jaxtyping import Array, Float
 from ddid_jax import dynamics
 from ddid_jax.aot import cached_jit
 from ddid_jax.config import require_x64
-from ddid_jax.contact import contact_points_world, friction_basis, primitive_codes
+from ddid_jax.contact import friction_basis, primitive_codes
 from ddid_jax.errors import InputError
 from ddid_jax.model.build import BodyModel
 from ddid_jax.prior import features as ft
@@ -108,6 +108,8 @@ class SolveResult:
     out_of_reach: np.ndarray | None = None  # (T,) bool: query_distance > OUT_OF_REACH (prior weight lowered)
     left_out_features: tuple[str, ...] = ()  # features the database does not vary (unused by the prior)
     clip_prior_weight: np.ndarray | None = None  # (T,) the window's weight from its median distance (CLIP_REACH)
+    unknowns_v: np.ndarray | None = None  # (T, 2, M, 4) the solution's FrameUnknowns.v (pyramid weights, softplus^-1)
+    unknowns_u: np.ndarray | None = None  # (T, d) the solution's FrameUnknowns.u (local subspace coefficients)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -118,9 +120,8 @@ def clip_dynamics(model: BodyModel, q, qd, qdd):
     """``M qdd + C + G`` (no contact), foot origins and wrench Jacobians, contact points; vmapped."""
 
     def one(a, b, c):
-        bias = dynamics.generalized_force(model, a, b, c)
-        origin, jac = dynamics.foot_jacobians(model, a)
-        return bias, origin, jac, contact_points_world(model, a)
+        f = dynamics.frame_dynamics(model, a, b, c)
+        return f.generalized, f.origin, f.jac, f.points
 
     return jax.vmap(one)(q, qd, qdd)
 
@@ -335,7 +336,86 @@ def _stitch(parts: list[SolveResult], starts: list[int], n: int) -> SolveResult:
         seconds=seconds, method=parts[0].method,
         query_distance=pick("query_distance"), out_of_reach=pick("out_of_reach"),
         left_out_features=parts[0].left_out_features, clip_prior_weight=pick("clip_prior_weight"),
+        unknowns_v=pick("unknowns_v"), unknowns_u=pick("unknowns_u"),
     )
+
+
+def block_frames(n: int) -> int:
+    """The padded length of the frame blocks a clip of ``n`` frames is computed in: one window
+    (:data:`WINDOW_FRAMES`) or the whole clip when shorter, rounded up to :data:`FRAME_BUCKET`."""
+    return int(np.ceil(min(n, WINDOW_FRAMES) / FRAME_BUCKET) * FRAME_BUCKET)
+
+
+def in_blocks(fn, n: int, block: int, *arrays):
+    """``fn`` over ``block``-frame pieces of per-frame arrays (pytrees, frames first; the last
+    piece padded by repeating its last frame), the outputs' first ``n`` frames joined, as numpy.
+    One compilation for every piece."""
+    outs = []
+    for a in range(0, n, block):
+        m = min(block, n - a)
+        outs.append(jax.tree_util.tree_map(
+            lambda x: np.asarray(x)[:m], fn(*(jax.tree_util.tree_map(lambda x: _pad_to(x[a:a + m], block), arr) for arr in arrays))
+        ))
+    return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, 0), *outs)
+
+
+@dataclasses.dataclass(frozen=True)
+class ClipPriors:
+    """The local priors of a clip's frames and how far each frame lies from the database.
+
+    ``priors``: per-frame PCA and GMM models (numpy leaves, frames first) with the nearest
+    example; ``kin_std`` (T, n_kin) the frames' kinematic features in the prior's standardised
+    units; ``distance`` (T,) the largest standardised distance of each from its nearest
+    example; ``frame_weight`` (T,) the per-frame reach weights (:func:`reach_weights`);
+    ``scales`` the body's Eq. 14-17 scales (its runtime mass and gravity); ``features`` the
+    clip's root features and geometry (heading, hips).
+    """
+
+    priors: PriorModels
+    kin_std: np.ndarray
+    distance: np.ndarray
+    frame_weight: np.ndarray
+    scales: ft.BodyScales
+    features: ft.TrialFeatures
+
+
+def clip_priors(
+    model: BodyModel,
+    q: Float[np.ndarray, "T nc"],
+    qd: Float[np.ndarray, "T nc"],
+    qdd: Float[np.ndarray, "T nc"],
+    fps: float,
+    contact: np.ndarray,
+    prior: PriorData,
+    *,
+    height_m: float | None = None,
+    method: Method = "ddid",
+    prior_config: PriorConfig = PriorConfig(),
+) -> ClipPriors:
+    """The local (or, for ``global-pca``, global) prior of every frame of a clip (Section 5.2),
+    computed in blocks of :func:`block_frames` frames: what :func:`solve_clip` and the motion
+    editor (:mod:`ddid_jax.edit.editor`) learn from the database about each frame."""
+    contact = np.asarray(contact, bool)
+    prim = np.asarray(primitive_codes(contact))
+    check_primitives(prior, prim)
+    scales = ft.body_scales(model, height_m)
+    tf = ft.trial_features(model, q, qd, qdd, fps, scales)
+    kin = ft.kinematic_features(tf, prior.layout, q, qd, qdd)
+    kin_std = prior.standardize_kinematics(kin)
+    z_db = prior.standardized()
+    n = q.shape[0]
+    builder = global_models if method == "global-pca" else local_models
+    db = (jnp.asarray(prior.kin), jnp.asarray(z_db), jnp.asarray(prior.primitive),
+          jnp.asarray(prior.layout.kin_weights(prior_config.alpha, prior_config.beta, prior_config.gamma)))
+    columns = jnp.asarray(varying_columns(z_db))
+    priors: PriorModels = in_blocks(
+        lambda k, p: builder(jnp.asarray(k), jnp.asarray(p), *db, prior_config, columns), n, block_frames(n), kin, prim
+    )
+    z_near = np.asarray(z_db[:, :prior.layout.n_kin])[priors.nearest]
+    distance = np.max(np.abs(kin_std - z_near), axis=1)
+    return ClipPriors(priors=priors, kin_std=kin_std, distance=distance, frame_weight=reach_weights(distance)[0],
+                      scales=scales, features=tf)
+
 
 
 def solve_clip(
@@ -352,6 +432,7 @@ def solve_clip(
     method: Method = "ddid",
     config: SolverConfig = SolverConfig(),
     prior_config: PriorConfig = PriorConfig(),
+    priors: ClipPriors | None = None,
 ) -> SolveResult:
     """Contact and joint torques of one clip from its kinematics (the paper's Section 5).
 
@@ -364,6 +445,8 @@ def solve_clip(
     per frame, in blocks of one window's padded length (one compilation each); only stage 2 runs
     per window (:data:`WINDOW_FRAMES`). A frame's prior weight in stage 1 is that of the window
     it is taken from (:func:`window_owners`); in stage 2 each window weights its own frames.
+    ``priors``: the clip's :func:`clip_priors` when the caller has them already (computed here
+    otherwise).
     """
     require_x64("solve_clip")
     if method not in METHODS:
@@ -376,39 +459,21 @@ def solve_clip(
     t0 = time.perf_counter()
     q, qd, qdd = (np.asarray(x, float) for x in (q, qd, qdd))
     contact = np.asarray(contact, bool)
-    prim = np.asarray(primitive_codes(contact))
-    check_primitives(prior, prim)
-    scales = ft.body_scales(model, height_m)
-    tf = ft.trial_features(model, q, qd, qdd, fps, scales)
-    kin = ft.kinematic_features(tf, prior.layout, q, qd, qdd)
-    n_kin = prior.layout.n_kin
-    kin_std = prior.standardize_kinematics(kin)
-    z_db = prior.standardized()
     n = q.shape[0]
-    starts = window_starts(n)
-    block = int(np.ceil(min(n, WINDOW_FRAMES) / FRAME_BUCKET) * FRAME_BUCKET)
+    block = block_frames(n)
+    cp = priors if priors is not None else clip_priors(
+        model, q, qd, qdd, fps, contact, prior, height_m=height_m, method=method, prior_config=prior_config
+    )
+    priors, kin_std, distance, scales, tf = cp.priors, cp.kin_std, cp.distance, cp.scales, cp.features
+    n_kin = prior.layout.n_kin
 
     def blocks(fn, *arrays):
-        """``fn`` over ``block``-frame pieces of per-frame arrays (the last padded), joined, as numpy."""
-        outs = []
-        for a in range(0, n, block):
-            m = min(block, n - a)
-            outs.append(jax.tree_util.tree_map(
-                lambda x: np.asarray(x)[:m], fn(*(jax.tree_util.tree_map(lambda x: _pad_to(x[a:a + m], block), arr) for arr in arrays))
-            ))
-        return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, 0), *outs)
+        return in_blocks(fn, n, block, *arrays)
 
-    # -- the local priors of every frame, and how far each frame lies from the database
-    builder = global_models if method == "global-pca" else local_models
-    db = (jnp.asarray(prior.kin), jnp.asarray(z_db), jnp.asarray(prior.primitive),
-          jnp.asarray(prior.layout.kin_weights(prior_config.alpha, prior_config.beta, prior_config.gamma)))
-    columns = jnp.asarray(varying_columns(z_db))
-    priors: PriorModels = blocks(lambda k, p: builder(jnp.asarray(k), jnp.asarray(p), *db, prior_config, columns), kin, prim)
-    z_near = np.asarray(z_db[:, :n_kin])[priors.nearest]
-    distance = np.max(np.abs(kin_std - z_near), axis=1)
+    starts = window_starts(n)
     lengths = [min(n, WINDOW_FRAMES)] * len(starts)
     owner, _ = window_owners(lengths, starts, n)
-    frame_weight = reach_weights(distance)[0]
+    frame_weight = cp.frame_weight
     clip_weights = [reach_weights(distance[s:s + m])[1] for s, m in zip(starts, lengths)]
     clip_weight = np.asarray(clip_weights)[owner]
     timings["prior_s"] += time.perf_counter() - t0
@@ -467,7 +532,7 @@ def solve_clip(
         sl = slice(start, start + lengths[k])
         frames, valid = frames_of(sl, frame_weight[sl] * clip_weights[k])
         y1w = jax.tree_util.tree_map(lambda x: jnp.asarray(_pad_to(x[sl], block)), y1)
-        _, chi, gen, res2, steps2, nonfinite = stage_two(frames, clip, y1w, jnp.asarray(valid), cfg)
+        y2, chi, gen, res2, steps2, nonfinite = stage_two(frames, clip, y1w, jnp.asarray(valid), cfg)
         m = lengths[k]
         gen = np.asarray(gen)[:m]
         parts.append(SolveResult(
@@ -489,6 +554,8 @@ def solve_clip(
             out_of_reach=distance[sl] > OUT_OF_REACH,
             left_out_features=prior.left_out,
             clip_prior_weight=np.full(m, clip_weights[k]),
+            unknowns_v=np.asarray(y2.v)[:m],
+            unknowns_u=np.asarray(y2.u)[:m],
         ))
     timings["solve_s"] += time.perf_counter() - t2
     res = _stitch(parts, starts, n)
@@ -540,7 +607,7 @@ def result_name(result) -> str:
 
 
 __all__ = [
-    "FRAME_BUCKET", "METHODS", "RESULT_NAMES", "pad_frames", "result_code", "SolveResult", "check_kinematics", "clip_dynamics", "result_name",
+    "ClipPriors", "FRAME_BUCKET", "METHODS", "block_frames", "clip_priors", "in_blocks", "RESULT_NAMES", "pad_frames", "result_code", "SolveResult", "check_kinematics", "clip_dynamics", "result_name",
     "solve_clip", "stage_one", "stage_two", "window_owners", "window_starts", "reach_weights", "CLIP_REACH", "CLIP_POWER", "CLIP_WEIGHT_MIN",
     "OUT_OF_REACH", "REACH_POWER",
 ]

@@ -132,9 +132,29 @@ def point_weights(y: FrameUnknowns, clip: Clip) -> Float[Array, "2 M 4"]:
     return clip.weight_scale * jax.nn.softplus(y.v)
 
 
+def _on_floor(points: Float[Array, "2 M 3"], clip: Clip) -> Float[Array, "2 M 3"]:
+    return points.at[..., UP].set(jnp.broadcast_to(clip.cop_height[:, None], points.shape[:2]))
+
+
 def floor_points(frame: Frame, clip: Clip) -> Float[Array, "2 M 3"]:
     """The contact points projected on each foot's floor plane."""
-    return frame.points.at[..., UP].set(jnp.broadcast_to(clip.cop_height[:, None], frame.points.shape[:2]))
+    return _on_floor(frame.points, clip)
+
+
+def point_contact(
+    v: Float[Array, "2 M 4"], points: Float[Array, "2 M 3"], contact: Float[Array, " 2"], clip: Clip
+):
+    """:func:`contact_state` of pyramid unknowns ``v`` at contact points ``points`` (world) with
+    the contact labels ``contact``: the one place the point forces become a foot's wrench (the
+    solver's points are the input motion's, the motion editor's those of the unknown motion)."""
+    f_raw = jnp.einsum("fmk,kx->fmx", clip.weight_scale * jax.nn.softplus(v), clip.basis)
+    pts = _on_floor(points, clip)
+    fy = f_raw[..., UP]
+    cop3 = jnp.einsum("fm,fmx->fx", fy, pts) / fy.sum(1)[:, None]
+    f_pts = f_raw * contact[:, None, None]
+    force = f_pts.sum(1)
+    tz = jnp.cross(pts - cop3[:, None, :], f_pts)[..., UP].sum(1)
+    return f_pts, force, cop3, tz
 
 
 def contact_state(y: FrameUnknowns, frame: Frame, clip: Clip):
@@ -144,14 +164,7 @@ def contact_state(y: FrameUnknowns, frame: Frame, clip: Clip):
     of the point forces vanishes); it is computed from the unmasked weights, so a foot without
     contact still has a defined (unused) COP.
     """
-    f_raw = jnp.einsum("fmk,kx->fmx", point_weights(y, clip), clip.basis)
-    pts = floor_points(frame, clip)
-    fy = f_raw[..., UP]
-    cop3 = jnp.einsum("fm,fmx->fx", fy, pts) / fy.sum(1)[:, None]
-    f_pts = f_raw * frame.contact[:, None, None]
-    force = f_pts.sum(1)
-    tz = jnp.cross(pts - cop3[:, None, :], f_pts)[..., UP].sum(1)
-    return f_pts, force, cop3, tz
+    return point_contact(y.v, frame.points, frame.contact, clip)
 
 
 def chi_of(y: FrameUnknowns, frame: Frame, clip: Clip) -> Float[Array, "2 6"]:
@@ -266,5 +279,5 @@ __all__ = [
     "Clip", "Frame", "FrameUnknowns", "SolverConfig", "chi_of", "contact_generalized_force",
     "contact_state", "data_residual", "dynamic_features", "floor_points", "frame_residuals",
     "friction_residual", "generalized_residual", "joint_torques", "physical_residual",
-    "point_weights", "prior_residual", "smooth_residual",
+    "point_contact", "point_weights", "prior_residual", "smooth_residual",
 ]

@@ -1,0 +1,988 @@
+"""Physics-based motion editing (the paper's Eq. 23, Section 6.1): the motion itself is unknown.
+
+Given a motion, its contact schedule and a physical edit (friction coefficient, gravity, added
+segment masses), find the motion closest to the input that is physically valid under the edit.
+Per frame ``t`` the unknowns are
+
+* ``q_t``: every coordinate of the model, the root's included;
+* ``v_t`` (2, M, 4): each foot's contact-point forces as friction-pyramid weights of the edit's
+  ``mu`` (:func:`ddid_jax.contact.friction_basis`), exactly as the data-driven solver has them
+  (:mod:`ddid_jax.solver.terms`), so every point force is inside the edited pyramid by
+  construction and the COP and free moment follow from the point forces (the friction term of
+  weight 100 holds exactly and carries no energy);
+* ``u_t``: the coefficients of the frame's local PCA subspace (Eq. 18).
+
+The velocities and accelerations are the paper's differences of the unknown ``q``
+(:func:`ddid_jax.kinematics.finite_differences`: backward velocity, central acceleration), so the
+physics of frame ``t`` couples ``q_{t-1}, q_t, q_{t+1}``. The joint torques are the inverse
+dynamics of the unknown motion with its contact (the actuated rows of Eq. 3 under the edited
+model and gravity; not unknowns), so the physical term (Eq. 9-11) acts on the root rows, where
+the contact must supply what the motion needs.
+
+Terms (``0.5 |r|^2`` each, the paper's weights ``lambda`` = 2, 2, 1000, 100, 1 for physical,
+prior, constraints, friction, smooth):
+
+* **physical**: root rows of ``M qdd + C + G - J_F^T F - J_tz^T tau_z`` over ``sigma`` (the
+  solver's ``sigma_physics``), in edited body weights, at the interior frames 1..T-2 (the end
+  frames have no central difference);
+* **prior**: the GMM of ``u`` plus the probabilistic-PCA distance of the unknowns' features from
+  the local subspace, on the dynamic features ``(tau, chi)`` (Eq. 14-17, scaled by the *edited*
+  body weight ``m |g|``, body weight times height, leg length: a prior learned under Earth's
+  gravity in ordinary shoes says how forces and torques are shaped *relative to body weight*,
+  which is what transfers to the moon or a heavy shoe) and on the joints' ``q, qd, qdd``. The
+  local models are those of the *input* frames (the k nearest examples are a discrete choice,
+  made once). The root's pose and rate features (pelvis height, heading steps, root velocity in
+  the heading frame) are left out of the editor's prior: they describe the path, which the user
+  constraints govern, and in the database they come from a host-side differencing of the
+  pelvis frame that is not part of the editor's differentiable motion;
+* **constraints** ``E_c`` (:class:`Constraints`, named and composable; weight 1000): the contact
+  schedule (a foot carries force only in its contact frames: structural, always on), planted
+  points that neither slide nor leave the floor, the root's horizontal path (exact, its two ends,
+  its start, or free), pinned body points, closeness to the input motion (all coordinates
+  weakly, chosen joints or frames strongly);
+* **friction**: exact by construction (above);
+* **smooth** (Eq. 22): second differences of each foot's force, COP and free moment.
+
+Derivatives are exact, by JAX through the MJX dynamics (the Jacobian-vector products that
+:class:`~ddid_jax.solver.banded.BandedLeastSquares` colours); the damped Gauss-Newton step of
+optimistix's Levenberg-Marquardt is the block-banded Cholesky of that module (bandwidth 2: the
+difference stencil). Long clips go in overlapping windows of
+:data:`~ddid_jax.solver.solve.WINDOW_FRAMES` frames, each window held to the previous window's
+result on the frames the previous one owns. The start is the input motion with its data-driven
+solution under the edited physics (:func:`ddid_jax.solver.solve.solve_clip`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time as time_mod
+from collections.abc import Callable, Sequence
+from typing import Any, Literal, NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+from jaxtyping import Array, Bool, Float
+
+from ddid_jax import dynamics
+from ddid_jax.aot import cached_jit
+from ddid_jax.config import require_x64
+from ddid_jax.contact import DEFAULT_MU, friction_basis
+from ddid_jax.dynamics.wrench import wrench_to_chi
+from ddid_jax.errors import InputError
+from ddid_jax.model.build import BodyModel
+from ddid_jax.prior import features as ft
+from ddid_jax.prior import gmm as gmm_mod
+from ddid_jax.prior import pca as pca_mod
+from ddid_jax.prior.database import PriorData
+from ddid_jax.prior.local import PriorConfig
+from ddid_jax.solver import terms
+from ddid_jax.solver.banded import BandedLeastSquares
+from ddid_jax.solver.solve import (
+    FRAME_BUCKET,
+    WINDOW_FRAMES,
+    WINDOW_OVERLAP,
+    ClipPriors,
+    clip_priors,
+    pad_frames,
+    reach_weights,
+    result_name,
+    result_code,
+    row_scales,
+    solve_clip,
+    window_owners,
+    window_starts,
+)
+from ddid_jax.dynamics.mjx_engine import FootWrench
+
+__all__ = [
+    "AddedMass",
+    "Constraints",
+    "Edit",
+    "EditConfig",
+    "EditResult",
+    "Pin",
+    "ROOT_PATH_MODES",
+    "edit_motion",
+    "edit_residuals",
+    "standing_points",
+]
+
+UP = 1
+STANDING_BAND_M = 0.01
+"""A contact point of a planted foot is *standing* in a frame when it is within this height of
+the foot's lowest point in the input (as :data:`ddid_jax.edit.validity.PLANTED_POINT_BAND_MM`):
+the points that must not slide. A rolling foot's lifted heel or toe is free to move."""
+
+ROOT_PATH_MODES = ("path", "ends", "start", "free")
+"""How :class:`Constraints` holds the root's horizontal position: every frame (``path``), the
+first and last frame (``ends``: the start, end and travelled distance), the first frame only
+(``start``), or not at all (``free``)."""
+
+
+# ------------------------------------------------------------------------------------------------
+# The edit and the constraints (host side, checked)
+# ------------------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class AddedMass:
+    """A rigid load fixed to a body (:meth:`BodyModel.with_added_mass`): ``kg`` at ``offset`` (m,
+    the body's frame) with ``inertia`` ``(xx, yy, zz, xy, xz, yz)`` kg m^2 about its own centre
+    (None: a point mass)."""
+
+    body: str
+    kg: float
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    inertia: tuple[float, float, float, float, float, float] | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class Edit:
+    """A physical edit: friction coefficient, gravity vector (m/s^2, world frame; None keeps the
+    model's) and rigid loads added to segments. Any combination; the default changes nothing."""
+
+    mu: float = DEFAULT_MU
+    gravity: tuple[float, float, float] | None = None
+    added_mass: tuple[AddedMass, ...] = ()
+
+    def check(self, model: BodyModel) -> None:
+        """Raises an :class:`InputError` (one sentence) for a value no edit can have."""
+        mu = _number(self.mu, "friction coefficient mu")
+        if not mu > 0:
+            raise InputError(f"friction coefficient mu must be positive, got {self.mu}")
+        if self.gravity is not None:
+            g = np.asarray(self.gravity, dtype=float) if _is_numeric(self.gravity) else None
+            if g is None or g.shape != (3,) or not np.isfinite(g).all():
+                raise InputError(f"gravity must be three finite numbers (gx gy gz, m/s^2), got {self.gravity!r}")
+            if not np.linalg.norm(g) > 0:
+                raise InputError("gravity must not be zero (the motion's weight defines every %BW number)")
+        bodies = {b.name for b in model.spec.bodies}
+        for a in self.added_mass:
+            if not isinstance(a, AddedMass):
+                raise InputError(f"added_mass entries must be AddedMass, got {a!r}")
+            if a.body not in bodies:
+                raise InputError(f"unknown body {a.body!r} for an added mass; the model's bodies: {', '.join(sorted(bodies))}")
+            kg = _number(a.kg, f"added mass at {a.body}")
+            if not kg >= 0:
+                raise InputError(f"added mass at {a.body} must be a non-negative number of kg, got {a.kg}")
+            off = np.asarray(a.offset, float) if _is_numeric(a.offset) else None
+            if off is None or off.shape != (3,) or not np.isfinite(off).all():
+                raise InputError(f"added mass offset at {a.body} must be three finite numbers (m), got {a.offset!r}")
+            if a.inertia is not None:
+                ii = np.asarray(a.inertia, float) if _is_numeric(a.inertia) else None
+                if ii is None or ii.shape != (6,) or not np.isfinite(ii).all() or (ii[:3] < 0).any():
+                    raise InputError(f"added inertia at {a.body} must be six finite numbers (xx yy zz xy xz yz, kg m^2), got {a.inertia!r}")
+
+    def apply(self, model: BodyModel) -> BodyModel:
+        """``model`` under the edit (gravity and masses; ``mu`` belongs to the contact)."""
+        self.check(model)
+        out = model
+        if self.gravity is not None:
+            out = out.with_gravity(np.asarray(self.gravity, float))
+        for a in self.added_mass:
+            out = out.with_added_mass(a.body, float(a.kg), a.offset, a.inertia)
+        return out
+
+    def as_dict(self, model: BodyModel) -> dict[str, Any]:
+        """The JSON form: ``mu``, ``gravity`` (the edited vector), ``added_mass`` [{body, kg}]."""
+        g = self.gravity if self.gravity is not None else tuple(float(x) for x in model.gravity)
+        return {"mu": float(self.mu), "gravity": [float(x) for x in g],
+                "added_mass": [{"body": a.body, "kg": float(a.kg), "offset": list(a.offset)} for a in self.added_mass]}
+
+
+def _is_numeric(x) -> bool:
+    try:
+        np.asarray(x, dtype=float)
+        return True
+    except (TypeError, ValueError):
+        return False
+
+
+def _number(x, what: str) -> float:
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        raise InputError(f"{what} must be a number, got {x!r}") from None
+    if not math.isfinite(v):
+        raise InputError(f"{what} must be finite, got {x!r}")
+    return v
+
+
+@dataclasses.dataclass(frozen=True)
+class Pin:
+    """Hold a point fixed to ``body`` (``point`` in the body's frame, m) at ``target`` (world, m;
+    None: where the input motion has it) in the given ``frames``."""
+
+    body: str
+    frames: tuple[int, ...]
+    point: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    target: tuple[float, float, float] | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class Constraints:
+    """The user constraints ``E_c`` of Eq. 23, each a named residual term (weight
+    ``EditConfig.lambda_constraint``).
+
+    Attributes:
+        planted: planted contact points (the standing points, :data:`STANDING_BAND_M`, of feet
+            labelled planted) do not slide between consecutive planted frames and keep their
+            input height above the floor relative to the foot's lowest point (which sits on the
+            floor); no contact point of any foot goes below the floor.
+        root_path: one of :data:`ROOT_PATH_MODES`.
+        pins: :class:`Pin` s.
+        keep_joints: coordinate names held close to the input at every frame (strongly: units of
+            ``EditConfig.keep_scale_rad``).
+        keep_frames: frames at which every coordinate is held close to the input (strongly).
+        closeness: weight of the weak pull of every coordinate towards the input (units of
+            ``EditConfig.close_scale_rad`` / ``_m``): picks the solution nearest the input where
+            the other terms leave freedom.
+
+    The contact schedule is always kept: a foot carries force only in its contact frames.
+    """
+
+    planted: bool = True
+    root_path: Literal["path", "ends", "start", "free"] = "start"
+    pins: tuple[Pin, ...] = ()
+    keep_joints: tuple[str, ...] = ()
+    keep_frames: tuple[int, ...] = ()
+    closeness: float = 1.0
+
+    def check(self, model: BodyModel, n_frames: int) -> None:
+        if self.root_path not in ROOT_PATH_MODES:
+            raise InputError(f"root_path must be one of {ROOT_PATH_MODES}, got {self.root_path!r}")
+        unknown = [c for c in self.keep_joints if c not in model.coordinate_names]
+        if unknown:
+            raise InputError(f"keep_joints names coordinates the model lacks: {unknown}")
+        for f in self.keep_frames:
+            if not (isinstance(f, (int, np.integer)) and 0 <= f < n_frames):
+                raise InputError(f"keep_frames must be frame indices in 0..{n_frames - 1}, got {f!r}")
+        bodies = {b.name for b in model.spec.bodies}
+        for p in self.pins:
+            if p.body not in bodies:
+                raise InputError(f"pin on unknown body {p.body!r}")
+            if not p.frames or any(not (isinstance(f, (int, np.integer)) and 0 <= f < n_frames) for f in p.frames):
+                raise InputError(f"pin on {p.body}: frames must be indices in 0..{n_frames - 1}, got {p.frames!r}")
+        c = _number(self.closeness, "closeness")
+        if c < 0:
+            raise InputError(f"closeness must be non-negative, got {self.closeness}")
+
+
+DEFAULT_CONSTRAINTS: dict[str, Constraints] = {
+    "friction": Constraints(planted=True, root_path="start"),
+    "gravity": Constraints(planted=True, root_path="start"),
+    "mass": Constraints(planted=True, root_path="path"),
+    "none": Constraints(planted=True, root_path="path"),
+}
+"""The constraints each kind of edit uses by default, and why:
+
+* ``friction``: planted feet stay put and on the floor, the root keeps only its start. On less
+  friction the horizontal forces must fall, so the body's horizontal accelerations must: the
+  steps and the speed must be free to change (a friction edit that kept every footstep and the
+  root's exact path would leave the optimiser no freedom to lower them).
+* ``gravity``: as friction (the vertical and horizontal momentum budget changes with gravity).
+* ``mass`` (an added load): the motion can stay as it is (the torques and contact adjust), so
+  the root keeps its whole horizontal path; the feet stay planted.
+* ``none``: no physical change (the foot-skate filter): as ``mass``.
+
+The most restrictive kind of a combined edit wins in this order: friction, gravity, mass.
+"""
+
+
+def default_constraints(edit: Edit, model: BodyModel) -> Constraints:
+    """:data:`DEFAULT_CONSTRAINTS` of the edit's kind."""
+    if edit.mu < DEFAULT_MU - 1e-12:
+        return DEFAULT_CONSTRAINTS["friction"]
+    if edit.gravity is not None and not np.allclose(np.asarray(edit.gravity, float), model.gravity):
+        return DEFAULT_CONSTRAINTS["gravity"]
+    if edit.added_mass:
+        return DEFAULT_CONSTRAINTS["mass"]
+    return DEFAULT_CONSTRAINTS["none"]
+
+
+class EditConfig(eqx.Module):
+    """Weights and settings of the editor (the paper's weights where it gives them).
+
+    ``sigma_physics`` is the solver's (:class:`~ddid_jax.solver.terms.SolverConfig`). The
+    constraint residuals are in units of ``constraint_scale_m`` (slip, floor, pins) and
+    ``root_scale_m`` (root path); closeness in ``close_scale_rad`` / ``close_scale_m`` and, for
+    the kept joints and frames, ``keep_scale_rad``. ``trust_rad`` / ``trust_m``: the initial
+    trust region of each outer iteration's coordinate change (:func:`solve_window`); ``steps``
+    inner Levenberg-Marquardt steps per outer iteration, at most ``outer_steps`` of those. The
+    weights are array leaves (no recompilation when they change).
+    """
+
+    lambda_physical: float = 2.0
+    lambda_prior: float = 2.0
+    lambda_constraint: float = 1000.0
+    lambda_smooth: float = 1.0
+    sigma_physics: float = 0.002
+    smooth_alpha: float = 5.0
+    smooth_beta: float = 100.0
+    smooth_scale: float = 0.01
+    constraint_scale_m: float = 0.001
+    root_scale_m: float = 0.01
+    close_scale_rad: float = 0.1
+    close_scale_m: float = 0.05
+    keep_scale_rad: float = 0.005
+    anchor: float = 1e-4
+    trust_rad: float = 0.02
+    trust_m: float = 0.01
+    steps: int = eqx.field(static=True, default=15)
+    outer_steps: int = eqx.field(static=True, default=10)
+    rtol: float = eqx.field(static=True, default=1e-5)
+    atol: float = eqx.field(static=True, default=1e-7)
+
+    def solver_config(self) -> terms.SolverConfig:
+        """The solver terms' config with these weights (the editor's physical, prior and
+        smoothness terms are the solver's)."""
+        return terms.SolverConfig(
+            lambda_physical=self.lambda_physical, lambda_prior=self.lambda_prior, lambda_smooth=self.lambda_smooth,
+            sigma_physics=self.sigma_physics, smooth_alpha=self.smooth_alpha, smooth_beta=self.smooth_beta,
+            smooth_scale=self.smooth_scale,
+        ).as_arrays()
+
+    def as_arrays(self) -> "EditConfig":
+        return jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), self)
+
+
+# ------------------------------------------------------------------------------------------------
+# The residual of Eq. 23 (pure JAX, one window)
+# ------------------------------------------------------------------------------------------------
+class EditData(eqx.Module):
+    """Per-window constants of the editing objective (frames first, padded to ``T``)."""
+
+    model: BodyModel
+    clip: terms.Clip
+    cfg: terms.SolverConfig
+    ecfg: EditConfig
+    dt: Array
+    valid: Array  # (T,) real frames
+    interior: Array  # (T-2,) frames 1..T-2 with a physics residual (real, not an end)
+    contact: Array  # (T, 2) contact schedule (float)
+    standing: Array  # (T, 2, M) planted standing points (float)
+    target_height: Array  # (T, 2, M) their height above the floor
+    floor: Array  # ()
+    q_ref: Array  # (T, nc) the input motion (or the previous window's result)
+    close_weight: Array  # (T, nc) residual scale of q - q_ref (1 / units)
+    root_weight: Array  # (T, nh) residual scale of the root's horizontal position
+    root_cols: Array  # (nh,) int columns of the root's horizontal translations
+    pin_body: Array  # (P,) int MuJoCo body ids
+    pin_point: Array  # (P, 3)
+    pin_target: Array  # (T, P, 3)
+    pin_weight: Array  # (T, P)
+    pca: pca_mod.PCAModel  # (T, ...) local models of the input frames
+    gmm: gmm_mod.GMM
+    prior_weight: Array  # (T,)
+    kin: Array  # (T, n_kin) the input's standardised kinematic features (for the layout)
+    joint_cols: Array  # (nj,) int coordinate indices of the prior's joints
+    kin_rows: Array  # (3, nj) int rows of their q, qd, qdd in the kinematic features
+    kin_mean: Array  # (3, nj)
+    kin_std: Array  # (3, nj)
+    root_body: int = eqx.field(static=True)
+    hip_bodies: tuple[int, int] = eqx.field(static=True)
+    n_points: int = eqx.field(static=True)
+    d: int = eqx.field(static=True)
+
+
+def split_unknowns(y: Float[Array, "T n"], nc: int, m: int) -> tuple[Array, Array, Array]:
+    """``(q (T, nc), v (T, 2, M, 4), u (T, d))`` of the raveled unknowns ``[q | v | u]``."""
+    T = y.shape[0]
+    return y[:, :nc], y[:, nc:nc + 8 * m].reshape(T, 2, m, 4), y[:, nc + 8 * m:]
+
+
+def differences(q: Float[Array, "T nc"], dt) -> tuple[Array, Array]:
+    """The paper's differences of ``q`` (:func:`ddid_jax.kinematics.finite_differences`) in JAX."""
+    qd = jnp.concatenate([(q[1:2] - q[0:1]), q[1:] - q[:-1]], 0) / dt
+    acc = (q[2:] - 2.0 * q[1:-1] + q[:-2]) / dt**2
+    qdd = jnp.concatenate([acc[:1], acc, acc[-1:]], 0)
+    return qd, qdd
+
+
+class Linearization(NamedTuple):
+    """The MJX quantities of a window's frames and their exact Jacobians (``jax.jacfwd``) at the
+    motion ``q`` (frames first): the model the inner Levenberg-Marquardt works on.
+
+    ``gen*``: ``M qdd + C + G`` (nc,) and its derivatives by ``q``, ``qd``, ``qdd`` (nc, nc);
+    ``origin*`` (2, 3), ``jac*`` (2, nc, 6): each foot's body origin and wrench map
+    (:func:`ddid_jax.dynamics.frame_dynamics`); ``points*`` (2, M, 3) the contact points; ``hip*``
+    (2, 3) the hip centres; ``fwd*`` (3,) the root body's forward axis; ``pins*`` (P, 3) the
+    pinned points. Each ``*_q`` has a trailing ``nc`` axis.
+    """
+
+    q: Array
+    gen: Array
+    gen_q: Array
+    gen_qd: Array
+    gen_qdd: Array
+    origin: Array
+    origin_q: Array
+    jac: Array
+    jac_q: Array
+    points: Array
+    points_q: Array
+    hip: Array
+    hip_q: Array
+    fwd: Array
+    fwd_q: Array
+    pins: Array
+    pins_q: Array
+
+
+def _positions(model: BodyModel, q, data: "EditData"):
+    """Everything of one frame that depends on ``q`` alone (one kinematics pass)."""
+    z = jnp.zeros_like(q)
+    fd = dynamics.frame_dynamics(model, q, z, z)
+    pins = fd.xpos[data.pin_body] + jnp.einsum("pij,pj->pi", fd.xmat[data.pin_body], data.pin_point)
+    return fd.origin, fd.jac, fd.points, fd.xpos[jnp.asarray(data.hip_bodies)], fd.xmat[data.root_body][:, 0], pins
+
+
+@cached_jit
+def linearize_window(q: Float[Array, "T nc"], data: "EditData") -> Linearization:
+    """:class:`Linearization` of the window's motion ``q`` (exact Jacobians by ``jax.jacfwd``
+    through MJX, vmapped over frames; velocities and accelerations the paper's differences)."""
+    model = data.model
+    qd, qdd = differences(q, data.dt)
+
+    def one(a, b, c):
+        gen = lambda x, y, w: dynamics.generalized_force(model, x, y, w)  # noqa: E731
+        g = gen(a, b, c)
+        gq, gqd, gqdd = jax.jacfwd(gen, argnums=(0, 1, 2))(a, b, c)
+        pos = _positions(model, a, data)
+        dpos = jax.jacfwd(lambda x: _positions(model, x, data))(a)
+        return (g, gq, gqd, gqdd) + tuple(x for pair in zip(pos, dpos) for x in pair)
+
+    out = jax.vmap(one)(q, qd, qdd)
+    return Linearization(q, *out)
+
+
+class _Dyn(NamedTuple):
+    generalized: Array
+    origin: Array
+    jac: Array
+    points: Array
+    hip: Array
+    fwd: Array
+    pins: Array
+
+
+def _dynamics_model(q, qd, qdd, lin: Linearization, dt) -> _Dyn:
+    """The first-order model of the MJX quantities about ``lin`` at the motion ``q`` (frames first)."""
+    dq = q - lin.q
+    qd0, qdd0 = differences(lin.q, dt)
+    mv = lambda m, x: jnp.einsum("t...c,tc->t...", m, x)  # noqa: E731
+    return _Dyn(
+        generalized=lin.gen + mv(lin.gen_q, dq) + mv(lin.gen_qd, qd - qd0) + mv(lin.gen_qdd, qdd - qdd0),
+        origin=lin.origin + mv(lin.origin_q, dq), jac=lin.jac + mv(lin.jac_q, dq),
+        points=lin.points + mv(lin.points_q, dq), hip=lin.hip + mv(lin.hip_q, dq), fwd=lin.fwd + mv(lin.fwd_q, dq),
+        pins=lin.pins + mv(lin.pins_q, dq),
+    )
+
+
+def exact_dynamics(q, qd, qdd, data: "EditData") -> _Dyn:
+    """The MJX quantities of the motion ``q`` themselves (what :func:`_dynamics_model` models)."""
+    model = data.model
+    gen = jax.vmap(lambda a, b, c: dynamics.generalized_force(model, a, b, c))(q, qd, qdd)
+    origin, jac, points, hip, fwd, pins = jax.vmap(lambda a: _positions(model, a, data))(q)
+    return _Dyn(generalized=gen, origin=origin, jac=jac, points=points, hip=hip, fwd=fwd, pins=pins)
+
+
+def edit_residuals(y: Float[Array, "T n"], data: EditData, lin: Linearization | None = None) -> dict[str, Array]:
+    """Every term of Eq. 23 for a window's unknowns ``y`` (T, n), the MJX quantities from their
+    first-order model ``lin`` (exact at ``y``'s motion when ``lin`` was taken there), or, with
+    ``lin=None``, the exact objective (MJX evaluated at ``y``'s motion: what ``jax.grad`` of the
+    editing objective differentiates). Each leaf has the frame axis first (a leaf of length
+    ``T - w + 1`` couples ``w`` consecutive frames: what the banded solve needs)."""
+    model, clip, cfg, ecfg = data.model, data.clip, data.cfg, data.ecfg
+    nc = model.nc
+    q, v, u = split_unknowns(y, nc, data.n_points)
+    qd, qdd = differences(q, data.dt)
+    fd = exact_dynamics(q, qd, qdd, data) if lin is None else _dynamics_model(q, qd, qdd, lin, data.dt)
+    psi = jnp.arctan2(-fd.fwd[:, 2], fd.fwd[:, 0])
+    heading = jnp.stack([jnp.cos(psi), jnp.sin(psi)], -1)
+    frames = terms.Frame(
+        bias=fd.generalized, origin=fd.origin, jac=fd.jac, points=fd.points, contact=data.contact,
+        heading=heading, hip=fd.hip, kin=data.kin, pca=data.pca, gmm=data.gmm, prior_weight=data.prior_weight,
+    )
+    inner = jax.tree_util.tree_map(lambda x: x[1:-1], frames)
+    yk = terms.FrameUnknowns(v=v[1:-1], u=u[1:-1])
+    w_int = data.interior[:, None]
+    physical = jax.vmap(lambda a, f: terms.physical_residual(a, f, clip, cfg))(yk, inner) * w_int
+    prior_dyn = jax.vmap(lambda a, f: terms.prior_residual(a, f, clip, cfg))(yk, inner) * w_int
+    # the joints' kinematic features of the unknown motion against the local subspace
+    kin_joint = jnp.stack([q[1:-1], qd[1:-1], qdd[1:-1]], 1)[:, :, data.joint_cols]  # (T-2, 3, nj)
+    z_kin = (kin_joint - data.kin_mean) / data.kin_std
+    recon = jax.vmap(pca_mod.reconstruct)(inner.pca, yk.u)  # (T-2, D)
+    scale = jnp.sqrt(cfg.lambda_prior) * jnp.sqrt(inner.prior_weight) / jnp.sqrt(inner.pca.residual_variance)
+    prior_kin = (z_kin - recon[:, data.kin_rows]).reshape(z_kin.shape[0], -1) * scale[:, None] * w_int
+    # contact of every frame (smoothness) from the unknown motion's contact points
+    contact_valid = data.contact * data.valid[:, None]
+    _, force, cop3, tz = jax.vmap(lambda vv, p, c: terms.point_contact(vv, p, c, clip))(v, fd.points, contact_valid)
+    chi = wrench_to_chi(FootWrench(force, cop3, tz))
+    smooth = terms.smooth_residual(chi, contact_valid, clip, cfg) * (data.valid[2:] * data.valid[1:-1] * data.valid[:-2])[:, None]
+    # constraints
+    c_scale = jnp.sqrt(2.0 * ecfg.lambda_constraint)
+    pts = fd.points  # (T, 2, M, 3)
+    floor_axes = jnp.asarray([0, 2])
+    both = data.standing[1:] * data.standing[:-1]  # (T-1, 2, M)
+    slip = (pts[1:][..., floor_axes] - pts[:-1][..., floor_axes]) * both[..., None] / ecfg.constraint_scale_m
+    height = pts[..., UP] - data.floor
+    on_floor = (height - data.target_height) * data.standing / ecfg.constraint_scale_m
+    below = jnp.minimum(height, 0.0) * data.valid[:, None, None] / ecfg.constraint_scale_m
+    root = (q[:, data.root_cols] - data.q_ref[:, data.root_cols]) * data.root_weight / ecfg.root_scale_m
+    pins = (fd.pins - data.pin_target) * data.pin_weight[..., None] / ecfg.constraint_scale_m
+    close = (q - data.q_ref) * data.close_weight
+    gmm_w = jnp.sqrt(cfg.lambda_prior) * jnp.sqrt(data.prior_weight) * data.valid
+    return {
+        "physical": physical,
+        "prior_gmm": jax.vmap(gmm_mod.majorizer_residual)(data.gmm, u) * gmm_w[:, None],
+        "prior_dyn": prior_dyn,
+        "prior_kin": prior_kin,
+        "smooth": smooth,
+        "slip": c_scale * slip.reshape(slip.shape[0], -1),
+        "floor": c_scale * jnp.concatenate([on_floor.reshape(on_floor.shape[0], -1), below.reshape(below.shape[0], -1)], 1),
+        "root": c_scale * root,
+        "pins": c_scale * pins.reshape(pins.shape[0], -1),
+        "close": close,
+    }
+
+
+class _Args(eqx.Module):
+    data: EditData
+    lin: Linearization
+    y0: Array
+    prox: Array  # (n,) residual scale of y - y0 (the trust region about the linearization)
+
+
+def _objective(y, args: _Args):
+    r = edit_residuals(y, args.data, args.lin)
+    r["anchor"] = args.data.ecfg.anchor * (y - args.y0) + (y - args.y0) * args.prox
+    return r
+
+
+def energies(y: Float[Array, "T n"], data: EditData, lin: Linearization | None = None) -> dict[str, Array]:
+    """``0.5 |r|^2`` of each term of :func:`edit_residuals`."""
+    return {k: 0.5 * jnp.sum(r**2) for k, r in edit_residuals(y, data, lin).items()}
+
+
+@cached_jit
+def _energies(y: Float[Array, "T n"], data: EditData, lin: Linearization) -> dict[str, Array]:
+    return energies(y, data, lin)
+
+
+@cached_jit
+def inner_solve(y0: Float[Array, "T n"], data: EditData, lin: Linearization, prox: Array):
+    """One inner solve: optimistix Levenberg-Marquardt on the first-order model ``lin`` from
+    ``y0``, held near it by the trust-region term ``prox`` (per unknown), whose damped
+    Gauss-Newton steps are the block-banded Cholesky of
+    :class:`~ddid_jax.solver.banded.BandedLeastSquares` (bandwidth 2: the difference stencil).
+    Returns the unknowns (``y0`` if not finite), the result code, the steps and the model's
+    energies at the new unknowns."""
+    T = y0.shape[0]
+    ecfg = data.ecfg
+    lm = optx.LevenbergMarquardt(rtol=ecfg.rtol, atol=ecfg.atol, linear_solver=BandedLeastSquares(n_frames=T, bandwidth=2))
+    args = _Args(data=data, lin=lin, y0=y0, prox=prox)
+    sol = optx.least_squares(_objective, lm, y0, args=args, max_steps=ecfg.steps, throw=False)
+    finite = jnp.all(jnp.isfinite(sol.value))
+    y = jnp.where(finite, sol.value, y0)
+    code = jnp.where(finite, result_code(sol.result), 2)
+    return y, code, sol.stats["num_steps"], energies(y, data, lin)
+
+
+class WindowOutput(NamedTuple):
+    """A window's solution (frames first)."""
+
+    q: Array  # (T, nc)
+    point_forces: Array  # (T, 2, M, 3)
+    chi: Array  # (T, 2, 6)
+    generalized: Array  # (T, nc): M qdd + C + G - contact (actuated rows: torques; root rows: residual)
+    energy: dict  # term -> () energy 0.5 |r|^2
+
+
+@cached_jit
+def window_outputs(y: Float[Array, "T n"], data: EditData, lin: Linearization) -> WindowOutput:
+    """``q``, point forces, ``chi``, generalized forces and the energies of a window's unknowns
+    (``lin`` taken at ``y``'s motion: then every number is the exact dynamics')."""
+    model, clip = data.model, data.clip
+    q, v, u = split_unknowns(y, model.nc, data.n_points)
+    qd, qdd = differences(q, data.dt)
+    fd = _dynamics_model(q, qd, qdd, lin, data.dt)
+    frames = terms.Frame(
+        bias=fd.generalized, origin=fd.origin, jac=fd.jac, points=fd.points, contact=data.contact * data.valid[:, None],
+        heading=jnp.zeros((q.shape[0], 2)), hip=fd.hip, kin=data.kin, pca=data.pca, gmm=data.gmm,
+    )
+    ys = terms.FrameUnknowns(v=v, u=u)
+    f_pts, force, cop3, tz = jax.vmap(lambda a, f: terms.contact_state(a, f, clip))(ys, frames)
+    gen = jax.vmap(lambda a, f: terms.contact_generalized_force(a, f, clip))(ys, frames)
+    return WindowOutput(q=q, point_forces=f_pts, chi=wrench_to_chi(FootWrench(force, cop3, tz)), generalized=gen,
+                        energy=energies(y, data, lin))
+
+
+def solve_window(y0: np.ndarray, data: EditData, *, outer: int, prox_scale: np.ndarray,
+                 say: Callable[[str], None] = lambda s: None) -> tuple[np.ndarray, WindowOutput, dict[str, Any]]:
+    """Eq. 23 on one window by a trust-region sequence of inner solves.
+
+    Each outer iteration linearizes the MJX dynamics at the current motion
+    (:func:`linearize_window`: exact Jacobians by ``jax.jacfwd``), solves the objective with that
+    first-order model by :func:`inner_solve` within a trust region (``prox``: ``y - y_current``
+    over ``prox_scale``, scaled by a factor that halves after a successful step and grows four
+    times after a rejected one), and accepts the new motion when the *exact* objective (the
+    model re-taken at the new motion, where it is exact) went down. At a fixed point the
+    linearization is taken at the solution, so the stationarity is that of the exact objective.
+    Returns the unknowns, the outputs at them and the iteration log.
+    """
+    y = jnp.asarray(y0)
+    lin = linearize_window(y[:, :data.model.nc], data)
+    e = {k: float(v) for k, v in _energies(y, data, lin).items()}
+    start = dict(e)
+    factor = 1.0
+    log = []
+    steps_total = 0
+    code = 0
+    for it in range(outer):
+        prox = jnp.asarray(np.sqrt(factor) / prox_scale)
+        y_new, code, steps, _ = inner_solve(y, data, lin, prox)
+        steps_total += int(steps)
+        lin_new = linearize_window(y_new[:, :data.model.nc], data)
+        e_new = {k: float(v) for k, v in _energies(y_new, data, lin_new).items()}
+        total, total_new = sum(e.values()), sum(e_new.values())
+        accepted = bool(np.isfinite(total_new) and total_new < total)
+        log.append({"iteration": it, "energy": total_new, "accepted": accepted, "inner_steps": int(steps),
+                    "inner_result": result_name(int(code)), "trust_factor": factor})
+        say(f"outer iteration {it + 1}/{outer}: energy {total:.4g} -> {total_new:.4g} ({'accepted' if accepted else 'rejected'})")
+        if accepted:
+            change = (total - total_new) / max(total, 1e-12)
+            y, lin, e = y_new, lin_new, e_new
+            factor = max(factor / 2.0, 1e-3)
+            if change < 1e-4:
+                break
+        else:
+            factor *= 4.0
+    out = jax.tree_util.tree_map(np.asarray, window_outputs(y, data, lin))
+    stats = {"result": result_name(int(code)), "steps": steps_total, "outer": log,
+             "energy": {k: float(v) for k, v in out.energy.items()}, "energy_start": start}
+    return np.asarray(y), out, stats
+
+
+# ------------------------------------------------------------------------------------------------
+# The editor on a clip (host side)
+# ------------------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class EditResult:
+    """An edited motion with its contact and torques, under the edited physics.
+
+    ``q`` (T, nc) the edited motion on ``model.coordinate_names``; ``chi`` (T, 2, 6) per foot
+    (fx, fy, fz, cop_x, cop_z, tau_y); ``point_forces`` (T, 2, M, 3) N at each foot's contact
+    points; ``tau`` (T, na) joint torques (``model.actuated_index``); ``root_residual`` (T, nr);
+    ``model`` the edited model (gravity and masses); ``edit`` and ``constraints`` as used;
+    ``input_q`` the motion before the edit and ``input_chi`` / ``input_point_forces`` its
+    data-driven solution under the edited physics (the start); ``stats`` per window (result,
+    steps, energies per term); ``seconds`` per step.
+    """
+
+    time: np.ndarray
+    q: np.ndarray
+    chi: np.ndarray
+    point_forces: np.ndarray
+    tau: np.ndarray
+    root_residual: np.ndarray
+    contact: np.ndarray
+    planted: np.ndarray
+    floor_height: float
+    model: BodyModel
+    edit: Edit
+    constraints: Constraints
+    input_q: np.ndarray
+    input_chi: np.ndarray
+    input_point_forces: np.ndarray
+    input_tau: np.ndarray
+    stats: tuple[dict[str, Any], ...]
+    seconds: dict[str, float]
+
+    @property
+    def result(self) -> str:
+        """The worst optimiser result over the windows (``"successful"`` when all are)."""
+        return next((s["result"] for s in self.stats if s["result"] != "successful"), "successful")
+
+    def cop_height(self) -> np.ndarray:
+        return np.full(2, self.floor_height)
+
+
+def standing_points(points: Float[np.ndarray, "T 2 M 3"], planted: Bool[np.ndarray, "T 2"], floor: float,
+                    band_m: float = STANDING_BAND_M) -> tuple[np.ndarray, np.ndarray]:
+    """``(standing (T, 2, M) bool, target height (T, 2, M))`` of planted feet from the input's
+    contact points: a planted foot's points within ``band_m`` of its lowest point are standing,
+    and keep their height above that lowest point (which goes on the floor at ``floor``)."""
+    h = points[..., UP] - floor
+    rel = h - h.min(axis=-1, keepdims=True)
+    standing = planted[..., None] & (rel <= band_m)
+    return standing, np.where(standing, rel, 0.0)
+
+
+def _check_inputs(model: BodyModel, time, q, contact, planted) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+    from ddid_jax.kinematics import check_uniform
+
+    q = np.asarray(q, float)
+    if q.ndim != 2 or q.shape[1] != model.nc:
+        raise InputError(f"q must be (T, {model.nc}) for model {model.name!r}, got {q.shape}")
+    if q.shape[0] < 5:
+        raise InputError(f"editing needs at least 5 frames, got {q.shape[0]}")
+    if not np.isfinite(q).all():
+        raise InputError("the motion to edit has non-finite coordinates")
+    time = np.asarray(time, float)
+    if time.shape != (q.shape[0],):
+        raise InputError(f"time must have {q.shape[0]} samples, got {time.shape}")
+    dt = check_uniform(time)
+    contact = np.asarray(contact)
+    if contact.shape != (q.shape[0], 2) or contact.dtype != bool:
+        raise InputError(f"the contact schedule must be a ({q.shape[0]}, 2) bool array, got {contact.dtype} {contact.shape}")
+    planted = contact if planted is None else np.asarray(planted)
+    if planted.shape != contact.shape or planted.dtype != bool:
+        raise InputError(f"planted must be a ({q.shape[0]}, 2) bool array, got {planted.dtype} {planted.shape}")
+    return time, q, contact, planted, float(dt)
+
+
+def check_support(model: BodyModel, q, qd, qdd, contact, floor: float, threshold_bw: float = 0.3) -> None:
+    """Raises an :class:`InputError` when a frame without any foot in contact is not ballistic:
+    its motion needs more than ``threshold_bw`` body weights of external force (the root rows of
+    the host inverse dynamics with no contact), so no contact schedule-respecting edit exists."""
+    from ddid_jax.dynamics import host
+    from ddid_jax.evaluation.metrics import root_force_rows
+
+    none = ~contact.any(axis=1)
+    none[[0, -1]] = False
+    if not none.any():
+        return
+    idx = np.flatnonzero(none)
+    z = np.zeros((idx.size, 2, 3))
+    gen = host.generalized_forces(model, q[idx], qd[idx], qdd[idx], z, z + floor, np.zeros((idx.size, 2)))
+    rows = [model.root_index[i] for i in root_force_rows(model)]
+    need = np.linalg.norm(gen[:, rows], axis=1) / model.body_weight
+    bad = idx[need > threshold_bw]
+    if bad.size:
+        raise InputError(
+            f"the contact schedule has no support at {bad.size} frame(s) that are not ballistic "
+            f"(first {bad[:5].tolist()}: the motion there needs {need[need > threshold_bw].max():.2f} body weights of "
+            "external force); label the supporting foot in contact"
+        )
+
+
+def edit_motion(
+    model: BodyModel,
+    time: Float[np.ndarray, " T"],
+    q: Float[np.ndarray, "T nc"],
+    contact: Bool[np.ndarray, "T 2"],
+    prior: PriorData,
+    edit: Edit = Edit(),
+    *,
+    constraints: Constraints | None = None,
+    config: EditConfig = EditConfig(),
+    planted: Bool[np.ndarray, "T 2"] | None = None,
+    floor_height: float = 0.0,
+    height_m: float | None = None,
+    prior_config: PriorConfig = PriorConfig(),
+    on_stage: Callable[[str], None] | None = None,
+) -> EditResult:
+    """The motion closest to ``q`` that is physically valid under ``edit`` (Eq. 23).
+
+    Args:
+        model: the body (unedited); ``edit`` is applied to it (:meth:`Edit.apply`).
+        time: (T,) s, uniform.
+        q: (T, nc) the input motion on ``model.coordinate_names``.
+        contact: (T, 2) bool contact schedule (feet right, left): kept by the edit.
+        prior: the database the prior learns from (``Prior.data(model)``).
+        edit: friction, gravity, added masses.
+        constraints: default :func:`default_constraints` of the edit's kind.
+        config: weights and iterations.
+        planted: (T, 2) feet whose standing points must not slide (default ``contact``).
+        floor_height: the floor's height (m).
+        height_m: standing height for the prior's scales (None: from the model).
+        on_stage: called with a short text as each step starts (progress).
+
+    Raises:
+        InputError: a malformed input or edit, or a contact schedule with no support in a frame
+            that is not ballistic.
+    """
+    from ddid_jax.dynamics import host
+    from ddid_jax.kinematics import finite_differences
+    from ddid_jax.solver.terms import SolverConfig
+
+    require_x64("edit_motion")
+    say = on_stage or (lambda s: None)
+    timings: dict[str, float] = {}
+    t0 = time_mod.perf_counter()
+    time, q, contact, planted, dt = _check_inputs(model, time, q, contact, planted)
+    edit.check(model)
+    floor = _number(floor_height, "floor_height")
+    constraints = default_constraints(edit, model) if constraints is None else constraints
+    constraints.check(model, q.shape[0])
+    edited = edit.apply(model)
+    fps = 1.0 / dt
+    qd, qdd = finite_differences(q, dt)
+    check_support(edited, q, qd, qdd, contact, floor)
+    n = q.shape[0]
+
+    # -- the start: the input motion's data-driven solution under the edited physics
+    say("prior and start (data-driven solution of the input under the edit)")
+    cp = clip_priors(edited, q, qd, qdd, fps, contact, prior, height_m=height_m, prior_config=prior_config)
+    start = solve_clip(edited, q, qd, qdd, fps, contact, np.full(2, floor), prior, height_m=height_m,
+                       config=SolverConfig(mu=float(edit.mu)), prior_config=prior_config, priors=cp)
+    timings["start_s"] = time_mod.perf_counter() - t0
+
+    # -- per-frame constants
+    t1 = time_mod.perf_counter()
+    scales = cp.scales
+    layout = prior.layout
+    nj = len(layout.joints)
+    joint_cols = np.asarray([model.coordinate_names.index(j) for j in layout.joints], int)
+    base = ft.N_ROOT + nj
+    kin_rows = np.stack([o * base + ft.N_ROOT + np.arange(nj) for o in range(3)])
+    pts_in = host.foot_frames(edited, q, qd, qdd).points
+    standing, target_h = standing_points(pts_in, planted, floor)
+    if not constraints.planted:
+        standing = np.zeros_like(standing)
+    kinds = np.asarray(model.coordinate_kinds)
+    root_t = [i for i in model.root_index if kinds[i] == "translational"]
+    root_cols = np.asarray([c for k, c in enumerate(root_t) if k != model.up_axis] if len(root_t) == 3 else [], int)
+    close_scale = np.where(kinds == "translational", config.close_scale_m, config.close_scale_rad)
+    close_w = np.broadcast_to(np.sqrt(2.0 * float(constraints.closeness)) / close_scale, (n, model.nc)).copy()
+    if constraints.root_path != "path":
+        close_w[:, root_cols] = 0.0
+    keep = np.sqrt(2.0 * config.lambda_constraint) / config.keep_scale_rad
+    for c in constraints.keep_joints:
+        close_w[:, model.coordinate_names.index(c)] = keep
+    for f in constraints.keep_frames:
+        close_w[f] = keep
+    root_w = np.zeros((n, root_cols.size))
+    if constraints.root_path == "path":
+        root_w[:] = 1.0
+    elif constraints.root_path == "ends":
+        root_w[[0, -1]] = 1.0
+    elif constraints.root_path == "start":
+        root_w[0] = 1.0
+    pin_body = np.asarray([edited.body_id(p.body) for p in constraints.pins], int)
+    pin_point = np.asarray([p.point for p in constraints.pins], float).reshape(-1, 3)
+    pin_target = np.zeros((n, len(constraints.pins), 3))
+    pin_weight = np.zeros((n, len(constraints.pins)))
+    if constraints.pins:
+        xpos, xmat = host.body_frames(edited, q) if hasattr(host, "body_frames") else _body_frames(edited, q)
+        for k, p in enumerate(constraints.pins):
+            fr = np.asarray(p.frames, int)
+            pin_weight[fr, k] = 1.0
+            pin_target[:, k] = (xpos[:, pin_body[k]] + np.einsum("tij,j->ti", xmat[:, pin_body[k]], pin_point[k])
+                                if p.target is None else np.asarray(p.target, float))
+    m_pts = pts_in.shape[2]
+    act_names = [model.coordinate_names[i] for i in model.actuated_index]
+    n_kin = layout.n_kin
+    clip = terms.Clip(
+        row_scale=jnp.asarray(row_scales(edited, scales)),
+        actuated=jnp.asarray(model.actuated_index, dtype=int),
+        unactuated=jnp.asarray(model.root_index, dtype=int),
+        tau_features=jnp.asarray([act_names.index(j) for j in layout.joints], dtype=int),
+        cop_height=jnp.full(2, floor),
+        scales=ft.BodyScales(*[jnp.asarray(float(x)) for x in scales]),
+        basis=friction_basis(float(edit.mu)),
+        dyn_mean=jnp.asarray(prior.mean[n_kin:]),
+        dyn_std=jnp.asarray(prior.std[n_kin:]),
+        weight_scale=jnp.asarray(scales.gravity * scales.mass / (4.0 * m_pts)),
+    )
+    cfg = config.solver_config()
+    ecfg = config.as_arrays()
+    d = cp.priors.pca.mask.shape[1]
+    y_start = np.concatenate([q, start.unknowns_v.reshape(n, -1), start.unknowns_u], 1)
+    prox_scale = np.concatenate([np.where(kinds == "translational", config.trust_m, config.trust_rad),
+                                 np.full(y_start.shape[1] - model.nc, np.inf)])
+    per_frame = dict(
+        contact=contact.astype(float), standing=standing.astype(float), target_height=target_h, q_ref=q.copy(),
+        close_weight=close_w, root_weight=root_w, pin_target=pin_target, pin_weight=pin_weight,
+        pca=cp.priors.pca, gmm=cp.priors.gmm, kin=cp.kin_std,
+    )
+    timings["setup_s"] = time_mod.perf_counter() - t1
+
+    # -- the windows, in order; each holds the frames the previous windows own
+    t2 = time_mod.perf_counter()
+    starts = window_starts(n)
+    lengths = [min(n, WINDOW_FRAMES)] * len(starts)
+    owner, local = window_owners(lengths, starts, n)
+    block = int(np.ceil(min(n, WINDOW_FRAMES) / FRAME_BUCKET) * FRAME_BUCKET)
+    y_cur = y_start.copy()
+    done = np.zeros(n, bool)
+    outs, stats = [None] * n, []
+    q_out, chi_out, pf_out, gen_out = (np.zeros((n,) + s) for s in ((model.nc,), (2, 6), (2, m_pts, 3), (model.nc,)))
+    for k, (s0, m) in enumerate(zip(starts, lengths)):
+        say(f"editing window {k + 1}/{len(starts)} (frames {s0}-{s0 + m - 1})")
+        sl = slice(s0, s0 + m)
+        fields = {key: jax.tree_util.tree_map(lambda x: np.asarray(x)[sl], val) for key, val in per_frame.items()}
+        held = done[sl]
+        if held.any():  # frames an earlier window owns: held at its result
+            fields["q_ref"] = np.where(held[:, None], y_cur[sl, :model.nc], fields["q_ref"])
+            fields["close_weight"] = np.where(held[:, None], keep, fields["close_weight"])
+        weight = cp.frame_weight[sl] * reach_weights(cp.distance[sl])[1]
+        valid = np.arange(block) < m
+        interior = valid[1:-1] & (np.arange(1, block - 1) < m - 1)
+        padded = {key: jax.tree_util.tree_map(lambda x: jnp.asarray(pad_frames(np.asarray(x), block)), val) for key, val in fields.items()}
+        for key in ("contact", "standing", "pin_weight", "root_weight"):
+            padded[key] = padded[key] * jnp.asarray(valid, float).reshape((-1,) + (1,) * (padded[key].ndim - 1))
+        data = EditData(
+            model=edited, clip=clip, cfg=cfg, ecfg=ecfg, dt=jnp.asarray(dt), valid=jnp.asarray(valid, float),
+            interior=jnp.asarray(interior, float), floor=jnp.asarray(floor),
+            root_cols=jnp.asarray(root_cols, int), pin_body=jnp.asarray(pin_body, int), pin_point=jnp.asarray(pin_point),
+            prior_weight=jnp.asarray(pad_frames(weight, block)),
+            joint_cols=jnp.asarray(joint_cols), kin_rows=jnp.asarray(kin_rows),
+            kin_mean=jnp.asarray(prior.mean[kin_rows]), kin_std=jnp.asarray(prior.std[kin_rows]),
+            root_body=int(_root_body(edited)), hip_bodies=tuple(int(b) for b in _hip_bodies(edited)),
+            n_points=int(m_pts), d=int(d), **padded,
+        )
+        y_win, out, st = solve_window(pad_frames(y_cur[sl], block), data, outer=config.outer_steps,
+                                      prox_scale=prox_scale, say=lambda t: say(f"window {k + 1}/{len(starts)}: {t}"))
+        y_cur[sl] = y_win[:m]
+        take = owner[sl] == k
+        idx = np.arange(s0, s0 + m)[take]
+        q_out[idx], chi_out[idx], pf_out[idx], gen_out[idx] = (
+            out.q[:m][take], out.chi[:m][take], out.point_forces[:m][take], out.generalized[:m][take])
+        done[sl] |= take
+        stats.append({"window": [int(s0), int(s0 + m)], **st})
+    timings["solve_s"] = time_mod.perf_counter() - t2
+    timings["total_s"] = time_mod.perf_counter() - t0
+    w_in = start
+    from ddid_jax.dynamics.wrench import chi_to_wrench
+
+    pf_in = _point_forces_of(start.unknowns_v, float(edit.mu), scales, contact, m_pts)
+    return EditResult(
+        time=time, q=q_out, chi=chi_out, point_forces=pf_out, tau=gen_out[:, list(model.actuated_index)],
+        root_residual=gen_out[:, list(model.root_index)], contact=contact, planted=planted, floor_height=floor,
+        model=edited, edit=edit, constraints=constraints, input_q=q, input_chi=np.asarray(w_in.chi),
+        input_point_forces=pf_in, input_tau=np.asarray(w_in.tau), stats=tuple(stats), seconds=timings,
+    )
+
+
+def _point_forces_of(v: np.ndarray, mu: float, scales, contact: np.ndarray, m_pts: int) -> np.ndarray:
+    """Point forces (T, 2, M, 3) of pyramid unknowns ``v`` (:func:`ddid_jax.solver.terms.point_contact`)."""
+    w = scales.gravity * scales.mass / (4.0 * m_pts) * np.logaddexp(0.0, v)
+    f = np.einsum("tfmk,kx->tfmx", w, np.asarray(friction_basis(mu)))
+    return f * contact[:, :, None, None]
+
+
+def _root_body(model: BodyModel) -> int:
+    return ft._root_body(model)
+
+
+def _hip_bodies(model: BodyModel) -> tuple[int, int]:
+    return ft._hip_bodies(model)
+
+
+def _body_frames(model: BodyModel, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Every body's world position (T, nbody, 3) and orientation (T, nbody, 3, 3) on the host."""
+    import mujoco
+
+    qpos = np.asarray(jax.vmap(model.cmap.qpos)(jnp.asarray(q)))
+    data = mujoco.MjData(model.mj_model)
+    xpos = np.empty((q.shape[0], model.mj_model.nbody, 3))
+    xmat = np.empty((q.shape[0], model.mj_model.nbody, 3, 3))
+    for t in range(q.shape[0]):
+        data.qpos[:] = qpos[t]
+        mujoco.mj_kinematics(model.mj_model, data)
+        xpos[t], xmat[t] = data.xpos, data.xmat.reshape(-1, 3, 3)
+    return xpos, xmat

@@ -1,0 +1,203 @@
+"""Editing and filtering a database trial: what ``ddid edit`` and ``ddid filter`` run.
+
+:func:`edit_trial` loads a trial of a preprocessed database with its subject's model, takes the
+prior from the *other* subjects (leave-subject-out: the edited trial's own forces never reach the
+prior), the contact schedule from the plates (or, for a trial without them, from the
+kinematics), the floor from the plates' surface, and runs :func:`ddid_jax.edit.editor.edit_motion`.
+:func:`filter_trial` does the same with no physical change, optionally after corrupting the trial
+with seeded foot skate (:func:`ddid_jax.edit.foot_lock.add_foot_skate`), and scores the
+kinematic foot-lock baseline beside it. :func:`edit_summary` is the JSON of either: the
+:data:`ddid_jax.edit.validity.VALIDITY_KEYS` of the input and the output, measured on the host
+(MuJoCo C) outside the editor, plus the edit and the timings.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from ddid_jax.edit.editor import Constraints, Edit, EditConfig, EditResult, edit_motion
+from ddid_jax.edit.validity import motion_validity
+from ddid_jax.errors import InputError
+
+__all__ = ["edit_summary", "edit_trial", "filter_trial", "gait_numbers", "write_edit_result"]
+
+PathLike = str | os.PathLike
+
+
+def _load(db: PathLike, trial: str, exclude: str):
+    from ddid_jax.api import Database, build_prior
+
+    with Database(db) as d:
+        if trial not in d.trial_names():
+            raise InputError(f"no trial {trial!r} in the database (see `ddid list --db {db}`)")
+        tr = d.load_trial(trial)
+    key = tr.subject if exclude == "subject" else tr.name
+    prior = build_prior(db, exclude=key)
+    contact = tr.contact
+    if contact is None:
+        from ddid_jax.contact import labels_from_kinematics
+
+        contact = labels_from_kinematics(tr.model, tr.q, tr.qd, tr.fps)
+    return tr, prior, np.asarray(contact, bool)
+
+
+def edit_trial(
+    db: PathLike,
+    trial: str,
+    edit: Edit,
+    *,
+    constraints: Constraints | None = None,
+    config: EditConfig = EditConfig(),
+    exclude: str = "subject",
+    on_stage: Callable[[str], None] | None = None,
+) -> EditResult:
+    """:func:`~ddid_jax.edit.editor.edit_motion` of database trial ``trial`` under ``edit``, with
+    the prior of the database less the trial's subject (``exclude="subject"``) or the trial."""
+    tr, prior, contact = _load(db, trial, exclude)
+    return edit_motion(
+        tr.model, tr.time, tr.q, contact, prior.data(tr.model), edit, constraints=constraints, config=config,
+        floor_height=float(np.mean(tr.cop_height)), height_m=tr.height_m, on_stage=on_stage,
+    )
+
+
+def filter_trial(
+    db: PathLike,
+    trial: str,
+    *,
+    skate_seed: int | None = None,
+    config: EditConfig = EditConfig(),
+    exclude: str = "subject",
+    on_stage: Callable[[str], None] | None = None,
+) -> tuple[EditResult, dict[str, Any]]:
+    """The foot-skate filter (Section 6.2) of database trial ``trial``: the editor with no
+    physical change and the ``"none"`` constraints (planted feet stay and sit on the floor, the
+    root keeps its path), on the trial itself or, with ``skate_seed``, on the trial corrupted by
+    :func:`~ddid_jax.edit.foot_lock.add_foot_skate` (that seed). Returns the result and the
+    extras of the summary: the clean motion (when corrupted) and the foot-lock baseline."""
+    from ddid_jax.edit.foot_lock import add_foot_skate, foot_lock
+
+    tr, prior, contact = _load(db, trial, exclude)
+    clean = tr.q
+    noisy = clean if skate_seed is None else add_foot_skate(tr.model, clean, contact, seed=int(skate_seed), fps=tr.fps)
+    if on_stage:
+        on_stage("foot-lock baseline")
+    locked = foot_lock(tr.model, noisy, contact, fps=tr.fps)
+    res = edit_motion(
+        tr.model, tr.time, noisy, contact, prior.data(tr.model), Edit(), constraints=Constraints(root_path="path"),
+        config=config, floor_height=float(np.mean(tr.cop_height)), height_m=tr.height_m, on_stage=on_stage,
+    )
+    return res, {"clean_q": None if skate_seed is None else clean, "foot_lock_q": locked}
+
+
+def gait_numbers(result: EditResult, q: np.ndarray, chi: np.ndarray) -> dict[str, float]:
+    """Froude number ``v^2 / (g L)`` (mean horizontal root speed, edited |g|, leg length) and the
+    fractions of frames in double support and in flight of the contact schedule."""
+    from ddid_jax.prior.features import body_scales
+
+    s = body_scales(result.model)
+    kinds = np.asarray(result.model.coordinate_kinds)
+    root_t = [i for i in result.model.root_index if kinds[i] == "translational"]
+    horiz = [c for k, c in enumerate(root_t) if k != result.model.up_axis] if len(root_t) == 3 else []
+    dur = float(result.time[-1] - result.time[0])
+    speed = float(np.linalg.norm(q[-1, horiz] - q[0, horiz]) / dur) if horiz and dur > 0 else math.nan
+    c = result.contact
+    return {
+        "froude": speed**2 / (s.gravity * s.leg_length) if math.isfinite(speed) else math.nan,
+        "speed_m_s": speed,
+        "double_support_frac": float(c.all(axis=1).mean()),
+        "flight_frac": float((~c.any(axis=1)).mean()),
+    }
+
+
+def _validity(result: EditResult, q, chi, pf) -> dict[str, Any]:
+    return motion_validity(
+        result.model, result.time, q, chi[..., :3], chi[..., 3:5], chi[..., 5], result.contact,
+        mu=float(result.edit.mu), floor_height=result.floor_height, input_q=result.input_q, point_forces=pf,
+        planted=result.planted,
+    )
+
+
+def edit_summary(result: EditResult, trial: str, extras: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The JSON of an edit or a filter: ``input`` and ``output`` each with the validity keys
+    (host inverse dynamics under the edited physics), the gait numbers, ``seconds``; the edit;
+    the optimiser's stats. With ``extras`` of :func:`filter_trial`: ``joint_error_to_clean_deg_rms``
+    (input and output) and the foot-lock baseline's keys under ``foot_lock``."""
+    model = result.model
+    out: dict[str, Any] = {"trial": trial, **result.edit.as_dict(model),
+                           "body_weight_n": float(model.body_weight), "mass_kg": float(model.mass)}
+    vin = _validity(result, result.input_q, result.input_chi, result.input_point_forces)
+    vout = _validity(result, result.q, result.chi, result.point_forces)
+    vin.update(gait_numbers(result, result.input_q, result.input_chi))
+    vout.update(gait_numbers(result, result.q, result.chi))
+    vout["seconds"] = float(result.seconds.get("total_s", math.nan))
+    vin["seconds"] = float(result.seconds.get("start_s", math.nan))
+    out["input"], out["output"] = vin, vout
+    out["result"] = result.result
+    out["windows"] = list(result.stats)
+    out["constraints"] = {"planted": result.constraints.planted, "root_path": result.constraints.root_path,
+                          "closeness": float(result.constraints.closeness), "pins": len(result.constraints.pins),
+                          "keep_joints": list(result.constraints.keep_joints), "keep_frames": list(result.constraints.keep_frames)}
+    if extras:
+        clean = extras.get("clean_q")
+        if clean is not None:
+            out["input"]["joint_error_to_clean_deg_rms"] = _joint_rms(model, result.input_q, clean)
+            out["output"]["joint_error_to_clean_deg_rms"] = _joint_rms(model, result.q, clean)
+        locked = extras.get("foot_lock_q")
+        if locked is not None:
+            # the baseline moves only the legs; its contact is the input's data-driven one
+            v = motion_validity(model, result.time, locked, result.input_chi[..., :3], result.input_chi[..., 3:5],
+                                result.input_chi[..., 5], result.contact, mu=float(result.edit.mu),
+                                floor_height=result.floor_height, input_q=result.input_q,
+                                point_forces=result.input_point_forces, planted=result.planted)
+            if clean is not None:
+                v["joint_error_to_clean_deg_rms"] = _joint_rms(model, locked, clean)
+            out["foot_lock"] = v
+    return out
+
+
+def _joint_rms(model, q, ref) -> float:
+    kinds = np.asarray(model.coordinate_kinds)
+    cols = [i for i in range(model.nc) if kinds[i] == "rotational" and i not in set(model.root_index)]
+    return float(np.degrees(np.sqrt(np.mean(np.square(np.asarray(q)[:, cols] - np.asarray(ref)[:, cols])))))
+
+
+def write_edit_result(path: PathLike, result: EditResult, summary: dict[str, Any]) -> Path:
+    """The edited motion and its contact as HDF5, atomically: ``time``, ``q``, ``input_q``,
+    ``chi`` / ``input_chi`` (T, 2, 6), ``point_forces`` (T, 2, M, 3), ``tau`` / ``input_tau`` on
+    ``actuated_names``, ``root_residual``, ``contact``, ``planted``; the summary as a JSON
+    attribute."""
+    import json
+
+    import h5py
+
+    from ddid_jax.estimate import check_output_path
+    from ddid_jax.io.database import atomic_write
+    from ddid_jax.io.records import CHI_FIELDS
+
+    p = check_output_path(path, "result")
+    model = result.model
+
+    def fill(f: h5py.File) -> None:
+        f.attrs.update({"format": "ddid_jax.edit", "version": 1, "chi_fields": list(CHI_FIELDS), "feet": ["r", "l"],
+                        "summary": json.dumps(summary, default=float), "floor_height_m": result.floor_height})
+        f["time"] = result.time
+        f["q"] = result.q
+        f["input_q"] = result.input_q
+        f["coordinate_names"] = np.array(list(model.coordinate_names), dtype=h5py.string_dtype())
+        f["chi"] = result.chi
+        f["input_chi"] = result.input_chi
+        f["point_forces"] = result.point_forces
+        f["tau"] = result.tau
+        f["input_tau"] = result.input_tau
+        f["actuated_names"] = np.array([model.coordinate_names[i] for i in model.actuated_index], dtype=h5py.string_dtype())
+        f["root_residual"] = result.root_residual
+        f["contact"] = result.contact
+        f["planted"] = result.planted
+
+    atomic_write(p, fill)
+    return p

@@ -1,0 +1,145 @@
+"""Physics-based motion editing (issue 13, paper Section 6.1) over trials and edits.
+
+    python experiments/editing.py --db dev.h5 [--trials T1,T2] [--edits E1,E2] [--results-dir experiments/results]
+        [--no-synthetic] [--resume]
+
+Edits (names for ``--edits``): ``mu0.8``, ``mu0.2``, ``mu0.1``, ``mu0.05`` (friction), ``moon``
+(gravity 1.62 m/s^2), ``heavy_foot`` (10 kg at ``calcn_r``). Trials: the dev walks (Gait2354 walk1,
+Rajagopal walk, Arnold 2013 walk3; prior: the database's other subjects) and, unless
+``--no-synthetic``, a 2 s synthetic walk of the 44-DOF body (1.75 m, 70 kg; prior: the embedded
+synthetic library). Every result is checked outside the editor
+(:func:`ddid_jax.edit.validity.motion_validity`: host MuJoCo inverse dynamics under the edited
+physics) and written to ``editing.json`` after each edit (``--resume`` skips the edits already
+there), with ``editing.md`` (one table per edit) beside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import ddid_jax
+
+DEV_WALKS = ("OpenSimGait2354_Walk/subject01/walk1", "Rajagopal2016_Walk/subject_walk/walk", "Arnold2013_Walk/subject02/walk3")
+SYNTHETIC = "synthetic/skeleton44/walk"
+EDITS = ("mu0.8", "moon", "heavy_foot", "mu0.2", "mu0.1", "mu0.05")
+
+
+def make_edit(name: str):
+    from ddid_jax.edit.editor import AddedMass, Edit
+
+    if name.startswith("mu"):
+        return Edit(mu=float(name[2:]))
+    if name == "moon":
+        return Edit(gravity=(0.0, -1.62, 0.0))
+    if name == "heavy_foot":
+        return Edit(added_mass=(AddedMass("calcn_r", 10.0),))
+    raise SystemExit(f"unknown edit {name!r}; choose from {', '.join(EDITS)}")
+
+
+def run_one(db: str | None, trial: str, edit_name: str) -> dict:
+    from ddid_jax.edit.editor import edit_motion
+    from ddid_jax.edit.run import edit_summary, edit_trial
+
+    edit = make_edit(edit_name)
+    t0 = time.perf_counter()
+    if trial == SYNTHETIC:
+        from ddid_jax.model.skeleton import skeleton44
+        from ddid_jax.synth.walking import walk
+
+        model = skeleton44(1.75, 70.0)
+        mot = walk(model, duration_s=2.0)
+        result = edit_motion(model, mot.time, mot.q, mot.contact, ddid_jax.default_prior().data(model), edit, height_m=1.75)
+    else:
+        result = edit_trial(db, trial, edit)
+    s = edit_summary(result, trial)
+    s["edit_name"] = edit_name
+    s["wall_s"] = time.perf_counter() - t0
+    return s
+
+
+def _f(x, fmt=".2f"):
+    if isinstance(x, list):
+        return "/".join(_f(v, fmt) for v in x)
+    return "n/a" if x is None or (isinstance(x, float) and not math.isfinite(x)) else format(x, fmt)
+
+
+def write_markdown(path: Path, results: list[dict]) -> None:
+    lines = ["# Motion editing (issue 13)", "",
+             "Written by `python experiments/editing.py`; every number measured outside the editor "
+             "(host MuJoCo inverse dynamics of the edited motion with its contact, under the edited physics). "
+             "`in`/`out`: the input motion with its data-driven contact under the edited physics / the edited motion.", ""]
+    for edit in EDITS:
+        rows = [r for r in results if r.get("edit_name") == edit]
+        if not rows:
+            continue
+        lines += [f"## {edit}", "",
+                  "| trial | result | root F % BW mean / max (in -> out) | peak friction r/l (in -> out) | cone out | COP out | slip mm/frame | penetration mm | float mm | joint change deg | root change cm | mean vGRF N (in -> out) | step m | cadence /min | Froude | s |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        for r in rows:
+            i, o = r["input"], r["output"]
+            lines.append(
+                f"| {r['trial']} | {r['result']} | {_f(i['root_residual_force_pct_bw_mean'])} / {_f(i['root_residual_force_pct_bw_max'])} -> "
+                f"{_f(o['root_residual_force_pct_bw_mean'])} / {_f(o['root_residual_force_pct_bw_max'])} | "
+                f"{_f(i['peak_friction_ratio'], '.3f')} -> {_f(o['peak_friction_ratio'], '.3f')} | {_f(o['cone_violation_frac'], '.3f')} | "
+                f"{_f(o['cop_outside_frac'], '.3f')} | {_f(o['slip_mm_per_frame'])} | {_f(o['penetration_mm'])} | {_f(o['float_mm'])} | "
+                f"{_f(o['joint_change_deg_rms'])} | {_f(o['root_change_cm_rms'])} | {_f(i['mean_vertical_grf_n'], '.1f')} -> {_f(o['mean_vertical_grf_n'], '.1f')} | "
+                f"{_f(i['step_length_m'], '.3f')} -> {_f(o['step_length_m'], '.3f')} | {_f(i['cadence_steps_per_min'], '.1f')} -> {_f(o['cadence_steps_per_min'], '.1f')} | "
+                f"{_f(o['froude'], '.3f')} | {_f(r['wall_s'], '.0f')} |"
+            )
+        lines.append("")
+    path.write_text("\n".join(lines) + "\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--db", help="preprocessed database of the dev data (ddid import + ddid preprocess)")
+    p.add_argument("--trials", help="comma-separated trials (default: the dev walks and the synthetic walk)")
+    p.add_argument("--edits", help=f"comma-separated edits (default: {','.join(EDITS)})")
+    p.add_argument("--results-dir", default="experiments/results")
+    p.add_argument("--no-synthetic", action="store_true")
+    p.add_argument("--resume", action="store_true", help="skip the trial/edit pairs already in editing.json")
+    a = p.parse_args(argv)
+    ddid_jax.configure()
+    out = Path(a.results_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    js = out / "editing.json"
+    trials = a.trials.split(",") if a.trials else ([t for t in DEV_WALKS] if a.db else []) + ([] if a.no_synthetic else [SYNTHETIC])
+    edits = a.edits.split(",") if a.edits else list(EDITS)
+    for e in edits:
+        make_edit(e)
+    results = json.loads(js.read_text())["results"] if a.resume and js.is_file() else []
+    done = {(r["trial"], r["edit_name"]) for r in results}
+    from ddid_jax.evaluation.protocols import write_json_atomic
+
+    for edit in edits:
+        for trial in trials:
+            if (trial, edit) in done:
+                continue
+            if trial != SYNTHETIC and not a.db:
+                raise SystemExit("--db is needed for the database trials")
+            print(f"{trial}: {edit} ...", flush=True)
+            try:
+                r = run_one(a.db, trial, edit)
+            except Exception as exc:  # noqa: BLE001 - reported, the others still run
+                r = {"trial": trial, "edit_name": edit, "error": f"{type(exc).__name__}: {exc}"}
+                print(f"  failed: {r['error']}", flush=True)
+            else:
+                o = r["output"]
+                print(f"  {r['result']}: root {o['root_residual_force_pct_bw_mean']:.2f}/{o['root_residual_force_pct_bw_max']:.2f} % BW, "
+                      f"friction {_f(o['peak_friction_ratio'], '.3f')}, slip {o['slip_mm_per_frame']:.2f} mm, "
+                      f"change {o['joint_change_deg_rms']:.2f} deg, {r['wall_s']:.0f} s", flush=True)
+            results.append(r)
+            write_json_atomic(js, {"command": "python " + " ".join([sys.argv[0]] + (argv or sys.argv[1:])), "results": results})
+            write_markdown(out / "editing.md", [x for x in results if "error" not in x])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

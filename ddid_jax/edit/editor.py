@@ -239,6 +239,9 @@ class Constraints:
         closeness: weight of the weak pull of every coordinate towards the input (units of
             ``EditConfig.close_scale_rad`` / ``_m``): picks the solution nearest the input where
             the other terms leave freedom.
+        keep_ends: the first and last ``keep_ends`` frames are held at the input (strongly), so
+            that the clip starts and ends in the input's state (its velocities included: the
+            clip's change of momentum is the input's).
 
     The contact schedule is always kept: a foot carries force only in its contact frames.
     """
@@ -249,6 +252,7 @@ class Constraints:
     keep_joints: tuple[str, ...] = ()
     keep_frames: tuple[int, ...] = ()
     closeness: float = 1.0
+    keep_ends: int = 0
 
     def check(self, model: BodyModel, n_frames: int) -> None:
         if self.root_path not in ROOT_PATH_MODES:
@@ -265,6 +269,8 @@ class Constraints:
                 raise InputError(f"pin on unknown body {p.body!r}")
             if not p.frames or any(not (isinstance(f, (int, np.integer)) and 0 <= f < n_frames) for f in p.frames):
                 raise InputError(f"pin on {p.body}: frames must be indices in 0..{n_frames - 1}, got {p.frames!r}")
+        if not (isinstance(self.keep_ends, (int, np.integer)) and 0 <= self.keep_ends <= n_frames // 2):
+            raise InputError(f"keep_ends must be a number of frames in 0..{n_frames // 2}, got {self.keep_ends!r}")
         c = _number(self.closeness, "closeness")
         if c < 0:
             raise InputError(f"closeness must be non-negative, got {self.closeness}")
@@ -273,8 +279,8 @@ class Constraints:
 DEFAULT_CONSTRAINTS: dict[str, Constraints] = {
     "friction": Constraints(planted=True, root_path="start"),
     "gravity": Constraints(planted=True, root_path="start"),
-    "mass": Constraints(planted=True, root_path="path"),
-    "none": Constraints(planted=True, root_path="path"),
+    "mass": Constraints(planted=True, root_path="path", keep_ends=2),
+    "none": Constraints(planted=True, root_path="path", keep_ends=2),
 }
 """The constraints each kind of edit uses by default, and why:
 
@@ -284,7 +290,8 @@ DEFAULT_CONSTRAINTS: dict[str, Constraints] = {
   root's exact path would leave the optimiser no freedom to lower them).
 * ``gravity``: as friction (the vertical and horizontal momentum budget changes with gravity).
 * ``mass`` (an added load): the motion can stay as it is (the torques and contact adjust), so
-  the root keeps its whole horizontal path; the feet stay planted.
+  the root keeps its whole horizontal path, the clip's two first and last frames are held (it
+  starts and ends as the input does), and the feet stay planted.
 * ``none``: no physical change (the foot-skate filter): as ``mass``.
 
 The most restrictive kind of a combined edit wins in this order: friction, gravity, mass.
@@ -855,6 +862,9 @@ def edit_motion(
         close_w[:, model.coordinate_names.index(c)] = keep
     for f in constraints.keep_frames:
         close_w[f] = keep
+    if constraints.keep_ends:
+        close_w[:constraints.keep_ends] = keep
+        close_w[n - constraints.keep_ends:] = keep
     root_w = np.zeros((n, root_cols.size))
     if constraints.root_path == "path":
         root_w[:] = 1.0

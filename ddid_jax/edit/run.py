@@ -6,7 +6,9 @@ prior), the contact schedule from the plates (or, for a trial without them, from
 kinematics), the floor from the plates' surface, and runs :func:`ddid_jax.edit.editor.edit_motion`.
 :func:`filter_trial` does the same with no physical change, optionally after corrupting the trial
 with seeded foot skate (:func:`ddid_jax.edit.foot_lock.add_foot_skate`), and scores the
-kinematic foot-lock baseline beside it. :func:`edit_summary` is the JSON of either: the
+kinematic foot-lock baseline beside it. The contact schedule is the plates' labels where a plate
+measured the foot and the kinematic labels (:func:`ddid_jax.contact.labels_from_kinematics`)
+elsewhere. :func:`edit_summary` is the JSON of either: the
 :data:`ddid_jax.edit.validity.VALIDITY_KEYS` of the input and the output, measured on the host
 (MuJoCo C) outside the editor, plus the edit and the timings.
 """
@@ -24,7 +26,7 @@ from ddid_jax.edit.editor import Constraints, Edit, EditConfig, EditResult, edit
 from ddid_jax.edit.validity import motion_validity
 from ddid_jax.errors import InputError
 
-__all__ = ["edit_summary", "edit_trial", "filter_trial", "gait_numbers", "write_edit_result"]
+__all__ = ["com_sequence", "momentum_balance", "edit_summary", "edit_trial", "filter_trial", "gait_numbers", "write_edit_result"]
 
 PathLike = str | os.PathLike
 
@@ -38,12 +40,16 @@ def _load(db: PathLike, trial: str, exclude: str):
         tr = d.load_trial(trial)
     key = tr.subject if exclude == "subject" else tr.name
     prior = build_prior(db, exclude=key)
-    contact = tr.contact
-    if contact is None:
-        from ddid_jax.contact import labels_from_kinematics
+    from ddid_jax.contact import labels_from_kinematics
 
-        contact = labels_from_kinematics(tr.model, tr.q, tr.qd, tr.fps)
-    return tr, prior, np.asarray(contact, bool)
+    kinematic = np.asarray(labels_from_kinematics(tr.model, tr.q, tr.qd, tr.fps), bool)
+    plates = tr.contact
+    if plates is None:
+        return tr, prior, kinematic
+    # the plates' labels where a plate measured the foot, the kinematics' elsewhere (a long walk
+    # leaves the plates: its other steps would otherwise look like frames without support)
+    measured = np.asarray(tr.record.measured, bool)
+    return tr, prior, np.where(measured, np.asarray(plates, bool), kinematic)
 
 
 def edit_trial(
@@ -88,7 +94,7 @@ def filter_trial(
         on_stage("foot-lock baseline")
     locked = foot_lock(tr.model, noisy, contact, fps=tr.fps)
     res = edit_motion(
-        tr.model, tr.time, noisy, contact, prior.data(tr.model), Edit(), constraints=Constraints(root_path="path"),
+        tr.model, tr.time, noisy, contact, prior.data(tr.model), Edit(), constraints=Constraints(root_path="path", keep_ends=2),
         config=config, floor_height=float(np.mean(tr.cop_height)), height_m=tr.height_m, on_stage=on_stage,
     )
     return res, {"clean_q": None if skate_seed is None else clean, "foot_lock_q": locked}
@@ -114,6 +120,42 @@ def gait_numbers(result: EditResult, q: np.ndarray, chi: np.ndarray) -> dict[str
     }
 
 
+def com_sequence(model, q: np.ndarray) -> np.ndarray:
+    """The whole-body centre of mass (T, 3) of ``model`` (its runtime masses) on the host."""
+    import jax
+    import jax.numpy as jnp
+    import mujoco
+
+    xipos = np.empty((q.shape[0], model.mj_model.nbody, 3))
+    qpos = np.asarray(jax.vmap(model.cmap.qpos)(jnp.asarray(q)))
+    c_model = model.mj_model
+    mass = np.asarray(model.body_masses)
+    data = mujoco.MjData(c_model)
+    for t in range(q.shape[0]):
+        data.qpos[:] = qpos[t]
+        mujoco.mj_kinematics(c_model, data)
+        xipos[t] = data.xipos
+    return np.einsum("b,tbx->tx", mass, xipos) / mass.sum()
+
+
+def momentum_balance(model, time: np.ndarray, q: np.ndarray, vertical_grf: np.ndarray) -> dict[str, float]:
+    """Newton's law for the whole body over frames 1..T-2: the mean vertical GRF there against
+    ``m |g|`` plus the change of vertical momentum over that time (COM velocity by central
+    differences of the host COM; ``vertical_grf`` (T,) N, both feet)."""
+    com = com_sequence(model, q)
+    up = model.up_axis
+    dt = float(time[1] - time[0])
+    v = (com[2:, up] - com[:-2, up]) / (2 * dt)  # frames 1..T-2
+    m, g = float(model.mass), float(np.linalg.norm(model.gravity))
+    duration = float(time[-2] - time[1])
+    expected = m * g + m * (v[-1] - v[0]) / duration
+    # the trapezoid mean of the force over [t1, t_{T-2}] is what the momentum change integrates
+    f = np.asarray(vertical_grf)[1:-1]
+    mean = float((f[1:] + f[:-1]).sum() * dt / 2 / duration)
+    return {"weight_n": m * g, "momentum_change_n": m * (v[-1] - v[0]) / duration, "vertical_grf_n": mean,
+            "expected_vertical_grf_n": expected, "balance_error_pct": 100.0 * (mean - expected) / expected}
+
+
 def _validity(result: EditResult, q, chi, pf) -> dict[str, Any]:
     return motion_validity(
         result.model, result.time, q, chi[..., :3], chi[..., 3:5], chi[..., 5], result.contact,
@@ -134,6 +176,8 @@ def edit_summary(result: EditResult, trial: str, extras: dict[str, Any] | None =
     vout = _validity(result, result.q, result.chi, result.point_forces)
     vin.update(gait_numbers(result, result.input_q, result.input_chi))
     vout.update(gait_numbers(result, result.q, result.chi))
+    vin["momentum_balance"] = momentum_balance(model, result.time, result.input_q, result.input_chi[..., 1].sum(1))
+    vout["momentum_balance"] = momentum_balance(model, result.time, result.q, result.chi[..., 1].sum(1))
     vout["seconds"] = float(result.seconds.get("total_s", math.nan))
     vin["seconds"] = float(result.seconds.get("start_s", math.nan))
     out["input"], out["output"] = vin, vout
@@ -141,6 +185,7 @@ def edit_summary(result: EditResult, trial: str, extras: dict[str, Any] | None =
     out["windows"] = list(result.stats)
     out["constraints"] = {"planted": result.constraints.planted, "root_path": result.constraints.root_path,
                           "closeness": float(result.constraints.closeness), "pins": len(result.constraints.pins),
+                          "keep_ends": int(result.constraints.keep_ends),
                           "keep_joints": list(result.constraints.keep_joints), "keep_frames": list(result.constraints.keep_frames)}
     if extras:
         clean = extras.get("clean_q")

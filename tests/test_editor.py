@@ -1,0 +1,123 @@
+"""The motion editor (Eq. 23) on a short synthetic walk, checked outside the editor.
+
+One 1 s, 100 fps walk of the 44-DOF body (the synthetic library's generator; prior: the embedded
+library) is edited with a 10 kg load at the right calcaneus: the editing objective's gradients are
+checked against finite differences (``jax.test_util.check_grads``, with respect to the motion,
+the friction coefficient, gravity and the segment masses), and the edited motion is judged by the
+host MuJoCo inverse dynamics under the edited masses (``motion_validity``): small root residual,
+every point force in the pyramid, COP on the foot, planted feet still, and the mean vertical GRF
+raised by the load's weight.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import ddid_jax
+
+ddid_jax.configure()
+
+import equinox as eqx  # noqa: E402
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+from jax.test_util import check_grads  # noqa: E402
+
+from ddid_jax.contact import friction_basis  # noqa: E402
+from ddid_jax.edit import editor as ed  # noqa: E402
+from ddid_jax.edit.run import momentum_balance  # noqa: E402
+from ddid_jax.edit.validity import motion_validity  # noqa: E402
+from ddid_jax.model.skeleton import skeleton44  # noqa: E402
+from ddid_jax.synth.walking import walk  # noqa: E402
+
+pytestmark = pytest.mark.xdist_group(name="editor")
+
+KG = 10.0
+
+
+@pytest.fixture(scope="module")
+def case():
+    model = skeleton44(1.75, 70.0)
+    mot = walk(model, duration_s=1.0)
+    prior = ddid_jax.default_prior().data(model)
+    edit = ed.Edit(added_mass=(ed.AddedMass("calcn_r", KG),))
+    result = ed.edit_motion(model, mot.time, mot.q, mot.contact, prior, edit, height_m=1.75,
+                            config=ed.EditConfig(outer_steps=6))
+    return model, mot, prior, result
+
+
+class _Captured(Exception):
+    pass
+
+
+@pytest.fixture(scope="module")
+def problem(case, request):
+    """The first window's data and start, captured from edit_motion (no solve)."""
+    model, mot, prior, _ = case
+    got = {}
+
+    def capture(y0, data, **_):
+        got["y0"], got["data"] = y0, data
+        raise _Captured
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(ed, "solve_window", capture)
+    try:
+        with pytest.raises(_Captured):
+            ed.edit_motion(model, mot.time[:20], mot.q[:20], mot.contact[:20], prior, ed.Edit(mu=0.5), height_m=1.75)
+    finally:
+        mp.undo()
+    return got["y0"], got["data"]
+
+
+def test_validity_of_the_heavy_foot_edit(case):
+    model, mot, _, r = case
+    assert r.model.mass == pytest.approx(model.mass + KG)
+    v = motion_validity(r.model, r.time, r.q, r.chi[..., :3], r.chi[..., 3:5], r.chi[..., 5], r.contact,
+                        mu=r.edit.mu, input_q=r.input_q, point_forces=r.point_forces)
+    assert v["root_residual_force_pct_bw_mean"] <= 1.0, v
+    assert v["root_residual_force_pct_bw_max"] <= 3.0, v
+    assert v["cone_violation_frac"] == 0.0
+    assert v["cop_outside_frac"] == 0.0
+    assert v["slip_mm_per_frame"] <= 2.0 and v["float_mm"] <= 5.0 and v["penetration_mm"] <= 5.0, v
+    # the contact carries the load's weight: Newton's law over the clip under the edited masses, and
+    # against the input motion under the unedited body, a rise of about the load's weight
+    out = momentum_balance(r.model, r.time, r.q, r.chi[..., 1].sum(1))
+    assert abs(out["balance_error_pct"]) <= 2.0, out
+    before = momentum_balance(model, r.time, r.input_q, np.zeros(r.time.shape))
+    rise = out["vertical_grf_n"] - before["expected_vertical_grf_n"]
+    # the load's own momentum: the clip starts and ends as the input does (keep_ends), so the rest
+    # of the body's change of momentum is the input's; the load moves with the foot
+    xpos, _ = ed._body_frames(r.model, r.q)
+    foot = xpos[:, r.model.body_id("calcn_r"), r.model.up_axis]
+    dt = r.time[1] - r.time[0]
+    v = (foot[2:] - foot[:-2]) / (2 * dt)
+    load = KG * 9.80665 + KG * (v[-1] - v[0]) / (r.time[-2] - r.time[1])
+    assert rise == pytest.approx(load, rel=0.1), (rise, load, out, before)
+    # the edit keeps the motion (a heavier foot needs other torques, not another walk)
+    assert v["joint_change_deg_rms"] < 2.0 and v["root_change_cm_rms"] < 2.0, v
+    assert np.isfinite(r.tau).all()
+    assert r.stats[0]["energy"]["physical"] < r.stats[0]["energy_start"]["physical"]
+
+
+def test_energies_fall_and_the_result_is_reported(case):
+    _, _, _, r = case
+    log = r.stats[0]["outer"]
+    assert log and log[0]["accepted"]
+    assert sum(r.stats[0]["energy"].values()) < sum(r.stats[0]["energy_start"].values())
+
+
+def test_editing_objective_gradients(problem):
+    y0, data = problem
+    y0 = jnp.asarray(y0)
+    nc = data.model.nc
+    q0 = y0[:, :nc]
+
+    def energy(q, mu, g, masses):
+        model = data.model.with_gravity(g).with_body_masses(masses)
+        d = eqx.tree_at(lambda x: (x.model, x.clip.basis), data, (model, friction_basis(mu)))
+        y = y0.at[:, :nc].set(q)
+        return sum(ed.energies(y, d).values())
+
+    args = (q0, jnp.asarray(0.5), jnp.asarray(data.model.gravity), jnp.asarray(data.model.body_masses))
+    check_grads(energy, args, order=1, modes=["rev"], eps=1e-6, atol=1e-3, rtol=2e-3)

@@ -104,10 +104,12 @@ __all__ = [
     "Edit",
     "EditConfig",
     "EditResult",
+    "PLANTED_BAND_M",
     "Pin",
     "ROOT_PATH_MODES",
     "edit_motion",
     "edit_residuals",
+    "planted_frames",
     "standing_points",
 ]
 
@@ -728,6 +730,22 @@ def standing_points(points: Float[np.ndarray, "T 2 M 3"], planted: Bool[np.ndarr
     return standing, np.where(standing, rel, 0.0)
 
 
+PLANTED_BAND_M = 0.015
+"""A foot in contact counts as planted (its standing points held still and on the floor) in the
+frames where its lowest contact point is within this height of the floor in the input: the
+contact labels of measured motion begin before touch-down and end after lift-off by a frame or
+two, and holding a foot that is still 2-3 cm up on the floor would bend the leg to put it
+there."""
+
+
+def planted_frames(points: Float[np.ndarray, "T 2 M 3"], contact: Bool[np.ndarray, "T 2"], floor: float,
+                   band_m: float = PLANTED_BAND_M) -> np.ndarray:
+    """``contact`` where the input's lowest contact point of the foot is within ``band_m`` of the
+    floor (the default ``planted`` of :func:`edit_motion`)."""
+    low = points[..., UP].min(axis=-1) - floor  # (T, 2)
+    return np.asarray(contact, bool) & (low <= band_m)
+
+
 def _check_inputs(model: BodyModel, time, q, contact, planted) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
     from ddid_jax.kinematics import check_uniform
 
@@ -745,7 +763,9 @@ def _check_inputs(model: BodyModel, time, q, contact, planted) -> tuple[np.ndarr
     contact = np.asarray(contact)
     if contact.shape != (q.shape[0], 2) or contact.dtype != bool:
         raise InputError(f"the contact schedule must be a ({q.shape[0]}, 2) bool array, got {contact.dtype} {contact.shape}")
-    planted = contact if planted is None else np.asarray(planted)
+    if planted is None:
+        return time, q, contact, None, float(dt)
+    planted = np.asarray(planted)
     if planted.shape != contact.shape or planted.dtype != bool:
         raise InputError(f"planted must be a ({q.shape[0]}, 2) bool array, got {planted.dtype} {planted.shape}")
     return time, q, contact, planted, float(dt)
@@ -803,7 +823,9 @@ def edit_motion(
         edit: friction, gravity, added masses.
         constraints: default :func:`default_constraints` of the edit's kind.
         config: weights and iterations.
-        planted: (T, 2) feet whose standing points must not slide (default ``contact``).
+        planted: (T, 2) feet whose standing points must not slide and rest on the floor
+            (default :func:`planted_frames`: ``contact`` where the input's foot is within
+            :data:`PLANTED_BAND_M` of the floor).
         floor_height: the floor's height (m).
         height_m: standing height for the prior's scales (None: from the model).
         on_stage: called with a short text as each step starts (progress).
@@ -847,6 +869,8 @@ def edit_motion(
     base = ft.N_ROOT + nj
     kin_rows = np.stack([o * base + ft.N_ROOT + np.arange(nj) for o in range(3)])
     pts_in = host.foot_frames(edited, q, qd, qdd).points
+    if planted is None:
+        planted = planted_frames(pts_in, contact, floor)
     standing, target_h = standing_points(pts_in, planted, floor)
     if not constraints.planted:
         standing = np.zeros_like(standing)

@@ -52,6 +52,18 @@ def _load(db: PathLike, trial: str, exclude: str):
     return tr, prior, np.where(measured, np.asarray(plates, bool), kinematic)
 
 
+def resting_floor(tr, contact: np.ndarray) -> float:
+    """The floor of an edit: where the input's planted feet rest (the median height of the lowest
+    contact point over the contact frames, :func:`ddid_jax.contact.floor_height_from_kinematics`).
+    A model's contact points can sit above the plates' surface (4.1 cm on the Gait2354 walk: the
+    foot geometry and the IK); holding planted feet at the plates' level would push them through
+    the sole, so the edit keeps them where the input has them, and the contact acts there."""
+    from ddid_jax.contact import floor_height_from_kinematics
+
+    est = floor_height_from_kinematics(tr.model, tr.q, tr.qd, tr.fps, contact)
+    return float(est.feet_height_m) if np.isfinite(est.feet_height_m) else float(np.mean(tr.cop_height))
+
+
 def edit_trial(
     db: PathLike,
     trial: str,
@@ -67,7 +79,7 @@ def edit_trial(
     tr, prior, contact = _load(db, trial, exclude)
     return edit_motion(
         tr.model, tr.time, tr.q, contact, prior.data(tr.model), edit, constraints=constraints, config=config,
-        floor_height=float(np.mean(tr.cop_height)), height_m=tr.height_m, on_stage=on_stage,
+        floor_height=resting_floor(tr, contact), height_m=tr.height_m, on_stage=on_stage,
     )
 
 
@@ -95,7 +107,7 @@ def filter_trial(
     locked = foot_lock(tr.model, noisy, contact, fps=tr.fps)
     res = edit_motion(
         tr.model, tr.time, noisy, contact, prior.data(tr.model), Edit(), constraints=Constraints(root_path="path", keep_ends=2),
-        config=config, floor_height=float(np.mean(tr.cop_height)), height_m=tr.height_m, on_stage=on_stage,
+        config=config, floor_height=resting_floor(tr, contact), height_m=tr.height_m, on_stage=on_stage,
     )
     return res, {"clean_q": None if skate_seed is None else clean, "foot_lock_q": locked}
 

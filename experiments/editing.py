@@ -7,7 +7,9 @@ Edits (names for ``--edits``): ``mu0.8``, ``mu0.2``, ``mu0.1``, ``mu0.05`` (fric
 (gravity 1.62 m/s^2), ``heavy_foot`` (10 kg at ``calcn_r``). Trials: the dev walks (Gait2354 walk1,
 Rajagopal walk, Arnold 2013 walk3; prior: the database's other subjects) and, unless
 ``--no-synthetic``, a 2 s synthetic walk of the 44-DOF body (1.75 m, 70 kg; prior: the embedded
-synthetic library). Every result is checked outside the editor
+synthetic library; the kinematic generator's walk, not physically valid as it is). A trial named
+``SyntheticValid/SUBJECT/TRIAL`` is a walk of the embedded library of physically valid motions
+(spacetime-corrected), with the library's other subjects as the prior. Every result is checked outside the editor
 (:func:`ddid_jax.edit.validity.motion_validity`: host MuJoCo inverse dynamics under the edited
 physics) and written to ``editing.json`` after each edit (``--resume`` skips the edits already
 there), with ``editing.md`` (one table per edit) beside it.
@@ -56,6 +58,8 @@ def run_one(db: str | None, trial: str, edit_name: str) -> dict:
         model = skeleton44(1.75, 70.0)
         mot = walk(model, duration_s=2.0)
         result = edit_motion(model, mot.time, mot.q, mot.contact, ddid_jax.default_prior().data(model), edit, height_m=1.75)
+    elif trial.startswith("SyntheticValid/"):  # a physically valid library walk; prior: the library's other subjects
+        result = edit_trial(ddid_jax.default_prior().source, trial, edit)
     else:
         result = edit_trial(db, trial, edit)
     s = edit_summary(result, trial)
@@ -122,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
         for trial in trials:
             if (trial, edit) in done:
                 continue
-            if trial != SYNTHETIC and not a.db:
+            if trial != SYNTHETIC and not trial.startswith("SyntheticValid/") and not a.db:
                 raise SystemExit("--db is needed for the database trials")
             print(f"{trial}: {edit} ...", flush=True)
             try:

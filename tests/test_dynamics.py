@@ -197,3 +197,25 @@ def test_inverse_dynamics_gradients(models, key):
     check_grads(
         lambda *a: fn(model, *a), args, order=1, modes=("fwd", "rev"), atol=GRAD_TOL, rtol=GRAD_TOL, eps=GRAD_EPS
     )
+
+
+def _frame_probe(model, q, qd, qdd):
+    from ddid_jax.contact import contact_points_world
+
+    f = dyn.frame_dynamics(model, q, qd, qdd)
+    origin, jac = dyn.foot_jacobians(model, q)
+    return f, dyn.generalized_force(model, q, qd, qdd), origin, jac, contact_points_world(model, q)
+
+
+@pytest.mark.parametrize("key", [p for p in osim_params() if p.values[0] in ("gait2354", "rajagopal")])
+def test_frame_dynamics_is_the_separate_functions(models, key):
+    """One kinematics pass (what the solver precomputes and the editor linearizes) gives what the
+    separate functions give."""
+    model, states = _states(models, key)
+    for i, s in enumerate(states[:2]):
+        f, gen, origin, jac, points = jax.tree.map(np.asarray, jitted(model, _frame_probe)(model, *map(jnp.asarray, (s.q, s.qd, s.qdd))))
+        assert_close(f.generalized, gen, f"state {i}: frame_dynamics generalized")
+        assert_close(f.origin, origin, f"state {i}: frame_dynamics origin")
+        assert_close(f.jac, jac, f"state {i}: frame_dynamics jac")
+        assert_close(f.points, points, f"state {i}: frame_dynamics points")
+        assert f.xpos.shape == (model.mj_model.nbody, 3) and f.xmat.shape == (model.mj_model.nbody, 3, 3)

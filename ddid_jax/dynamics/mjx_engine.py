@@ -184,8 +184,12 @@ def foot_jacobians(
     solver uses this to make the contact's generalized force bilinear in (COP, force) with no
     dynamics call inside its iterations.
     """
-    qpos = model.cmap.qpos(q)
-    d = position_stage(model.mjx_model, qpos)
+    return _foot_maps(model, q, position_stage(model.mjx_model, model.cmap.qpos(q)))
+
+
+def _foot_maps(model: BodyModel, q: Float[Array, " nc"], d: mjx.Data) -> tuple[Array, Array]:
+    """Each foot body's origin (2, 3) and the coordinate-level map of a wrench applied there
+    (2, nc, 6), from data ``d`` that has been through :func:`position_stage`."""
     origins, jacs = [], []
     for foot in model.feet:
         o = d.xpos[foot.body_id]
@@ -223,18 +227,9 @@ def frame_dynamics(
     qpos, qvel, qacc = model.cmap.lift(q, qd, qdd)
     d = inverse_stage(model.mjx_model, qpos, qvel, qacc)
     gen = model.cmap.project(q, d.qfrc_bias)
-    origins, jacs, points = [], [], []
-    for foot in model.feet:
-        o = d.xpos[foot.body_id]
-        jacp, jacr = mjx.jac(model.mjx_model, d, o, foot.body_id)
-        cols = jnp.concatenate([jacp, jacr], axis=1)  # (nv, 6)
-        jacs.append(jax.vmap(lambda c: model.cmap.project(q, c), in_axes=1, out_axes=1)(cols))
-        origins.append(o)
-        points.append(jnp.stack([d.xpos[b] + d.xmat[b] @ jnp.asarray(p) for b, p in foot.contact_points]))
-    return FrameDynamics(
-        generalized=gen, origin=jnp.stack(origins), jac=jnp.stack(jacs), points=jnp.stack(points),
-        xpos=d.xpos, xmat=d.xmat,
-    )
+    origin, jac = _foot_maps(model, q, d)
+    points = [jnp.stack([d.xpos[b] + d.xmat[b] @ jnp.asarray(p) for b, p in foot.contact_points]) for foot in model.feet]
+    return FrameDynamics(generalized=gen, origin=origin, jac=jac, points=jnp.stack(points), xpos=d.xpos, xmat=d.xmat)
 
 
 def contact_generalized_force(

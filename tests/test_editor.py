@@ -91,8 +91,8 @@ def test_validity_of_the_heavy_foot_edit(case):
     xpos, _ = ed._body_frames(r.model, r.q)
     foot = xpos[:, r.model.body_id("calcn_r"), r.model.up_axis]
     dt = r.time[1] - r.time[0]
-    v = (foot[2:] - foot[:-2]) / (2 * dt)
-    load = KG * 9.80665 + KG * (v[-1] - v[0]) / (r.time[-2] - r.time[1])
+    speed = (foot[2:] - foot[:-2]) / (2 * dt)
+    load = KG * 9.80665 + KG * (speed[-1] - speed[0]) / (r.time[-2] - r.time[1])
     assert rise == pytest.approx(load, rel=0.1), (rise, load, out, before)
     # the edit keeps the motion (a heavier foot needs other torques, not another walk)
     assert v["joint_change_deg_rms"] < 2.0 and v["root_change_cm_rms"] < 2.0, v

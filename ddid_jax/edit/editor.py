@@ -901,7 +901,7 @@ def edit_motion(
     pin_target = np.zeros((n, len(constraints.pins), 3))
     pin_weight = np.zeros((n, len(constraints.pins)))
     if constraints.pins:
-        xpos, xmat = host.body_frames(edited, q) if hasattr(host, "body_frames") else _body_frames(edited, q)
+        xpos, xmat = _body_frames(edited, q)
         for k, p in enumerate(constraints.pins):
             fr = np.asarray(p.frames, int)
             pin_weight[fr, k] = 1.0
@@ -943,7 +943,7 @@ def edit_motion(
     block = int(np.ceil(min(n, WINDOW_FRAMES) / FRAME_BUCKET) * FRAME_BUCKET)
     y_cur = y_start.copy()
     done = np.zeros(n, bool)
-    outs, stats = [None] * n, []
+    stats = []
     q_out, chi_out, pf_out, gen_out = (np.zeros((n,) + s) for s in ((model.nc,), (2, 6), (2, m_pts, 3), (model.nc,)))
     for k, (s0, m) in enumerate(zip(starts, lengths)):
         say(f"editing window {k + 1}/{len(starts)} (frames {s0}-{s0 + m - 1})")
@@ -981,8 +981,6 @@ def edit_motion(
     timings["solve_s"] = time_mod.perf_counter() - t2
     timings["total_s"] = time_mod.perf_counter() - t0
     w_in = start
-    from ddid_jax.dynamics.wrench import chi_to_wrench
-
     pf_in = _point_forces_of(start.unknowns_v, float(edit.mu), scales, contact, m_pts)
     return EditResult(
         time=time, q=q_out, chi=chi_out, point_forces=pf_out, tau=gen_out[:, list(model.actuated_index)],

@@ -142,4 +142,46 @@ def configure(
     return done
 
 
-__all__ = ["XLA_CPU_FLAGS", "configure", "pin_to_one_core", "require_x64", "x64_default"]
+def _count_lines(path: str) -> int | None:
+    try:
+        with open(path, "rb") as f:
+            return sum(1 for _ in f)
+    except OSError:
+        return None
+
+
+def code_maps() -> tuple[int, int] | None:
+    """``(memory maps of this process, the kernel's limit vm.max_map_count)`` on Linux, else None.
+
+    Every compiled XLA CPU program holds a few memory maps for its code and constants, and JAX
+    keeps every program it compiled for the life of the process. A process that compiles many
+    programs (several body models, the editor's large programs, a test session) can reach the
+    kernel's limit (65530 by default), where LLVM aborts with "out of memory" whatever the free
+    RAM; :func:`release_compiled` is the guard."""
+    n = _count_lines("/proc/self/maps")
+    try:
+        limit = int(Path("/proc/sys/vm/max_map_count").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return None
+    return None if n is None else (n, limit)
+
+
+def release_compiled(fraction: float = 0.5) -> bool:
+    """Drop JAX's in-memory compiled programs (``jax.clear_caches``) when this process holds more
+    than ``fraction`` of the kernel's memory-map limit (:func:`code_maps`); returns whether it did.
+
+    Cheap to call between trials or models: below the bar it only counts the maps. Programs
+    dropped are compiled again when next called, from the persistent compilation cache when
+    :func:`configure` set one (a fraction of a second each), so results are unchanged."""
+    maps = code_maps()
+    if maps is None or maps[0] <= fraction * maps[1]:
+        return False
+    import gc
+
+    jax.clear_caches()
+    gc.collect()
+    return True
+
+
+__all__ = ["XLA_CPU_FLAGS", "code_maps", "configure", "pin_to_one_core", "release_compiled", "require_x64",
+           "x64_default"]

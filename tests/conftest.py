@@ -248,3 +248,33 @@ def jitted(model: BodyModel, body):
 def states():
     """``states(key) -> list[State]``: cached probe results per model."""
     return probe_states
+
+
+# ------------------------------------------------------------------------------------------------
+# Code memory: a test worker compiles hundreds of programs (eight body models, the editor), and
+# every compiled program holds memory maps until the process ends; past the kernel's
+# vm.max_map_count LLVM aborts ("out of memory") and the worker dies. After each test the worker
+# drops its compiled programs once it holds 40 % of that limit (ddid_jax.config.release_compiled;
+# they come back from the compilation cache). With DDID_TEST_MAPS=DIR each worker also appends
+# its map count and resident memory after every test to DIR/<worker>.tsv.
+# ------------------------------------------------------------------------------------------------
+import os as _os  # noqa: E402
+
+from ddid_jax.config import code_maps, release_compiled  # noqa: E402
+
+
+def pytest_runtest_teardown(item, nextitem):
+    released = release_compiled(0.4)
+    out = _os.environ.get("DDID_TEST_MAPS")
+    if not out:
+        return
+    maps = code_maps()
+    rss = 0
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS"):
+                rss = int(line.split()[1]) // 1024
+    worker = _os.environ.get("PYTEST_XDIST_WORKER", "main")
+    _os.makedirs(out, exist_ok=True)
+    with open(_os.path.join(out, f"{worker}.tsv"), "a") as f:
+        f.write(f"{item.nodeid}\t{maps[0] if maps else -1}\t{rss}\t{int(released)}\n")

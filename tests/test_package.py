@@ -4,12 +4,14 @@ without a cycle, and the README's map of the package names every module and fold
 from __future__ import annotations
 
 import ast
+import json
 import os
 import re
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -98,7 +100,6 @@ def test_import_changes_no_process_state():
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_COMPILATION_CACHE_DIR")}
     env["PYTEST_XDIST_WORKER"] = "gw1"  # even as a test worker, importing pins nothing
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300, check=True)
-    import json
 
     got = json.loads(out.stdout.strip().splitlines()[-1])
     assert got["xla"] is None
@@ -126,6 +127,30 @@ def test_configure_sets_flags_and_float64_switch():
     out = subprocess.run([sys.executable, "-c", code], env={**env, "DDID_JAX_X64": "0"}, capture_output=True,
                          text=True, timeout=300, check=True)
     assert "ERR solve_clip needs float64" in out.stdout
+
+
+def test_release_compiled_drops_compiled_programs():
+    """The guard against the kernel's memory-map limit frees the maps of compiled programs."""
+    code = (
+        "import json, jax, jax.numpy as jnp\n"
+        "from ddid_jax.config import code_maps, release_compiled\n"
+        "if code_maps() is None:\n    print(json.dumps(None)); raise SystemExit\n"
+        "keep = [jax.jit(lambda x, k=k: jnp.sin(x) * k) for k in range(150)]\n"
+        "for k, f in enumerate(keep):\n    f(jnp.ones(k + 1)).block_until_ready()\n"
+        "before = code_maps()[0]\n"
+        "low = release_compiled(1.0)\n"
+        "done = release_compiled(0.0)\n"
+        "after = code_maps()[0]\n"
+        "again = float(keep[3](jnp.ones(4))[1])\n"
+        "print(json.dumps({'before': before, 'after': after, 'low': low, 'done': done, 'again': again}))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    if got is None:
+        pytest.skip("no /proc/self/maps on this system")
+    assert not got["low"] and got["done"]
+    assert got["before"] - got["after"] > 300  # about six maps a program
+    assert abs(got["again"] - 3 * np.sin(1.0)) < 1e-6  # a dropped program still runs
 
 
 def _readme_map() -> str:

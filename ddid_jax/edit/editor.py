@@ -69,7 +69,7 @@ from jaxtyping import Array, Bool, Float
 
 from ddid_jax import dynamics
 from ddid_jax.aot import cached_jit
-from ddid_jax.config import require_x64
+from ddid_jax.config import release_compiled, require_x64
 from ddid_jax.contact import DEFAULT_MU, friction_basis
 from ddid_jax.dynamics.wrench import wrench_to_chi
 from ddid_jax.errors import InputError
@@ -839,6 +839,7 @@ def edit_motion(
     from ddid_jax.solver.terms import SolverConfig
 
     require_x64("edit_motion")
+    release_compiled()  # a long batch of edits must not run into the kernel's memory-map limit
     say = on_stage or (lambda s: None)
     timings: dict[str, float] = {}
     t0 = time_mod.perf_counter()

@@ -41,7 +41,7 @@ from jaxtyping import Array, Float
 
 from ddid_jax import dynamics
 from ddid_jax.aot import cached_jit
-from ddid_jax.config import require_x64
+from ddid_jax.config import release_compiled, require_x64
 from ddid_jax.contact import friction_basis, primitive_codes
 from ddid_jax.errors import InputError
 from ddid_jax.model.build import BodyModel
@@ -449,6 +449,7 @@ def solve_clip(
     otherwise).
     """
     require_x64("solve_clip")
+    release_compiled()  # a long batch of clips must not run into the kernel's memory-map limit
     if method not in METHODS:
         raise InputError(f"unknown method {method!r}; choose from {METHODS}")
     check_kinematics(model, q, qd, qdd, contact)

@@ -75,6 +75,9 @@ __all__ = [
     "labels_from_kinematics",
     "point_forces_wrench",
     "primitive_codes",
+    "checked_surface_velocity",
+    "support_surface_velocity",
+    "TREADMILL_MIN_SPEED",
 ]
 
 PRIMITIVES: tuple[str, str, str, str] = ("flight", "right", "left", "double")
@@ -453,6 +456,47 @@ def labels_from_kinematics(
     return kinematic_contact_detail(
         model, q, qd, fps, options, surface_velocity=surface_velocity
     ).contact
+
+
+TREADMILL_MIN_SPEED = 0.2
+"""m/s: an estimated support-surface speed below this is overground (0): walking on a belt runs
+at 0.5 m/s and more, while a standing foot's own creep, marker noise or foot skate over a stance
+(a few cm in half a second) stays well below it."""
+
+
+def checked_surface_velocity(v: Sequence[float] | None, model: BodyModel, what: str = "surface_velocity") -> Float[np.ndarray, " 3"]:
+    """(3,) m/s support-surface velocity ``v`` with its vertical part removed (0 for None), or an
+    :class:`~ddid_jax.errors.InputError` naming ``what`` when it is not 3 finite numbers."""
+    if v is None:
+        return np.zeros(3)
+    try:
+        a = np.asarray(v, dtype=np.float64).reshape(3)
+    except (TypeError, ValueError):
+        raise InputError(f"{what} must be 3 numbers (m/s), got {v!r}") from None
+    if not np.isfinite(a).all():
+        raise InputError(f"{what} must be finite, got {a.tolist()}")
+    a = a.copy()
+    a[model.up_axis] = 0.0
+    return a
+
+
+def support_surface_velocity(
+    model: BodyModel,
+    q: Float[np.ndarray, "T nc"],
+    qd: Float[np.ndarray, "T nc"],
+    fps: float,
+    *,
+    min_speed: float = TREADMILL_MIN_SPEED,
+) -> Float[np.ndarray, " 3"]:
+    """(3,) m/s velocity of the support surface under the feet: a treadmill belt's, or 0.
+
+    The estimate of :func:`kinematic_contact_detail` (the median horizontal velocity of the
+    contact points while they are low), set to 0 when its speed is below ``min_speed``
+    (:data:`TREADMILL_MIN_SPEED`): overground the feet rest on a floor that does not move. On a
+    belt of constant speed the physics are those of overground walking in the belt's frame
+    (Galilean invariance); only "a planted foot does not slide" is relative to the belt."""
+    sv = np.asarray(kinematic_contact_detail(model, q, qd, fps).surface_velocity, float)
+    return sv if float(np.linalg.norm(sv)) >= float(min_speed) else np.zeros(3)
 
 
 def label_agreement(

@@ -150,3 +150,34 @@ def test_bad_input_is_one_sentence(case):
         with pytest.raises(InputError) as info:
             call()
         assert "\n" not in str(info.value) and str(info.value)
+
+
+def test_treadmill_belt_is_found_and_slip_is_relative_to_it(case):
+    """The same walk on a treadmill (the pelvis held in place, the feet carried back by the belt):
+    the belt's velocity is estimated, and slip and the foot lock are relative to it."""
+    from ddid_jax.contact import support_surface_velocity
+
+    model, q, contact = case["model"], case["q"], case["contact"]
+    kinds = np.asarray(model.coordinate_kinds)
+    root_t = [i for i in model.root_index if kinds[i] == "translational"]
+    horiz = [c for k, c in enumerate(root_t) if k != model.up_axis]
+    t = np.arange(q.shape[0]) / FPS
+    speed = (q[-1, horiz] - q[0, horiz]) / t[-1]  # the walk's mean horizontal velocity
+    belt = np.zeros(3)
+    belt[[k for k in range(3) if k != model.up_axis]] = -speed
+    tread = q.copy()
+    tread[:, horiz] -= t[:, None] * speed
+    assert np.linalg.norm(speed) > 0.5
+    found = support_surface_velocity(model, tread, finite_differences(tread, 1.0 / FPS)[0], FPS)
+    assert np.linalg.norm(found - belt) < 0.1 * np.linalg.norm(speed), (found, belt)
+    assert np.all(support_surface_velocity(model, q, finite_differences(q, 1.0 / FPS)[0], FPS) == 0.0)
+    clean = fl.planted_slip_mm(model, q, contact)
+    on_belt = fl.planted_slip_mm(model, tread, contact, fps=FPS, surface_velocity=belt)
+    assert on_belt == pytest.approx(clean, abs=0.05)
+    assert fl.planted_slip_mm(model, tread, contact) > 5.0  # the belt's own motion, ~1 cm a frame
+    skated = fl.add_foot_skate(model, tread, contact, seed=0, drift_m=DRIFT, fps=FPS)
+    locked = fl.foot_lock(model, skated, contact, fps=FPS, surface_velocity=belt)
+    assert fl.planted_slip_mm(model, skated, contact, fps=FPS, surface_velocity=belt) > 1.0
+    assert fl.planted_slip_mm(model, locked, contact, fps=FPS, surface_velocity=belt) < 0.5
+    with pytest.raises(InputError, match="surface_velocity"):
+        fl.foot_lock(model, skated, contact, fps=FPS, surface_velocity=(1.0, np.nan, 0.0))

@@ -70,7 +70,7 @@ from jaxtyping import Array, Bool, Float
 from ddid_jax import dynamics
 from ddid_jax.aot import cached_jit
 from ddid_jax.config import release_compiled, require_x64
-from ddid_jax.contact import DEFAULT_MU, friction_basis
+from ddid_jax.contact import DEFAULT_MU, checked_surface_velocity, friction_basis
 from ddid_jax.dynamics.wrench import wrench_to_chi
 from ddid_jax.errors import InputError
 from ddid_jax.model.build import BodyModel
@@ -374,6 +374,7 @@ class EditData(eqx.Module):
     standing: Array  # (T, 2, M) planted standing points (float)
     target_height: Array  # (T, 2, M) their height above the floor
     floor: Array  # ()
+    surface_step: Array  # (3,) the support surface's motion per frame (a treadmill belt; 0 overground)
     q_ref: Array  # (T, nc) the input motion (or the previous window's result)
     close_weight: Array  # (T, nc) residual scale of q - q_ref (1 / units)
     root_weight: Array  # (T, nh) residual scale of the root's horizontal position
@@ -536,7 +537,8 @@ def edit_residuals(y: Float[Array, "T n"], data: EditData, lin: Linearization | 
     pts = fd.points  # (T, 2, M, 3)
     floor_axes = jnp.asarray([0, 2])
     both = data.standing[1:] * data.standing[:-1]  # (T-1, 2, M)
-    slip = (pts[1:][..., floor_axes] - pts[:-1][..., floor_axes]) * both[..., None] / ecfg.constraint_scale_m
+    step = pts[1:][..., floor_axes] - pts[:-1][..., floor_axes] - data.surface_step[floor_axes]
+    slip = step * both[..., None] / ecfg.constraint_scale_m
     height = pts[..., UP] - data.floor
     on_floor = (height - data.target_height) * data.standing / ecfg.constraint_scale_m
     below = jnp.minimum(height, 0.0) * data.valid[:, None, None] / ecfg.constraint_scale_m
@@ -700,6 +702,7 @@ class EditResult:
     contact: np.ndarray
     planted: np.ndarray
     floor_height: float
+    surface_velocity: np.ndarray
     model: BodyModel
     edit: Edit
     constraints: Constraints
@@ -808,6 +811,7 @@ def edit_motion(
     config: EditConfig = EditConfig(),
     planted: Bool[np.ndarray, "T 2"] | None = None,
     floor_height: float = 0.0,
+    surface_velocity: Float[np.ndarray, " 3"] | None = None,
     height_m: float | None = None,
     prior_config: PriorConfig = PriorConfig(),
     on_stage: Callable[[str], None] | None = None,
@@ -827,6 +831,9 @@ def edit_motion(
             (default :func:`planted_frames`: ``contact`` where the input's foot is within
             :data:`PLANTED_BAND_M` of the floor).
         floor_height: the floor's height (m).
+        surface_velocity: (3,) m/s of the support surface: a treadmill belt's
+            (:func:`ddid_jax.contact.support_surface_velocity`), default 0 (overground). Planted
+            points move with it; the physics are those of overground walking in its frame.
         height_m: standing height for the prior's scales (None: from the model).
         on_stage: called with a short text as each step starts (progress).
 
@@ -846,6 +853,7 @@ def edit_motion(
     time, q, contact, planted, dt = _check_inputs(model, time, q, contact, planted)
     edit.check(model)
     floor = _number(floor_height, "floor_height")
+    belt = checked_surface_velocity(surface_velocity, model)
     constraints = default_constraints(edit, model) if constraints is None else constraints
     constraints.check(model, q.shape[0])
     edited = edit.apply(model)
@@ -962,7 +970,7 @@ def edit_motion(
             padded[key] = padded[key] * jnp.asarray(valid, float).reshape((-1,) + (1,) * (padded[key].ndim - 1))
         data = EditData(
             model=edited, clip=clip, cfg=cfg, ecfg=ecfg, dt=jnp.asarray(dt), valid=jnp.asarray(valid, float),
-            interior=jnp.asarray(interior, float), floor=jnp.asarray(floor),
+            interior=jnp.asarray(interior, float), floor=jnp.asarray(floor), surface_step=jnp.asarray(belt * dt),
             root_cols=jnp.asarray(root_cols, int), pin_body=jnp.asarray(pin_body, int), pin_point=jnp.asarray(pin_point),
             prior_weight=jnp.asarray(pad_frames(weight, block)),
             joint_cols=jnp.asarray(joint_cols), kin_rows=jnp.asarray(kin_rows),
@@ -986,6 +994,7 @@ def edit_motion(
     return EditResult(
         time=time, q=q_out, chi=chi_out, point_forces=pf_out, tau=gen_out[:, list(model.actuated_index)],
         root_residual=gen_out[:, list(model.root_index)], contact=contact, planted=planted, floor_height=floor,
+        surface_velocity=belt,
         model=edited, edit=edit, constraints=constraints, input_q=q, input_chi=np.asarray(w_in.chi),
         input_point_forces=pf_in, input_tau=np.asarray(w_in.tau), stats=tuple(stats), seconds=timings,
     )

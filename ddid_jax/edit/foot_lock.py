@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from ddid_jax.contact import contact_points_world
+from ddid_jax.contact import checked_surface_velocity, contact_points_world
 from ddid_jax.errors import InputError
 from ddid_jax.kinematics import butterworth_filtfilt, true_runs
 from ddid_jax.model.build import BodyModel
@@ -378,6 +378,7 @@ def foot_lock(
     *,
     fps: float,
     blend_frames: int = BLEND_FRAMES,
+    surface_velocity: Float[np.ndarray, " 3"] | None = None,
 ) -> Float[np.ndarray, "T nc"]:
     """The kinematic foot-skate baseline: lock each planted foot by leg IK, blend at the ends.
 
@@ -392,10 +393,15 @@ def foot_lock(
     frames before touch-down and out over those after lift-off by a smoothstep, so the whole
     stance stays locked and the swing joins it smoothly.
 
+    On a treadmill (``surface_velocity``, m/s, :func:`ddid_jax.contact.support_surface_velocity`)
+    a planted point is locked to the belt: its target moves with it, from its mean position
+    relative to the belt.
+
     ``fps`` [Hz] is checked and names the clip's rate (the blend is in frames). Host arrays in, a
     new (T, nc) array out.
     """
     fn = "foot_lock"
+    belt = checked_surface_velocity(surface_velocity, model, f"{fn}: surface_velocity")
     q, contact = _check_motion(fn, model, q, contact)
     _check_fps(fn, fps)
     if int(blend_frames) != blend_frames or blend_frames < 0:
@@ -411,9 +417,12 @@ def foot_lock(
         floor = np.median(p[..., up].min(axis=1))
         planted = p[..., up] <= floor + PLANTED_HEIGHT_M  # (n, M)
         w = planted.astype(np.float64)
-        locked = (w[..., None] * p).sum(axis=0) / np.maximum(w.sum(axis=0), 1.0)[:, None]
+        carried = np.arange(b - a)[:, None, None] / float(fps) * belt  # (n, 1, 3) the belt's travel
+        locked = (w[..., None] * (p - carried)).sum(axis=0) / np.maximum(w.sum(axis=0), 1.0)[:, None]
         locked[:, up] = floor
-        targets[(k, a, b)] = (np.broadcast_to(locked, p.shape).copy(), w)
+        target = locked[None] + carried
+        target[..., up] = floor
+        targets[(k, a, b)] = (target, w)
     return _corrected(model, q, contact, targets, int(blend_frames))
 
 
@@ -421,8 +430,12 @@ def planted_slip_mm(
     model: BodyModel,
     q: Float[np.ndarray, "T nc"],
     contact: Bool[np.ndarray, "T 2"],
+    *,
+    fps: float | None = None,
+    surface_velocity: Float[np.ndarray, " 3"] | None = None,
 ) -> float:
-    """Mean horizontal motion [mm per frame] of the planted contact points.
+    """Mean horizontal motion [mm per frame] of the planted contact points (relative to the
+    support surface: ``surface_velocity`` m/s, a treadmill belt, with the clip's ``fps``).
 
     Over every pair of consecutive frames in which a foot is in contact (``contact[t, k]`` and
     ``contact[t + 1, k]``), the horizontal displacement of each of that foot's contact points that
@@ -431,6 +444,9 @@ def planted_slip_mm(
     frame pairs; 0 when none is.
     """
     q, contact = _check_motion("planted_slip_mm", model, q, contact)
+    belt = checked_surface_velocity(surface_velocity, model, "planted_slip_mm: surface_velocity")
+    if belt.any():
+        belt = belt / _check_fps("planted_slip_mm", fps if fps is not None else float("nan"))
     both = contact[1:] & contact[:-1]  # (T-1, 2)
     if not both.any():
         return 0.0
@@ -442,5 +458,5 @@ def planted_slip_mm(
     planted = both[..., None] & low[1:] & low[:-1]
     if not planted.any():
         return 0.0
-    step = np.linalg.norm(np.diff(pts[..., horiz], axis=0), axis=-1)  # (T-1, 2, M)
+    step = np.linalg.norm(np.diff(pts[..., horiz], axis=0) - belt[horiz], axis=-1)  # (T-1, 2, M)
     return float(1e3 * step[planted].mean())

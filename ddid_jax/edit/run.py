@@ -23,6 +23,8 @@ from typing import Any, Callable
 import numpy as np
 
 from ddid_jax.edit.editor import Constraints, Edit, EditConfig, EditResult, edit_motion
+from ddid_jax.contact import support_surface_velocity
+from ddid_jax.kinematics import finite_differences
 from ddid_jax.edit.validity import motion_validity
 from ddid_jax.errors import InputError
 
@@ -79,7 +81,8 @@ def edit_trial(
     tr, prior, contact = _load(db, trial, exclude)
     return edit_motion(
         tr.model, tr.time, tr.q, contact, prior.data(tr.model), edit, constraints=constraints, config=config,
-        floor_height=resting_floor(tr, contact), height_m=tr.height_m, on_stage=on_stage,
+        floor_height=resting_floor(tr, contact), surface_velocity=support_surface_velocity(tr.model, tr.q, tr.qd, tr.fps),
+        height_m=tr.height_m, on_stage=on_stage,
     )
 
 
@@ -102,12 +105,15 @@ def filter_trial(
     tr, prior, contact = _load(db, trial, exclude)
     clean = tr.q
     noisy = clean if skate_seed is None else add_foot_skate(tr.model, clean, contact, seed=int(skate_seed), fps=tr.fps)
+    # the belt (if any) as the input shows it: a user filtering a recording has only that
+    belt = support_surface_velocity(tr.model, noisy, finite_differences(noisy, 1.0 / tr.fps)[0], tr.fps)
     if on_stage:
         on_stage("foot-lock baseline")
-    locked = foot_lock(tr.model, noisy, contact, fps=tr.fps)
+    locked = foot_lock(tr.model, noisy, contact, fps=tr.fps, surface_velocity=belt)
     res = edit_motion(
         tr.model, tr.time, noisy, contact, prior.data(tr.model), Edit(), constraints=Constraints(root_path="path", keep_ends=2),
-        config=config, floor_height=resting_floor(tr, contact), height_m=tr.height_m, on_stage=on_stage,
+        config=config, floor_height=resting_floor(tr, contact), surface_velocity=belt, height_m=tr.height_m,
+        on_stage=on_stage,
     )
     return res, {"clean_q": None if skate_seed is None else clean, "foot_lock_q": locked}
 
@@ -172,7 +178,7 @@ def _validity(result: EditResult, q, chi, pf) -> dict[str, Any]:
     return motion_validity(
         result.model, result.time, q, chi[..., :3], chi[..., 3:5], chi[..., 5], result.contact,
         mu=float(result.edit.mu), floor_height=result.floor_height, input_q=result.input_q, point_forces=pf,
-        planted=result.planted,
+        planted=result.planted, surface_velocity=result.surface_velocity,
     )
 
 
@@ -183,7 +189,8 @@ def edit_summary(result: EditResult, trial: str, extras: dict[str, Any] | None =
     (input and output) and the foot-lock baseline's keys under ``foot_lock``."""
     model = result.model
     out: dict[str, Any] = {"trial": trial, **result.edit.as_dict(model),
-                           "body_weight_n": float(model.body_weight), "mass_kg": float(model.mass)}
+                           "body_weight_n": float(model.body_weight), "mass_kg": float(model.mass),
+                           "surface_velocity": [float(x) for x in result.surface_velocity]}
     vin = _validity(result, result.input_q, result.input_chi, result.input_point_forces)
     vout = _validity(result, result.q, result.chi, result.point_forces)
     vin.update(gait_numbers(result, result.input_q, result.input_chi))
@@ -210,7 +217,8 @@ def edit_summary(result: EditResult, trial: str, extras: dict[str, Any] | None =
             v = motion_validity(model, result.time, locked, result.input_chi[..., :3], result.input_chi[..., 3:5],
                                 result.input_chi[..., 5], result.contact, mu=float(result.edit.mu),
                                 floor_height=result.floor_height, input_q=result.input_q,
-                                point_forces=result.input_point_forces, planted=result.planted)
+                                point_forces=result.input_point_forces, planted=result.planted,
+                                surface_velocity=result.surface_velocity)
             if clean is not None:
                 v["joint_error_to_clean_deg_rms"] = _joint_rms(model, locked, clean)
             out["foot_lock"] = v

@@ -25,7 +25,7 @@ from typing import Any, Mapping
 import numpy as np
 from jaxtyping import Bool, Float
 
-from ddid_jax.contact import FORCE_THRESHOLD_N, distance_outside_polygon, friction_basis
+from ddid_jax.contact import FORCE_THRESHOLD_N, checked_surface_velocity, distance_outside_polygon, friction_basis
 from ddid_jax.dynamics import host
 from ddid_jax.dynamics.wrench import chi_to_wrench
 from ddid_jax.errors import InputError
@@ -191,6 +191,7 @@ def motion_validity(
     point_forces: Float[np.ndarray, "T 2 M 3"] | None = None,
     planted: Bool[np.ndarray, "T 2"] | None = None,
     load_threshold_n: float = LOAD_THRESHOLD_N,
+    surface_velocity: Float[np.ndarray, " 3"] | None = None,
 ) -> dict[str, Any]:
     """Physical validity of motion ``q`` with its contact, under ``model``'s physics.
 
@@ -212,6 +213,9 @@ def motion_validity(
             checked against ``force``).
         planted: (T, 2) feet that must stand still on the floor (default ``contact``).
         load_threshold_n: vertical force above which a foot is loaded (N).
+        surface_velocity: (3,) m/s of the support surface (a treadmill belt,
+            :func:`ddid_jax.contact.support_surface_velocity`; default 0, overground): slip is
+            the planted points' motion relative to it.
 
     Returns:
         A dict with :data:`VALIDITY_KEYS` (floats unless said; NaN where undefined):
@@ -235,7 +239,8 @@ def motion_validity(
           points projected on the floor.
         * ``slip_mm_per_frame`` / ``_max``: mean / max horizontal displacement (mm) between
           consecutive frames, both planted, of the foot's standing points (those within
-          :data:`PLANTED_POINT_BAND_MM` of the foot's lowest point in both frames).
+          :data:`PLANTED_POINT_BAND_MM` of the foot's lowest point in both frames), relative to
+          the support surface (``surface_velocity``).
         * ``penetration_mm``: max depth below the floor of any contact point of a planted foot
           (0 when none is below).
         * ``float_mm``: max over planted foot-frames of the height above the floor of the foot's
@@ -327,7 +332,9 @@ def motion_validity(
     height = points[..., up] - floor_height  # (T, 2, M)
     standing = height - height.min(axis=-1, keepdims=True) <= PLANTED_POINT_BAND_MM * 1e-3
     pair = planted[1:] & planted[:-1]  # (T-1, 2)
-    step = np.linalg.norm(np.diff(plane, axis=0), axis=-1)  # (T-1, 2, M)
+    belt = checked_surface_velocity(surface_velocity, model)
+    belt_step = belt[floor_axes] * float(np.mean(np.diff(time)))  # the surface's motion per frame
+    step = np.linalg.norm(np.diff(plane, axis=0) - belt_step, axis=-1)  # (T-1, 2, M)
     sel = pair[..., None] & standing[1:] & standing[:-1]
     slip = 1e3 * step[sel]
     depth = np.clip(-height[planted], 0.0, None)  # (n, M)

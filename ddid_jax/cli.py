@@ -387,7 +387,8 @@ def cmd_edit(args: argparse.Namespace) -> int:
     if not (math.isfinite(mu) and mu > 0):
         raise DDIDError(f"--friction must be a positive number, got {args.friction}")
     edit = Edit(mu=mu, gravity=None if args.gravity is None else tuple(args.gravity), added_mass=_parse_added_mass(args.add_mass))
-    result = _edit_progress(con, lambda say: edit_trial(args.db, args.trial, edit, on_stage=say))
+    result = _edit_progress(con, lambda say: edit_trial(args.db, args.trial, edit, surface_velocity=args.surface_velocity,
+                                                       on_stage=say))
     summary = edit_summary(result, args.trial)
     _edit_outputs(args, con, result, summary)
     return 0
@@ -398,7 +399,8 @@ def cmd_filter(args: argparse.Namespace) -> int:
 
     con = _console()
     _check_edit_outputs(args)
-    result, extras = _edit_progress(con, lambda say: filter_trial(args.db, args.trial, skate_seed=args.skate_noise, on_stage=say))
+    result, extras = _edit_progress(con, lambda say: filter_trial(args.db, args.trial, skate_seed=args.skate_noise,
+                                                                  surface_velocity=args.surface_velocity, on_stage=say))
     summary = edit_summary(result, args.trial, extras)
     _edit_outputs(args, con, result, summary)
     if "foot_lock" in summary:
@@ -522,6 +524,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--friction", type=float, help="friction coefficient mu (default 0.8)")
     s.add_argument("--gravity", type=float, nargs=3, metavar=("GX", "GY", "GZ"), help="gravity vector, m/s^2 (moon: 0 -1.62 0)")
     s.add_argument("--add-mass", action="append", metavar="BODY:KG", help="a point mass at a body's origin (repeatable), e.g. calcn_r:10")
+    s.add_argument("--surface-velocity", type=float, nargs=3, metavar=("VX", "VY", "VZ"),
+                   help="treadmill belt velocity, m/s (default: estimated from the trial, 0 overground)")
     s.add_argument("--out", required=True, help="HDF5 result file (edited motion, contact, torques)")
     s.add_argument("--json", required=True, help="summary JSON (validity of the input and the output)")
     s.set_defaults(func=cmd_edit)
@@ -530,6 +534,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--db", required=True, help="preprocessed motion database (the prior: its other subjects)")
     s.add_argument("--trial", required=True, help="DATASET/SUBJECT/TRIAL to filter")
     s.add_argument("--skate-noise", type=int, metavar="SEED", help="first corrupt the trial with seeded foot skate and pose noise")
+    s.add_argument("--surface-velocity", type=float, nargs=3, metavar=("VX", "VY", "VZ"),
+                   help="treadmill belt velocity, m/s (default: estimated from the trial, 0 overground)")
     s.add_argument("--out", required=True, help="HDF5 result file (filtered motion, contact, torques)")
     s.add_argument("--json", required=True, help="summary JSON (validity of the input, the output and the foot-lock baseline)")
     s.set_defaults(func=cmd_filter)

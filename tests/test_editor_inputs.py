@@ -67,6 +67,8 @@ def test_a_schedule_without_support_in_a_supported_frame_is_refused(clip):
         ({"q": "nan"}, "non-finite"),
         ({"contact": "shape"}, "contact schedule must be"),
         ({"time": "uneven"}, "uniform|evenly|spacing"),
+        ({"surface_velocity": (1.0, 0.0, np.inf)}, "surface_velocity must be finite"),
+        ({"surface_velocity": (1.0, 0.0)}, "surface_velocity must be 3 numbers"),
     ],
 )
 def test_malformed_motion_is_refused(clip, kwargs, message):
@@ -81,7 +83,7 @@ def test_malformed_motion_is_refused(clip, kwargs, message):
     if kwargs.get("time") == "uneven":
         time[5:] += 0.004
     with pytest.raises(InputError, match=message):
-        ed.edit_motion(model, time, q, contact, prior=None)
+        ed.edit_motion(model, time, q, contact, prior=None, surface_velocity=kwargs.get("surface_velocity"))
 
 
 def test_constraints_are_checked(clip):

@@ -74,15 +74,19 @@ def edit_trial(
     constraints: Constraints | None = None,
     config: EditConfig = EditConfig(),
     exclude: str = "subject",
+    surface_velocity: Any = None,
     on_stage: Callable[[str], None] | None = None,
 ) -> EditResult:
     """:func:`~ddid_jax.edit.editor.edit_motion` of database trial ``trial`` under ``edit``, with
-    the prior of the database less the trial's subject (``exclude="subject"``) or the trial."""
+    the prior of the database less the trial's subject (``exclude="subject"``) or the trial.
+    ``surface_velocity`` (3,) m/s: a treadmill belt's; None: estimated from the trial
+    (:func:`ddid_jax.contact.support_surface_velocity`, 0 overground)."""
     tr, prior, contact = _load(db, trial, exclude)
+    if surface_velocity is None:
+        surface_velocity = support_surface_velocity(tr.model, tr.q, tr.qd, tr.fps)
     return edit_motion(
         tr.model, tr.time, tr.q, contact, prior.data(tr.model), edit, constraints=constraints, config=config,
-        floor_height=resting_floor(tr, contact), surface_velocity=support_surface_velocity(tr.model, tr.q, tr.qd, tr.fps),
-        height_m=tr.height_m, on_stage=on_stage,
+        floor_height=resting_floor(tr, contact), surface_velocity=surface_velocity, height_m=tr.height_m, on_stage=on_stage,
     )
 
 
@@ -93,6 +97,7 @@ def filter_trial(
     skate_seed: int | None = None,
     config: EditConfig = EditConfig(),
     exclude: str = "subject",
+    surface_velocity: Any = None,
     on_stage: Callable[[str], None] | None = None,
 ) -> tuple[EditResult, dict[str, Any]]:
     """The foot-skate filter (Section 6.2) of database trial ``trial``: the editor with no
@@ -106,7 +111,8 @@ def filter_trial(
     clean = tr.q
     noisy = clean if skate_seed is None else add_foot_skate(tr.model, clean, contact, seed=int(skate_seed), fps=tr.fps)
     # the belt (if any) as the input shows it: a user filtering a recording has only that
-    belt = support_surface_velocity(tr.model, noisy, finite_differences(noisy, 1.0 / tr.fps)[0], tr.fps)
+    belt = (support_surface_velocity(tr.model, noisy, finite_differences(noisy, 1.0 / tr.fps)[0], tr.fps)
+            if surface_velocity is None else surface_velocity)
     if on_stage:
         on_stage("foot-lock baseline")
     locked = foot_lock(tr.model, noisy, contact, fps=tr.fps, surface_velocity=belt)

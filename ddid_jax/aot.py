@@ -52,6 +52,11 @@ _OFF = ("", "0", "off", "no", "none", "false")
 _PACKAGES = ("jax", "jaxlib", "equinox", "optimistix", "lineax", "mujoco", "mujoco-mjx")
 
 
+@functools.cache
+def _device():
+    return jax.devices()[0]
+
+
 class _Uncacheable(Exception):
     """A static value the key cannot describe by content."""
 
@@ -176,7 +181,11 @@ class CachedFunction:
                     return self._jit(*args, **kwargs)
                 self._calls[key] = entry
         call, out_tree = entry
-        flat = call(*[leaves[i] for i in dynamic])
+        # Every argument committed to the one device: jit keys its executables on whether an
+        # argument is committed (an output of a computation) or not (a host array, jnp.asarray of
+        # one), so a loop that feeds a result back in would otherwise compile the same program
+        # twice (the editor's linearization: twice ~2 minutes cold).
+        flat = call(*jax.device_put([leaves[i] for i in dynamic], _device()))
         return jax.tree_util.tree_unflatten(out_tree, flat)
 
     # -- keys and files --------------------------------------------------------------------------

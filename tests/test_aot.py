@@ -149,3 +149,23 @@ def test_a_function_that_fails_to_trace_raises_its_own_error(folder):
     f = aot.CachedFunction(lambda x: x @ jnp.ones((5, 2)), name="tests.bad")
     with pytest.raises(TypeError):
         f(jnp.ones((2, 3)))
+
+
+_COMPILES: list[str] = []
+jax.monitoring.register_event_duration_secs_listener(
+    lambda name, _secs, **_kw: _COMPILES.append(name) if name == "/jax/core/compile/backend_compile_duration" else None
+)
+
+
+def test_host_and_computed_arguments_share_one_executable(folder):
+    """jit keys executables on whether an argument is committed (a computed array) or not (a
+    host array): a loop feeding a result back would compile the program twice."""
+    p = Params(jnp.asarray(2.0), 1, (0.25,))
+    f = aot.CachedFunction(_f, name="tests.loop")
+    x = np.linspace(0.0, 1.0, 7) + 0.123  # a host array: uncommitted
+    out = f(p, x)
+    before = len(_COMPILES)
+    for _ in range(3):
+        out = f(p, out["y"])  # a computed, committed array
+    assert len(_COMPILES) == before
+    np.testing.assert_allclose(out["y"], 16.0 * x + 0.25 * 15.0)

@@ -30,6 +30,11 @@ prior, constraints, friction, smooth):
   body weight ``m |g|``, body weight times height, leg length: a prior learned under Earth's
   gravity in ordinary shoes says how forces and torques are shaped *relative to body weight*,
   which is what transfers to the moon or a heavy shoe) and on the joints' ``q, qd, qdd``. The
+  joints' term is taken relative to the input: its distance from the subspace less the input's
+  own (at the start coefficients), so the input's style, however far the database's other
+  subjects are from it, is kept, and an edit is charged for changes of the joints that leave
+  the directions the local subspace spans (an unedited input is then not pulled towards the
+  other subjects' joint angles: that pull changed the Gait2354 walk by 3-5 deg). The
   local models are those of the *input* frames (the k nearest examples are a discrete choice,
   made once). The root's pose and rate features (pelvis height, heading steps, root velocity in
   the heading frame) are left out of the editor's prior: they describe the path, which the user
@@ -37,7 +42,8 @@ prior, constraints, friction, smooth):
   pelvis frame that is not part of the editor's differentiable motion;
 * **constraints** ``E_c`` (:class:`Constraints`, named and composable; weight 1000): the contact
   schedule (a foot carries force only in its contact frames: structural, always on), planted
-  points that neither slide nor leave the floor, the root's horizontal path (exact, its two ends,
+  points that neither slide (relative to the support surface, a treadmill belt's velocity where
+  the walk is on one) nor leave the floor, the root's horizontal path (exact, its two ends,
   its start, or free), pinned body points, closeness to the input motion (all coordinates
   weakly, chosen joints or frames strongly);
 * **friction**: exact by construction (above);
@@ -230,7 +236,8 @@ class Constraints:
 
     Attributes:
         planted: planted contact points (the standing points, :data:`STANDING_BAND_M`, of feet
-            labelled planted) do not slide between consecutive planted frames and keep their
+            labelled planted) do not slide between consecutive planted frames (relative to the
+            support surface: a treadmill belt moves them, ``edit_motion(surface_velocity=)``) and keep their
             input height above the floor relative to the foot's lowest point (which sits on the
             floor); no contact point of any foot goes below the floor.
         root_path: one of :data:`ROOT_PATH_MODES`.
@@ -319,7 +326,10 @@ class EditConfig(eqx.Module):
     ``root_scale_m`` (root path); closeness in ``close_scale_rad`` / ``close_scale_m`` and, for
     the kept joints and frames, ``keep_scale_rad``. ``trust_rad`` / ``trust_m``: the initial
     trust region of each outer iteration's coordinate change (:func:`solve_window`); ``steps``
-    inner Levenberg-Marquardt steps per outer iteration, at most ``outer_steps`` of those. The
+    inner Levenberg-Marquardt steps per outer iteration, at most ``outer_steps`` of those (5 x 10:
+    the inner model is only as good as its linearization, so solving it to the end wastes steps;
+    on the 2 s library walk under mu 0.2, 5 x 10 reached a lower exact energy, 16.5k, than 3 x 15,
+    17.0k, in 50 steps against 150 for the earlier 15 x 10, each step ~1.6 s). The
     weights are array leaves (no recompilation when they change).
     """
 
@@ -339,7 +349,7 @@ class EditConfig(eqx.Module):
     anchor: float = 1e-4
     trust_rad: float = 0.02
     trust_m: float = 0.01
-    steps: int = eqx.field(static=True, default=15)
+    steps: int = eqx.field(static=True, default=5)
     outer_steps: int = eqx.field(static=True, default=10)
     rtol: float = eqx.field(static=True, default=1e-5)
     atol: float = eqx.field(static=True, default=1e-7)
@@ -391,6 +401,7 @@ class EditData(eqx.Module):
     kin_rows: Array  # (3, nj) int rows of their q, qd, qdd in the kinematic features
     kin_mean: Array  # (3, nj)
     kin_std: Array  # (3, nj)
+    kin_offset: Array  # (T, 3, nj) the input's own distance from its local subspace (kept: its style)
     root_body: int = eqx.field(static=True)
     hip_bodies: tuple[int, int] = eqx.field(static=True)
     n_points: int = eqx.field(static=True)
@@ -526,7 +537,8 @@ def edit_residuals(y: Float[Array, "T n"], data: EditData, lin: Linearization | 
     z_kin = (kin_joint - data.kin_mean) / data.kin_std
     recon = jax.vmap(pca_mod.reconstruct)(inner.pca, yk.u)  # (T-2, D)
     scale = jnp.sqrt(cfg.lambda_prior) * jnp.sqrt(inner.prior_weight) / jnp.sqrt(inner.pca.residual_variance)
-    prior_kin = (z_kin - recon[:, data.kin_rows]).reshape(z_kin.shape[0], -1) * scale[:, None] * w_int
+    off_subspace = z_kin - recon[:, data.kin_rows] - data.kin_offset[1:-1]
+    prior_kin = off_subspace.reshape(z_kin.shape[0], -1) * scale[:, None] * w_int
     # contact of every frame (smoothness) from the unknown motion's contact points
     contact_valid = data.contact * data.valid[:, None]
     _, force, cop3, tz = jax.vmap(lambda vv, p, c: terms.point_contact(vv, p, c, clip))(v, fd.points, contact_valid)
@@ -941,6 +953,8 @@ def edit_motion(
         contact=contact.astype(float), standing=standing.astype(float), target_height=target_h, q_ref=q.copy(),
         close_weight=close_w, root_weight=root_w, pin_target=pin_target, pin_weight=pin_weight,
         pca=cp.priors.pca, gmm=cp.priors.gmm, kin=cp.kin_std,
+        kin_offset=_kinematic_offset(q, dt, start.unknowns_u, cp.priors.pca, joint_cols, kin_rows,
+                                     prior.mean[kin_rows], prior.std[kin_rows]),
     )
     timings["setup_s"] = time_mod.perf_counter() - t1
 
@@ -998,6 +1012,15 @@ def edit_motion(
         model=edited, edit=edit, constraints=constraints, input_q=q, input_chi=np.asarray(w_in.chi),
         input_point_forces=pf_in, input_tau=np.asarray(w_in.tau), stats=tuple(stats), seconds=timings,
     )
+
+
+def _kinematic_offset(q, dt, u, pca, joint_cols, kin_rows, mean, std) -> np.ndarray:
+    """(T, 3, nj) the input motion's standardised joint features minus their reconstruction from
+    its start coefficients ``u``: how far the input itself is from its local subspace."""
+    qd, qdd = differences(jnp.asarray(q), dt)
+    z = (jnp.stack([jnp.asarray(q), qd, qdd], 1)[:, :, joint_cols] - mean) / std
+    recon = jax.vmap(pca_mod.reconstruct)(pca, jnp.asarray(u))[:, kin_rows]
+    return np.asarray(z - recon)
 
 
 def _point_forces_of(v: np.ndarray, mu: float, scales, contact: np.ndarray, m_pts: int) -> np.ndarray:

@@ -75,7 +75,7 @@ from jaxtyping import Array, Bool, Float
 
 from ddid_jax import dynamics
 from ddid_jax.aot import cached_jit
-from ddid_jax.config import release_compiled, require_x64
+from ddid_jax.config import require_x64
 from ddid_jax.contact import DEFAULT_MU, checked_surface_velocity, friction_basis
 from ddid_jax.dynamics.wrench import wrench_to_chi
 from ddid_jax.errors import InputError
@@ -858,7 +858,6 @@ def edit_motion(
     from ddid_jax.solver.terms import SolverConfig
 
     require_x64("edit_motion")
-    release_compiled()  # a long batch of edits must not run into the kernel's memory-map limit
     say = on_stage or (lambda s: None)
     timings: dict[str, float] = {}
     t0 = time_mod.perf_counter()
@@ -953,8 +952,9 @@ def edit_motion(
         contact=contact.astype(float), standing=standing.astype(float), target_height=target_h, q_ref=q.copy(),
         close_weight=close_w, root_weight=root_w, pin_target=pin_target, pin_weight=pin_weight,
         pca=cp.priors.pca, gmm=cp.priors.gmm, kin=cp.kin_std,
-        kin_offset=_kinematic_offset(q, dt, start.unknowns_u, cp.priors.pca, joint_cols, kin_rows,
-                                     prior.mean[kin_rows], prior.std[kin_rows]),
+        # the input's own joint features (clip_priors standardised them) less their reconstruction
+        kin_offset=cp.kin_std[:, kin_rows] - np.asarray(
+            jax.vmap(pca_mod.reconstruct)(cp.priors.pca, jnp.asarray(start.unknowns_u)))[:, kin_rows],
     )
     timings["setup_s"] = time_mod.perf_counter() - t1
 
@@ -1012,15 +1012,6 @@ def edit_motion(
         model=edited, edit=edit, constraints=constraints, input_q=q, input_chi=np.asarray(w_in.chi),
         input_point_forces=pf_in, input_tau=np.asarray(w_in.tau), stats=tuple(stats), seconds=timings,
     )
-
-
-def _kinematic_offset(q, dt, u, pca, joint_cols, kin_rows, mean, std) -> np.ndarray:
-    """(T, 3, nj) the input motion's standardised joint features minus their reconstruction from
-    its start coefficients ``u``: how far the input itself is from its local subspace."""
-    qd, qdd = differences(jnp.asarray(q), dt)
-    z = (jnp.stack([jnp.asarray(q), qd, qdd], 1)[:, :, joint_cols] - mean) / std
-    recon = jax.vmap(pca_mod.reconstruct)(pca, jnp.asarray(u))[:, kin_rows]
-    return np.asarray(z - recon)
 
 
 def _point_forces_of(v: np.ndarray, mu: float, scales, contact: np.ndarray, m_pts: int) -> np.ndarray:

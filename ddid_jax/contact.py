@@ -152,6 +152,7 @@ def distance_outside_polygon(p: Float[np.ndarray, " 2"], pts: Float[np.ndarray, 
     return float(np.min(np.linalg.norm(p - (a + u[:, None] * ab), axis=1)))
 
 
+@jax.jit
 def friction_basis(mu: float = DEFAULT_MU) -> Float[Array, "4 3"]:
     """The 4 unit edge vectors of the friction pyramid inscribed in the cone of coefficient mu.
 

@@ -181,6 +181,31 @@ def test_normal_blocks_with_frame_local_columns():
         jax.eval_shape(lambda: normal_blocks(lx.JacobianLinearOperator(res, y0, None), res(y0, None), n_frames, 2, 5))
 
 
+def test_normal_blocks_with_diagonal_leaves():
+    """``diagonal_leaves``: leaves that scale each unknown by itself (LM's damping rows, an
+    anchor) are read from one probe, and the blocks still equal the dense normal equations;
+    a leaf of the wrong shape is refused."""
+    n_frames, n = 7, 3
+    res0, y0 = banded_problem(n_frames, n, 2)
+    scale = jnp.asarray(np.random.default_rng(9).uniform(0.5, 2.0, (n_frames, n)))
+
+    def res(y, args):
+        per, diff = res0(y, args)
+        return per, diff, scale * (y - 0.3), 0.7 * y
+
+    @jax.jit
+    def both(y):
+        op = lx.JacobianLinearOperator(res, y, None)
+        return normal_blocks(op, res(y, None), n_frames, 2, diagonal_leaves=(-2, -1)), dense_normal(res, y)
+
+    (blocks, rhs), (dense_n, dense_rhs) = both(y0)
+    np.testing.assert_allclose(banded_to_dense(np.asarray(blocks)), np.asarray(dense_n), rtol=0, atol=LINALG_TOL)
+    np.testing.assert_allclose(np.asarray(rhs).ravel(), np.asarray(dense_rhs), rtol=0, atol=LINALG_TOL)
+    op = lx.JacobianLinearOperator(res0, y0, None)
+    with pytest.raises(ValueError, match="diagonal leaf 0 must have shape"):
+        jax.eval_shape(lambda: normal_blocks(op, res0(y0, None), n_frames, 2, diagonal_leaves=(0,)))
+
+
 def test_banded_rejects_what_it_cannot_solve():
     res, y0 = banded_problem(7, 3, 2)
     op = lx.JacobianLinearOperator(res, y0, None)
@@ -269,6 +294,25 @@ def test_frame_terms_gradients(term, contact):
     fn = lambda yy: frame_residuals(yy, frame, clip, cfg)[term]  # noqa: E731
     assert np.all(np.isfinite(np.asarray(fn(y))))
     check_grads(fn, (y,), order=1, modes=("fwd", "rev"))
+
+
+def test_short_data_term_has_the_energy_gradient_and_gauss_newton_matrix_of_eq19():
+    """The solver's :class:`DataTerm` (``d + 1`` rows from a QR of the local basis) against the
+    direct ``Dk`` rows of Eq. 19: the same energy, gradient and ``J^T J`` at any unknowns."""
+    clip, frame = small_clip(), small_frame(1, (1.0, 1.0))
+    short = frame._replace(data=terms.data_term(frame.pca, frame.kin))
+    cfg = SolverConfig()
+    for seed in range(3):
+        y = small_unknowns(seed, frame)
+        direct = lambda u: terms.data_residual(y._replace(u=u), frame, clip, cfg)  # noqa: E731
+        compact = lambda u: terms.data_residual(y._replace(u=u), short, clip, cfg)  # noqa: E731
+        assert compact(y.u).shape == (D_SUB + 1,) and direct(y.u).shape == (D_KIN,)
+        np.testing.assert_allclose(float(jnp.sum(compact(y.u) ** 2)), float(jnp.sum(direct(y.u) ** 2)), rtol=1e-12)
+        jd, jc = jax.jacfwd(direct)(y.u), jax.jacfwd(compact)(y.u)
+        np.testing.assert_allclose(np.asarray(jc.T @ compact(y.u)), np.asarray(jd.T @ direct(y.u)), rtol=0, atol=1e-9)
+        np.testing.assert_allclose(np.asarray(jc.T @ jc), np.asarray(jd.T @ jd), rtol=0, atol=1e-9)
+    # and it is what the solver's frames carry
+    assert solve_mod.data_terms(jax.tree_util.tree_map(lambda x: x[None], frame.pca), frame.kin[None]).r.shape == (1, D_SUB, D_SUB)
 
 
 def test_physical_term_is_eq3_by_hand():

@@ -352,6 +352,10 @@ class BodyModel(eqx.Module):
     def default_q(self) -> np.ndarray:
         return np.array([self.spec.coordinate(n).default for n in self.coordinate_names])
 
+    def default_qpos(self) -> np.ndarray:
+        """MuJoCo ``qpos`` of the default pose (one compiled program per model structure)."""
+        return np.asarray(_qpos_of(self.cmap, jnp.asarray(self.default_q())))
+
     # -- editors -------------------------------------------------------------------------------
     def with_body_masses(self, masses: Float[Array, " nbody"]) -> "BodyModel":
         """The same model with other segment masses [kg] (nbody,); centres of mass and
@@ -448,6 +452,11 @@ class BodyModel(eqx.Module):
 # serve collision detection, which these models never run (contacts are disabled), so they are
 # zeroed: otherwise two bodies of one topology but other sizes would compile twice.
 _SIZE_DEPENDENT_STATICS = ("geom_rbound_hfield",)
+
+
+@eqx.filter_jit
+def _qpos_of(cmap: CoordinateMap, q: Float[Array, " nc"]) -> Float[Array, " nq"]:
+    return cmap.qpos(q)
 
 
 def _topology_only_statics(mx: mjx.Model) -> mjx.Model:

@@ -496,7 +496,7 @@ def leg_length(model: BodyModel) -> float:
     Computed on the host with MuJoCo's C kinematics (no tracing).
     """
     data = mujoco.MjData(model.mj_model)
-    data.qpos[:] = np.asarray(model.cmap.qpos(jnp.asarray(model.default_q())))
+    data.qpos[:] = model.default_qpos()
     mujoco.mj_kinematics(model.mj_model, data)
     low = min(
         float((data.xpos[b] + data.xmat[b].reshape(3, 3) @ np.asarray(pt))[UP])

@@ -175,28 +175,27 @@ class PriorDatabase:
         keep: Callable[[TrialRows], bool] = lambda r: True,
     ) -> PriorData:
         """Rows of the trials ``keep`` accepts, with the joint columns of ``layout``."""
-        kin, dyn, prim, names = [], [], [], []
+        kin, tau, chi, heading, hip, scales, prim, names = [], [], [], [], [], [], [], []
         for r in self.trials:
             if not keep(r):
                 continue
             u = r.usable
             if not u.any():
                 continue
-            k = ft.kinematic_features(r.features, layout, r.q, r.qd, r.qdd)[u]
+            kin.append(ft.kinematic_features(r.features, layout, r.q, r.qd, r.qdd)[u])
             tidx = [r.coordinate_names.index(n) for n in layout.joints]
-            tau = np.asarray(ft.torque_features(jnp.asarray(r.tau[:, tidx]), r.features.scales))[u]
+            tau.append(np.asarray(r.tau)[:, tidx][u])
             g = r.features.geometry
-            chi_f = np.asarray(
-                jax.vmap(ft.contact_features, in_axes=(0, 0, 0, None))(
-                    jnp.asarray(r.chi[u]), jnp.asarray(g.heading[u]), jnp.asarray(g.hip[u]), r.features.scales
-                )
-            )
-            kin.append(k)
-            dyn.append(np.concatenate([tau, chi_f], -1))
+            chi.append(np.asarray(r.chi)[u])
+            heading.append(np.asarray(g.heading)[u])
+            hip.append(np.asarray(g.hip)[u])
+            scales.append(np.tile(np.asarray(r.features.scales, float), (int(u.sum()), 1)))
             prim.append(np.asarray(primitive_codes(r.contact[u])))
             names += [r.name] * int(u.sum())
         if not kin:
             raise InputError("the prior has no database frames left after the protocol's exclusions")
+        # every trial's dynamic features at once (one compiled program, not one per trial length)
+        dyn = [np.asarray(_dynamic_rows(*(jnp.asarray(np.concatenate(x)) for x in (tau, chi, heading, hip, scales))))]
         kin, dyn = np.concatenate(kin), np.concatenate(dyn)
         z = np.concatenate([kin, dyn], -1)
         mean = z.mean(0)
@@ -226,5 +225,14 @@ class PriorDatabase:
                 return r
         raise InputError(f"trial {name!r} is not in the prior database")
 
+
+
+@jax.jit
+def _dynamic_rows(tau, chi, heading, hip, scales):
+    """Eq. 14-17 features ``[tau, chi]`` of database rows, each with its subject's scales (N, 4)."""
+    s = ft.BodyScales(*(scales[:, i] for i in range(scales.shape[1])))
+    tau_f = jax.vmap(ft.torque_features)(tau, s)
+    chi_f = jax.vmap(ft.contact_features)(chi, heading, hip, s)
+    return jnp.concatenate([tau_f, chi_f], -1)
 
 __all__ = ["PriorData", "PriorDatabase", "TrialRows", "contact_labels", "scored_mask", "trial_rows"]

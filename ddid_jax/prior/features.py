@@ -179,7 +179,7 @@ def _hip_bodies(model: BodyModel) -> tuple[int, int]:
 def body_scales(model: BodyModel, height_m: float | None = None) -> BodyScales:
     """Mass, height (stated or from the standing hip height), hip height above the floor."""
     data = mujoco.MjData(model.mj_model)
-    data.qpos[:] = np.asarray(model.cmap.qpos(jnp.asarray(model.default_q())))
+    data.qpos[:] = model.default_qpos()
     mujoco.mj_kinematics(model.mj_model, data)
     low = min(
         float((data.xpos[b] + data.xmat[b].reshape(3, 3) @ np.asarray(pt))[UP])
@@ -208,6 +208,9 @@ def heading_rotation(heading: Float[Array, "... 2"]) -> Float[Array, "... 3 3"]:
     return jnp.stack(
         [jnp.stack([c, z, s], -1), jnp.stack([z, o, z], -1), jnp.stack([-s, z, c], -1)], -2
     )
+
+
+_heading_rotation = jax.jit(heading_rotation)
 
 
 @eqx.filter_jit
@@ -270,7 +273,7 @@ def trial_features(
     fwd = r[:, :, 0]
     psi = np.arctan2(-fwd[:, 2], fwd[:, 0])
     heading = np.stack([np.cos(psi), np.sin(psi)], -1)
-    rot = np.asarray(heading_rotation(jnp.asarray(heading)))  # (T, 3, 3) heading -> ground
+    rot = np.asarray(_heading_rotation(jnp.asarray(heading)))  # (T, 3, 3) heading -> ground
     local = np.einsum("tji,tjk->tik", rot, r)  # R_h^T R
     dpsi = np.diff(psi, prepend=psi[0] - (w[0, UP] * dt))
     dpsi = (dpsi + np.pi) % (2 * np.pi) - np.pi

@@ -44,6 +44,7 @@ def normal_blocks(
     n_frames: int,
     bandwidth: int,
     banded_columns: int | None = None,
+    diagonal_leaves: tuple[int, ...] = (),
 ) -> tuple[Float[Array, "T b1 n n"], Float[Array, "T n"]]:
     """Banded ``J^T J`` (``blocks[t, d] = N[t, t + d]``) and ``J^T r`` of a frame-banded operator.
 
@@ -51,6 +52,11 @@ def normal_blocks(
     ``bandwidth`` is the largest window minus one (2 for second differences).
     ``banded_columns`` (default: all ``n``): the leading unknowns that multi-frame leaves may
     depend on; the others must reach window-1 leaves only.
+    ``diagonal_leaves``: positions (in the output's leaves; negative from the end) of ``(T, n)``
+    leaves that scale each unknown by itself (``r[t, i] = D[t, i] y[t, i]``, the caller's
+    promise), such as Levenberg-Marquardt's damping rows ``sqrt(lambda) y``: their diagonal is
+    read from the probes already made and adds ``D^2`` to the diagonal blocks, instead of a
+    dense ``n x n`` product per frame.
     """
     struct = operator.in_structure()
     n = struct.shape[1]
@@ -79,33 +85,53 @@ def normal_blocks(
             )
     multi = any(w > 1 for w in windows)
     resp_all = jax.tree_util.tree_leaves(jax.vmap(operator.mv)(all_probes))  # leaves (n, L, ...)
+    # a diagonal leaf's diagonal is its response to all ones (XLA keeps only those leaves of it)
+    resp_ones = jax.tree_util.tree_leaves(operator.mv(jnp.ones(struct.shape, struct.dtype))) if diagonal_leaves else None
     resp_col = jax.tree_util.tree_leaves(jax.vmap(operator.mv)(coloured_probes)) if multi and nb else [None] * len(windows)
     vec_leaves = [v.reshape(v.shape[0], -1) for v in jax.tree_util.tree_leaves(vector)]
 
-    blocks = jnp.zeros((n_frames, period, n, n), struct.dtype)
+    # Window-1 leaves: their rows joined, one product per frame. Multi-frame leaves: one product
+    # per pair of offsets, placed on its band by padding (contiguous frame ranges: no scatter,
+    # which XLA's CPU backend runs element by element).
+    n_leaves = len(windows)
+    diagonal = {i % n_leaves for i in diagonal_leaves}
+    local_jac, local_vec = [], []
+    band = [jnp.zeros((n_frames, n, n), struct.dtype) for _ in range(period)]
     rhs = jnp.zeros((n_frames, n), struct.dtype)
-    for window, all_leaf, col_leaf, vec in zip(windows, resp_all, resp_col, vec_leaves):
+    for leaf, (window, all_leaf, col_leaf, vec) in enumerate(zip(windows, resp_all, resp_col, vec_leaves)):
         if window > period:
             raise ValueError(f"banded solve: a residual with window {window} > bandwidth + 1 = {period}")
         length = all_leaf.shape[1]
-        rows = jnp.arange(length)
+        if leaf in diagonal:
+            if all_leaf.shape != (n, n_frames, n):
+                raise ValueError(f"banded solve: diagonal leaf {leaf} must have shape ({n_frames}, {n}), got {all_leaf.shape[1:]}")
+            d = resp_ones[leaf]
+            rhs = rhs + d * vec
+            band[0] = band[0] + jax.vmap(jnp.diag)(d * d)
+            continue
         if window == 1:
-            # jac[0][k] = d r_k / d y_k, shape (L, n, r)
-            jac = [jnp.swapaxes(all_leaf.reshape(n, length, -1), 0, 1)]
-        else:
-            if nb == 0:
-                raise ValueError("banded solve: a multi-frame residual needs banded_columns > 0")
-            resp = col_leaf.reshape(period, nb, length, -1)
-            # jac[o][k] = d r_k / d y_{k+o} over the banded columns, zero for the others
-            jac = [resp[(rows + o) % period, :, rows, :] for o in range(window)]
-            if nb < n:
-                pad = jnp.zeros((length, n - nb, resp.shape[3]), resp.dtype)
-                jac = [jnp.concatenate([j, pad], axis=1) for j in jac]
+            # d r_k / d y_k, shape (T, n, r)
+            local_jac.append(jnp.swapaxes(all_leaf.reshape(n, length, -1), 0, 1))
+            local_vec.append(vec)
+            continue
+        if nb == 0:
+            raise ValueError("banded solve: a multi-frame residual needs banded_columns > 0")
+        rows = jnp.arange(length)
+        resp = col_leaf.reshape(period, nb, length, -1)
+        # jac[o][k] = d r_k / d y_{k+o} over the banded columns, zero for the others
+        jac = [resp[(rows + o) % period, :, rows, :] for o in range(window)]
+        # products over the banded columns only, then placed on frames o.. and padded to n columns
+        place = lambda x, o: jnp.pad(x, [(o, n_frames - length - o)] + [(0, n - nb)] * (x.ndim - 1))  # noqa: E731
         for o in range(window):
-            rhs = rhs.at[rows + o].add(jnp.einsum("lir,lr->li", jac[o], vec))
+            rhs = rhs + place(jnp.einsum("lir,lr->li", jac[o], vec), o)
             for o2 in range(o, window):
-                blk = jnp.einsum("lir,ljr->lij", jac[o], jac[o2])
-                blocks = blocks.at[rows + o, o2 - o].add(blk)
+                band[o2 - o] = band[o2 - o] + place(jnp.einsum("lir,ljr->lij", jac[o], jac[o2]), o)
+    if local_jac:
+        jac_1 = jnp.concatenate(local_jac, axis=2)
+        vec_1 = jnp.concatenate(local_vec, axis=1)
+        rhs = rhs + jnp.einsum("tir,tr->ti", jac_1, vec_1)
+        band[0] = band[0] + jnp.einsum("tir,tjr->tij", jac_1, jac_1)
+    blocks = jnp.stack(band, axis=1)
     return blocks, rhs
 
 
@@ -214,12 +240,14 @@ class BandedLeastSquares(lx.AbstractLinearSolver):
 
     For use as ``optimistix.LevenbergMarquardt(linear_solver=BandedLeastSquares(T, 2))``; the
     unknown must be one ``(T, n)`` array. ``bandwidth`` = the largest residual window minus one;
-    ``banded_columns`` as in :func:`normal_blocks`.
+    ``banded_columns`` and ``diagonal_leaves`` as in :func:`normal_blocks` (optimistix appends
+    the damping rows as the operator's last leaf: ``-1`` there).
     """
 
     n_frames: int = eqx.field(static=True)
     bandwidth: int = eqx.field(static=True, default=2)
     banded_columns: int | None = eqx.field(static=True, default=None)
+    diagonal_leaves: tuple[int, ...] = eqx.field(static=True, default=())
 
     def init(self, operator: lx.AbstractLinearOperator, options: dict[str, Any]):
         del options
@@ -230,7 +258,7 @@ class BandedLeastSquares(lx.AbstractLinearSolver):
 
     def compute(self, state, vector, options):
         del options
-        blocks, rhs = normal_blocks(state, vector, self.n_frames, self.bandwidth, self.banded_columns)
+        blocks, rhs = normal_blocks(state, vector, self.n_frames, self.bandwidth, self.banded_columns, self.diagonal_leaves)
         nb = blocks.shape[-1] if self.banded_columns is None else int(self.banded_columns)
         x = schur_banded_solve(blocks, rhs, nb)
         ok = jnp.all(jnp.isfinite(x))

@@ -133,6 +133,12 @@ def row_scales(model: BodyModel, scales: ft.BodyScales) -> np.ndarray:
     )
 
 
+@cached_jit
+def data_terms(pca: pca_mod.PCAModel, kin: Array) -> terms.DataTerm:
+    """Every frame's data term in its short form (:class:`ddid_jax.solver.terms.DataTerm`)."""
+    return jax.vmap(terms.data_term)(pca, kin)
+
+
 def pad_frames(x: np.ndarray, n: int) -> np.ndarray:
     """``x`` extended to ``n`` frames by repeating its last frame (the padding is masked out)."""
     if x.shape[0] == n:
@@ -244,7 +250,8 @@ def stage_two(frames: Frame, clip: Clip, y1: FrameUnknowns, valid: Array, cfg: S
     n_banded = int(np.prod(y1.v.shape[1:]))
     lm2 = optx.LevenbergMarquardt(
         rtol=cfg.rtol, atol=cfg.atol,
-        linear_solver=BandedLeastSquares(n_frames=n_frames, bandwidth=2, banded_columns=n_banded),
+        # diagonal rows: the weak anchor (the residual's last leaf) and LM's damping (appended)
+        linear_solver=BandedLeastSquares(n_frames=n_frames, bandwidth=2, banded_columns=n_banded, diagonal_leaves=(-2, -1)),
     )
     sol2 = optx.least_squares(_stage2_fn, lm2, flat1, args=args, max_steps=cfg.stage2_steps, throw=False)
     flat2 = sol2.value
@@ -503,7 +510,7 @@ def solve_clip(
     per_frame = dict(
         bias=bias, origin=origin, jac=jac, points=points, contact=contact.astype(float),
         heading=np.asarray(tf.geometry.heading), hip=np.asarray(tf.geometry.hip), kin=kin_std,
-        pca=priors.pca, gmm=priors.gmm,
+        pca=priors.pca, gmm=priors.gmm, data=blocks(data_terms, priors.pca, kin_std),
     )
     nearest_dyn = np.asarray(prior.dyn)[priors.nearest]
     d = priors.pca.mask.shape[1]
@@ -513,8 +520,8 @@ def solve_clip(
     def frames_of(sl: slice, weight: np.ndarray) -> tuple[Frame, np.ndarray]:
         m = sl.stop - sl.start
         valid = np.arange(block) < m
-        fields = {k: jax.tree_util.tree_map(lambda x: jnp.asarray(_pad_to(x[sl], block)), v) for k, v in per_frame.items()}
-        fields["contact"] = fields["contact"] * jnp.asarray(valid, float)[:, None]
+        fields = {k: jax.tree_util.tree_map(lambda x: jnp.asarray(_pad_to(x[sl], block)), v) for k, v in per_frame.items() if k != "contact"}
+        fields["contact"] = jnp.asarray(_pad_to(per_frame["contact"][sl], block) * valid[:, None])
         return Frame(**fields, prior_weight=jnp.asarray(_pad_to(weight, block))), valid
 
     # -- stage 1, once per frame

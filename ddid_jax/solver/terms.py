@@ -107,6 +107,34 @@ class Frame(NamedTuple):
     pca: pca_mod.PCAModel
     gmm: gmm_mod.GMM
     prior_weight: Float[Array, ""] | None = None  # scales the prior and data terms (None: 1)
+    data: "DataTerm | None" = None  # the data term in compressed form (None: from pca and kin)
+
+
+class DataTerm(NamedTuple):
+    """Eq. 19's data term of one frame in an equivalent short form (:func:`data_term`).
+
+    With ``P B = Q R`` (the kinematic rows of the local basis on its kept columns; reduced QR,
+    ``Q`` orthonormal) and ``c = z_kin - P p``,
+    ``|P (p + B u) - z_kin|^2 = |R u - Q^T c|^2 + |c - Q Q^T c|^2`` for every ``u``. So the
+    ``d + 1`` residuals ``(R u - Q^T c, |c - Q Q^T c|)`` carry the same energy, gradient and
+    Gauss-Newton matrix as the ``Dk`` (132 on the 44-DOF body) of the direct form, and the
+    solver's steps are the same to rounding; its Jacobian is ``Dk / (d + 1)`` times shorter,
+    which is what each Levenberg-Marquardt step pays for (measured in ``bench_solve.py``).
+    """
+
+    r: Float[Array, "d d"]
+    target: Float[Array, " d"]
+    rest: Float[Array, ""]
+
+
+def data_term(pca: pca_mod.PCAModel, kin: Float[Array, " Dk"]) -> DataTerm:
+    """The :class:`DataTerm` of a frame's local PCA and standardised kinematic features."""
+    n_kin = kin.shape[0]
+    b = jnp.where(pca.mask[None, :], pca.basis[:n_kin], 0.0)
+    q, r = jnp.linalg.qr(b)
+    c = kin - pca.mean[:n_kin]
+    target = q.T @ c
+    return DataTerm(r=r, target=target, rest=jnp.linalg.norm(c - q @ target))
 
 
 def _prior_scale(frame: Frame):
@@ -208,17 +236,24 @@ def dynamic_features(y: FrameUnknowns, frame: Frame, clip: Clip) -> Float[Array,
 
 
 def prior_residual(y, frame: Frame, clip: Clip, cfg: SolverConfig):
-    z = pca_mod.reconstruct(frame.pca, y.u)
     n_kin = frame.kin.shape[0]
-    off = (dynamic_features(y, frame, clip) - z[n_kin:]) / jnp.sqrt(frame.pca.residual_variance)
+    # the dynamic rows of reconstruct(pca, u) alone
+    z_dyn = frame.pca.mean[n_kin:] + frame.pca.basis[n_kin:] @ jnp.where(frame.pca.mask, y.u, 0.0)
+    off = (dynamic_features(y, frame, clip) - z_dyn) / jnp.sqrt(frame.pca.residual_variance)
     r = jnp.concatenate([gmm_mod.majorizer_residual(frame.gmm, y.u), off])
     return jnp.sqrt(cfg.lambda_prior) * _prior_scale(frame) * r
 
 
 def data_residual(y, frame: Frame, clip: Clip, cfg: SolverConfig):
-    z = pca_mod.reconstruct(frame.pca, y.u)
-    n_kin = frame.kin.shape[0]
-    return jnp.sqrt(2.0 * cfg.lambda_data) * _prior_scale(frame) * (z[:n_kin] - frame.kin)
+    """Eq. 19: the kinematic rows of the reconstruction minus the frame's features; in the
+    short form of :class:`DataTerm` (same energy) when the frame carries one."""
+    if frame.data is not None:
+        u = jnp.where(frame.pca.mask, y.u, 0.0)
+        r = jnp.concatenate([frame.data.r @ u - frame.data.target, frame.data.rest[None]])
+    else:
+        n_kin = frame.kin.shape[0]
+        r = pca_mod.reconstruct(frame.pca, y.u)[:n_kin] - frame.kin
+    return jnp.sqrt(2.0 * cfg.lambda_data) * _prior_scale(frame) * r
 
 
 def friction_residual(
@@ -276,8 +311,8 @@ def smooth_residual(
 
 
 __all__ = [
-    "Clip", "Frame", "FrameUnknowns", "SolverConfig", "chi_of", "contact_generalized_force",
-    "contact_state", "data_residual", "dynamic_features", "floor_points", "frame_residuals",
+    "Clip", "DataTerm", "Frame", "FrameUnknowns", "SolverConfig", "chi_of", "contact_generalized_force",
+    "contact_state", "data_residual", "data_term", "dynamic_features", "floor_points", "frame_residuals",
     "friction_residual", "generalized_residual", "joint_torques", "physical_residual",
     "point_contact", "point_weights", "prior_residual", "smooth_residual",
 ]

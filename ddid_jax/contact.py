@@ -44,7 +44,6 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from ddid_jax import dynamics
-from ddid_jax.aot import cached_jit
 from ddid_jax.errors import InputError
 from ddid_jax.kinematics import true_runs
 from ddid_jax.model.build import BodyModel
@@ -320,18 +319,6 @@ def _hysteresis(enter: np.ndarray, stay: np.ndarray, min_contact: int, min_gap: 
     return c
 
 
-@cached_jit
-def _point_kinematics_batch(model: BodyModel, q: Float[Array, "T nc"], qd: Float[Array, "T nc"]):
-    return jax.vmap(lambda a, b: contact_point_kinematics(model, a, b))(q, qd)
-
-
-LABELER_CHUNK = 200
-"""The contact points' kinematics are computed in chunks of this many frames (the last one padded
-by repeating the clip's last frame), so that one compilation per model serves every clip length
-(compiled once: about 25 s for the 44-DOF body, then 0.4 s per 1000 frames and kept in the
-persistent compilation cache)."""
-
-
 _LAST_POINTS: list = []  # [(model, digest of q and qd, (positions, velocities))], the last clip asked
 
 
@@ -351,18 +338,12 @@ def _point_kinematics_sequence(model: BodyModel, q: np.ndarray, qd: np.ndarray) 
 
 
 def _point_kinematics_chunks(model: BodyModel, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    T = q.shape[0]
-    n = int(np.ceil(T / LABELER_CHUNK)) * LABELER_CHUNK
-    pad = lambda x: np.concatenate([x, np.repeat(x[-1:], n - T, axis=0)]) if n > T else x  # noqa: E731
-    qp, qdp = pad(q), pad(qd)
-    ps, vs = [], []
-    for a in range(0, n, LABELER_CHUNK):
-        p, v = _point_kinematics_batch(
-            model, jnp.asarray(qp[a:a + LABELER_CHUNK], dtype=jnp.float64), jnp.asarray(qdp[a:a + LABELER_CHUNK], dtype=jnp.float64)
-        )
-        ps.append(np.asarray(p))
-        vs.append(np.asarray(v))
-    return np.concatenate(ps)[:T], np.concatenate(vs)[:T]
+    """The contact points' positions and velocities, MuJoCo C on the host (no MJX program)."""
+    from ddid_jax.dynamics import host
+
+    pts, m = _foot_point_lists(model)
+    p, v = host.point_kinematics(model, q, qd, pts)
+    return p.reshape(q.shape[0], 2, m, 3), v.reshape(q.shape[0], 2, m, 3)
 
 
 def kinematic_contact_detail(

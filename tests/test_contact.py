@@ -120,9 +120,13 @@ def walk():
 def test_contact_points_against_mujoco_c(walk):
     model, trial = walk
     q, qd = trial.q[::10], trial.qd[::10]
-    # the jitted, vmapped contact_point_kinematics (jvp of contact_points_world) labels use
+    # the host kinematics (MuJoCo C) the labels use, and the differentiable JAX one (jvp of MJX
+    # kinematics) that the editor differentiates: the same points and velocities
     pos, vel = C._point_kinematics_sequence(model, trial.q, trial.qd)
     pos, vel = pos[::10], vel[::10]
+    jax_pos, jax_vel = jax.jit(jax.vmap(lambda a, b: C.contact_point_kinematics(model, a, b)))(jnp.asarray(q[::5]), jnp.asarray(qd[::5]))
+    np.testing.assert_allclose(np.asarray(jax_pos), pos[::5], rtol=0, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(jax_vel), vel[::5], rtol=0, atol=1e-9)
     qpos_fn = jax.jit(jax.vmap(model.cmap.qpos))
     h = 1e-6
     mj, d = model.mj_model, mujoco.MjData(model.mj_model)

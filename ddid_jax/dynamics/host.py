@@ -196,6 +196,42 @@ def foot_frames(model: BodyModel, q, qd, qdd, *, lifted: Lifted | None = None, b
     )
 
 
+def point_kinematics(
+    model: BodyModel, q, qd, points: tuple[tuple[int, tuple[float, float, float]], ...], *, lifted: Lifted | None = None
+) -> tuple[Float[np.ndarray, "T P 3"], Float[np.ndarray, "T P 3"]]:
+    """World positions and velocities of body-fixed points, every frame (numpy in and out).
+
+    ``points``: (MuJoCo body id, position in that body's frame). Per frame ``mj_kinematics``,
+    ``mj_comPos`` and each body's ``mj_jacBody`` (its origin's velocity ``v`` and angular
+    velocity ``w``); a point moves with ``v + w x (p - x_body)``. The same numbers as the JAX
+    :func:`ddid_jax.contact.contact_point_kinematics` (``jax.jvp`` of MJX kinematics) to
+    rounding, with no XLA program: the contact labeler and the floor estimate run here, so a
+    new process does not load (or, the first time, compile) an MJX program to find the feet.
+    """
+    q, qd = np.asarray(q, np.float64), np.asarray(qd, np.float64)
+    lifted, m, d = _host_state(model, q, qd, np.zeros_like(q), lifted)
+    bodies = sorted({int(b) for b, _ in points})
+    n = q.shape[0]
+    xpos = np.empty((n, len(bodies), 3))
+    xmat = np.empty((n, len(bodies), 3, 3))
+    vel = np.empty((n, len(bodies), 6))
+    jacp, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+    for t in range(n):
+        d.qpos[:] = lifted.qpos[t]
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        for i, b in enumerate(bodies):
+            mujoco.mj_jacBody(m, d, jacp, jacr, b)
+            vel[t, i, :3] = jacr @ lifted.qvel[t]
+            vel[t, i, 3:] = jacp @ lifted.qvel[t]
+        xpos[t] = d.xpos[bodies]
+        xmat[t] = d.xmat[bodies].reshape(-1, 3, 3)
+    idx = [bodies.index(int(b)) for b, _ in points]
+    arm = np.einsum("tpij,pj->tpi", xmat[:, idx], np.asarray([p for _, p in points], float).reshape(-1, 3))
+    pos = xpos[:, idx] + arm
+    return pos, vel[:, idx, 3:] + np.cross(vel[:, idx, :3], arm)
+
+
 def mass_matrices(model: BodyModel, q, lifted: Lifted | None = None) -> Float[np.ndarray, "T nc nc"]:
     """The inertia matrix on the model's coordinates, ``J^T M J``, per frame (``mj_fullM``)."""
     q = np.asarray(q, np.float64)
@@ -312,6 +348,7 @@ __all__ = [
     "Lifted",
     "body_pi",
     "c_model",
+    "point_kinematics",
     "foot_frames",
     "frame_dynamics",
     "generalized_forces",

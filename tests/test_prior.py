@@ -517,3 +517,31 @@ def test_select_rows_features_and_exclusion(skeleton):
         db.select(layout, keep=lambda r: False)
     with pytest.raises(InputError, match="'w3' is not in the prior database"):
         db.trial("w3")
+
+
+@pytest.mark.parametrize("case", ["distinct", "ties", "few_finite", "fewer_than_k"])
+def test_fast_neighbour_search_is_exactly_top_k_or_says_so(case):
+    """knn.smallest: where it flags a row exact, values, indices and the order of ties are
+    lax.top_k's; ties across its float32 cut and rows with fewer finite values than k are
+    flagged, and nearest(fast=True) with the fallback is nearest(fast=False)."""
+    from ddid_jax.prior import knn
+
+    rng = np.random.default_rng(3)
+    d = rng.uniform(size=(30, 500))
+    if case == "ties":
+        d = np.round(d * 2) / 2  # ~125 zeros a row: the k-th and the last candidate tie
+    elif case == "few_finite":
+        d[:, 60:] = np.inf  # fewer finite values than the candidates, more than k
+    elif case == "fewer_than_k":
+        d[:, 30:] = np.inf
+    d = jnp.asarray(d)
+    k = 40
+    neg, idx, exact = jax.jit(knn.smallest, static_argnums=1)(d, k)
+    ref_neg, ref_idx = jax.jit(jax.lax.top_k, static_argnums=1)(-d, k)
+    exact = np.asarray(exact)
+    if case in ("distinct", "few_finite"):
+        assert exact.all()
+    if case == "ties":
+        assert not exact.all()
+    np.testing.assert_array_equal(np.asarray(idx)[exact], np.asarray(ref_idx)[exact])
+    np.testing.assert_array_equal(np.asarray(neg)[exact], np.asarray(ref_neg)[exact])

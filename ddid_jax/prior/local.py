@@ -14,7 +14,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float, Int
+from jaxtyping import Array, Bool, Float, Int
 
 from ddid_jax.aot import cached_jit
 from ddid_jax.contact import PRIMITIVES
@@ -37,6 +37,7 @@ class PriorConfig(eqx.Module):
     alpha: float = knn_mod.ALPHA
     beta: float = knn_mod.BETA
     gamma: float = knn_mod.GAMMA
+    fast_knn: bool = eqx.field(static=True, default=True)  # the float32 pre-selection (knn.smallest)
 
 
 class PriorModels(NamedTuple):
@@ -45,6 +46,7 @@ class PriorModels(NamedTuple):
     pca: pca_mod.PCAModel
     gmm: gmm_mod.GMM
     nearest: Int[Array, " T"]
+    knn_exact: Bool[Array, " T"] | None = None  # the neighbours are exactly lax.top_k's (knn.smallest)
 
 
 def check_primitives(data: PriorData, query_primitive: np.ndarray) -> None:
@@ -89,11 +91,11 @@ def local_models(
     ``columns`` (optional): the features of ``db_z`` that vary over the database
     (:func:`varying_columns`); the PCA's eigendecomposition then skips the constant ones, with
     the same result (:func:`ddid_jax.prior.pca.fit_pca`)."""
-    nb = knn_mod.nearest(query_kin, query_primitive, db_kin, db_primitive, kin_weights, cfg.k)
+    nb = knn_mod.nearest(query_kin, query_primitive, db_kin, db_primitive, kin_weights, cfg.k, fast=cfg.fast_knn)
     z_nb = db_z[nb.index]  # (T, K, D)
     w_nb = nb.valid.astype(db_z.dtype)
     pca, g = jax.vmap(lambda z, w: _fit(z, w, cfg, columns))(z_nb, w_nb)
-    return PriorModels(pca=pca, gmm=g, nearest=nb.index[:, 0])
+    return PriorModels(pca=pca, gmm=g, nearest=nb.index[:, 0], knn_exact=nb.exact)
 
 
 @cached_jit
@@ -108,12 +110,13 @@ def global_models(
     columns: Int[Array, " Dv"] | None = None,
 ) -> PriorModels:
     """One PCA + GMM per primitive over all of its examples; the nearest example as in kNN."""
-    nb = knn_mod.nearest(query_kin, query_primitive, db_kin, db_primitive, kin_weights, 1)
+    nb = knn_mod.nearest(query_kin, query_primitive, db_kin, db_primitive, kin_weights, 1, fast=cfg.fast_knn)
     weights = (db_primitive[None, :] == jnp.arange(4)[:, None]).astype(db_z.dtype)  # (4, N)
     pca, g = jax.vmap(lambda w: _fit(db_z, w, cfg, columns))(weights)
     pick = lambda x: x[query_primitive]  # noqa: E731
     return PriorModels(
-        pca=jax.tree_util.tree_map(pick, pca), gmm=jax.tree_util.tree_map(pick, g), nearest=nb.index[:, 0]
+        pca=jax.tree_util.tree_map(pick, pca), gmm=jax.tree_util.tree_map(pick, g), nearest=nb.index[:, 0],
+        knn_exact=nb.exact,
     )
 
 

@@ -415,9 +415,13 @@ def clip_priors(
     db = (jnp.asarray(prior.kin), jnp.asarray(z_db), jnp.asarray(prior.primitive),
           jnp.asarray(prior.layout.kin_weights(prior_config.alpha, prior_config.beta, prior_config.gamma)))
     columns = jnp.asarray(varying_columns(z_db))
-    priors: PriorModels = in_blocks(
-        lambda k, p: builder(jnp.asarray(k), jnp.asarray(p), *db, prior_config, columns), n, block_frames(n), kin, prim
-    )
+    def build(cfg: PriorConfig) -> PriorModels:
+        return in_blocks(lambda k, p: builder(jnp.asarray(k), jnp.asarray(p), *db, cfg, columns), n, block_frames(n), kin, prim)
+
+    priors = build(prior_config)
+    if priors.knn_exact is not None and not bool(np.all(priors.knn_exact)):
+        # rows the fast neighbour search could not answer exactly (ties across its cut): all again
+        priors = build(dataclasses.replace(prior_config, fast_knn=False))
     z_near = np.asarray(z_db[:, :prior.layout.n_kin])[priors.nearest]
     distance = np.max(np.abs(kin_std - z_near), axis=1)
     return ClipPriors(priors=priors, kin_std=kin_std, distance=distance, frame_weight=reach_weights(distance)[0],

@@ -78,3 +78,17 @@ def test_scale_mass_scales_both_sides(case):
     g0 = host.generalized_forces(model, q, qd, qdd, z, z, np.zeros((N, 2)))
     g1 = host.generalized_forces(heavy, q, qd, qdd, z, z, np.zeros((N, 2)))
     np.testing.assert_allclose(g1, 1.07 * g0, rtol=1e-9, atol=1e-9 * np.abs(g0).max())
+
+
+def test_host_foot_frames_equal_the_mjx_clip_dynamics(case):
+    """The solver's per-clip constants come from host.foot_frames; the jitted MJX
+    clip_dynamics gives the same bias, foot origins, wrench Jacobians and contact points, on a
+    model with other segment parameters (runtime masses reach the C model too)."""
+    from ddid_jax.solver.solve import clip_dynamics
+
+    _, other, _, (q, qd, qdd), _, _ = case
+    got = host.foot_frames(other, q, qd, qdd)
+    want = clip_dynamics(other, jnp.asarray(q), jnp.asarray(qd), jnp.asarray(qdd))
+    for name, a, b in zip(("bias", "origin", "jac", "points"), got, want):
+        assert np.shape(a) == np.shape(b), name
+        assert _rel(np.asarray(a), np.asarray(b)) < RTOL, name

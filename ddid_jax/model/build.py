@@ -330,6 +330,9 @@ class BodyModel(eqx.Module):
         """Both feet, ordered (right, left), with their points from the pytree."""
         out = []
         for top, pts in zip(self.foot_topology, self.foot_points):
+            # concrete leaves are read once as numpy (one eager device op per point otherwise);
+            # traced ones (the model an argument of a jitted function) stay traced
+            pts = jax.tree_util.tree_map(lambda x: x if isinstance(x, jax.core.Tracer) else np.asarray(x), pts)
             out.append(FootIndex(
                 side=top.side, body_id=top.body_id, heel=(top.heel_body, pts.heel), toe=(top.toe_body, pts.toe),
                 contact_points=tuple((b, pts.contact[i]) for i, b in enumerate(top.contact_bodies)),

@@ -9,15 +9,17 @@ one optimistix LM over every frame at once whose linear solve is the block-bande
 
 Everything the iterations need from the dynamics is computed once per clip: the generalized
 force of the motion ``M qdd + C + G`` and each foot's wrench Jacobian at its body origin, so the
-contact's generalized force is bilinear in (COP, force) and the solver never calls MJX inside an
-iteration. Clips are padded to a multiple of :data:`FRAME_BUCKET` frames (masked out) so that a
+contact's generalized force is bilinear in (COP, force) and the solver never calls the physics
+engine inside an iteration. The kinematics are fixed, so these constants come from MuJoCo's C
+engine on the host (:func:`ddid_jax.dynamics.host.foot_frames`, equal to the jitted MJX
+:func:`clip_dynamics` to rounding): no MJX program to compile (or, in a new process, to load). Clips are padded to a multiple of :data:`FRAME_BUCKET` frames (masked out) so that a
 batch of trials shares a few compilations.
 
 Clips longer than :data:`WINDOW_FRAMES` are solved in overlapping windows (one compilation
 for all of them), each frame taken from the window where it lies farthest from an edge. What is
 per frame (the local priors, the dynamics of the motion, stage 1) is computed once per frame in
 blocks of one window's length; only stage 2 runs per window. The jitted pieces
-(:func:`clip_dynamics`, :func:`stage_one`, :func:`stage_two`, the priors) are
+(:func:`stage_one`, :func:`stage_two`, the priors) are
 :func:`ddid_jax.aot.cached_jit` functions: a new process reuses their traced programs from disk.
 
 Failures come back as data: per-frame stage-1 results, the stage-2 result, and frames whose
@@ -40,6 +42,7 @@ from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, Float
 
 from ddid_jax import dynamics
+from ddid_jax.dynamics import host
 from ddid_jax.aot import cached_jit
 from ddid_jax.config import release_compiled, require_x64
 from ddid_jax.contact import friction_basis, primitive_codes
@@ -492,7 +495,9 @@ def solve_clip(
 
     # -- the dynamics of the motion, and the solver's per-clip constants
     t1 = time.perf_counter()
-    bias, origin, jac, points = blocks(lambda a, b, c: clip_dynamics(model, jnp.asarray(a), jnp.asarray(b), jnp.asarray(c)), q, qd, qdd)
+    # fixed kinematics: MuJoCo C on the host computes these constants (host.foot_frames, tested
+    # equal to the MJX clip_dynamics), so a new process loads no MJX program for them
+    bias, origin, jac, points = host.foot_frames(model, q, qd, qdd)
     act_names = [model.coordinate_names[i] for i in model.actuated_index]
     clip = Clip(
         row_scale=jnp.asarray(row_scales(model, scales)),

@@ -77,7 +77,10 @@ def majorizer_residual(g: GMM, u: Float[Array, " d"]) -> Float[Array, " Cd"]:
 
     def one(mean, chol, r):
         diff = jnp.where(g.mask, u - mean, 0.0)
-        return jnp.sqrt(r) * jax.scipy.linalg.solve_triangular(chol, diff, lower=True)
+        # L^-1 as a matrix (it does not depend on u): the residual's derivatives are then one
+        # product, not a triangular solve per tangent (the solver's Jacobians take 55 of them)
+        linv = jax.scipy.linalg.solve_triangular(chol, jnp.eye(chol.shape[0], dtype=chol.dtype), lower=True)
+        return jnp.sqrt(r) * (linv @ diff)
 
     return jax.vmap(one)(g.mean, g.chol, resp).reshape(-1)
 

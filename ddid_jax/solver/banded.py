@@ -149,10 +149,16 @@ def banded_cholesky_solve(
     dtype = blocks.dtype
     zeros_blk = jnp.zeros((n, n), dtype)
 
+    eye = jnp.eye(n, dtype=dtype)
+
+    # Each diagonal factor's inverse is formed once (one triangular solve with n right-hand
+    # sides) and every later use is a product: the loop runs one triangular solve a frame
+    # instead of three forward and one backward (each a LAPACK call of its own on the CPU).
     def forward(carry, inputs):
-        # carry: previous b diagonal factors L[t-j, t-j] (j = 1..b), the sub-diagonal rows
-        # L[t-j, t-j-i] needed for the update, and the previous b forward-substitution results.
-        prev_diag, prev_rows, prev_y = carry  # (b, n, n), (b, b, n, n), (b, n)
+        # carry: inverses of the previous b diagonal factors L[t-j, t-j]^-1 (j = 1..b), the
+        # sub-diagonal rows L[t-j, t-j-i] needed for the update, and the previous b
+        # forward-substitution results.
+        prev_inv, prev_rows, prev_y = carry  # (b, n, n), (b, b, n, n), (b, n)
         t, n_cols, g = inputs  # n_cols[j] = N[t - j, t] for j = 0..b (upper-band column)
         # L[t, t-j] for j = b..1, from the farthest to the nearest.
         row = [zeros_blk] * (b + 1)  # row[j] = L[t, t-j]
@@ -162,48 +168,49 @@ def banded_cholesky_solve(
             for i in range(j + 1, b + 1):
                 # sum over k < t-j of L[t, k] L[t-j, k]^T, k = t-i
                 acc = acc - row[i] @ prev_rows[j - 1, i - j - 1].T
-            lj = jax.scipy.linalg.solve_triangular(prev_diag[j - 1], acc.T, lower=True).T
+            lj = acc @ prev_inv[j - 1].T  # acc L[t-j, t-j]^-T
             row[j] = jnp.where(valid, lj, zeros_blk)
         diag = n_cols[0]
         for j in range(1, b + 1):
             diag = diag - row[j] @ row[j].T
         ltt = jnp.linalg.cholesky(0.5 * (diag + diag.T))
+        inv = jax.scipy.linalg.solve_triangular(ltt, eye, lower=True)
         y_rhs = g
         for j in range(1, b + 1):
             y_rhs = y_rhs - row[j] @ prev_y[j - 1]
-        y = jax.scipy.linalg.solve_triangular(ltt, y_rhs, lower=True)
+        y = inv @ y_rhs
         # shift carries: new "previous 1" is frame t.
-        new_diag = jnp.concatenate([ltt[None], prev_diag[:-1]], axis=0)
+        new_inv = jnp.concatenate([inv[None], prev_inv[:-1]], axis=0)
         this_rows = jnp.stack(row[1:], axis=0)  # L[t, t-1..t-b]
         new_rows = jnp.concatenate([this_rows[None], prev_rows[:-1]], axis=0)
         new_y = jnp.concatenate([y[None], prev_y[:-1]], axis=0)
-        return (new_diag, new_rows, new_y), (ltt, this_rows, y)
+        return (new_inv, new_rows, new_y), (inv, this_rows, y)
 
     # n_cols[t, j] = N[t-j, t] = blocks[t-j, j]
     idx = jnp.arange(n_frames)[:, None] - jnp.arange(period)[None, :]
     n_cols = blocks[jnp.clip(idx, 0), jnp.arange(period)[None, :]]
     n_cols = jnp.where((idx >= 0)[..., None, None], n_cols, 0.0)
     init = (
-        jnp.tile(jnp.eye(n, dtype=dtype)[None], (b, 1, 1)),
+        jnp.tile(eye[None], (b, 1, 1)),
         jnp.zeros((b, b, n, n), dtype),
         jnp.zeros((b, n), dtype),
     )
-    _, (diag, rows, y) = jax.lax.scan(forward, init, (jnp.arange(n_frames), n_cols, rhs))
+    _, (inv_diag, rows, y) = jax.lax.scan(forward, init, (jnp.arange(n_frames), n_cols, rhs))
 
     def backward(carry, inputs):
         next_x = carry  # x[t+1 .. t+b], (b, n)
-        t, ltt, below, acc = inputs  # below[j-1] = L[t+j, t]; acc starts as y[t]
+        t, inv, below, acc = inputs  # below[j-1] = L[t+j, t]; acc starts as y[t]
         for j in range(1, b + 1):
             valid = t + j < n_frames
             acc = acc - jnp.where(valid, below[j - 1].T @ next_x[j - 1], 0.0)
-        x = jax.scipy.linalg.solve_triangular(ltt.T, acc, lower=False)
+        x = inv.T @ acc  # L[t, t]^-T acc
         return jnp.concatenate([x[None], next_x[:-1]], axis=0), x
 
     # below[t, j-1] = L[t+j, t] = rows[t+j, j-1]
     idx_b = jnp.arange(n_frames)[:, None] + jnp.arange(1, b + 1)[None, :]
     below = rows[jnp.clip(idx_b, 0, n_frames - 1), jnp.arange(b)[None, :]]
     _, x = jax.lax.scan(
-        backward, jnp.zeros((b, n), dtype), (jnp.arange(n_frames), diag, below, y), reverse=True
+        backward, jnp.zeros((b, n), dtype), (jnp.arange(n_frames), inv_diag, below, y), reverse=True
     )
     return x
 
@@ -226,9 +233,11 @@ def schur_banded_solve(
     diag = blocks[:, 0]
     a, b, dd = diag[:, :nb, :nb], diag[:, :nb, nb:], diag[:, nb:, nb:]
     chol = jnp.linalg.cholesky(0.5 * (dd + jnp.swapaxes(dd, 1, 2)))
-    solve_d = jax.vmap(lambda c, m: jax.scipy.linalg.cho_solve((c, True), m))
-    dinv_bt = solve_d(chol, jnp.swapaxes(b, 1, 2))  # (T, n - nb, nb)
-    dinv_g = solve_d(chol, rhs[:, nb:, None])[..., 0]  # (T, n - nb)
+    # D^-1 = L^-T L^-1 from one batched triangular solve; then products only
+    linv = jax.scipy.linalg.solve_triangular(chol, jnp.broadcast_to(jnp.eye(n - nb, dtype=dd.dtype), dd.shape), lower=True)
+    dinv = jnp.einsum("tki,tkj->tij", linv, linv)
+    dinv_bt = jnp.einsum("tij,tkj->tik", dinv, b)  # (T, n - nb, nb)
+    dinv_g = jnp.einsum("tij,tj->ti", dinv, rhs[:, nb:])  # (T, n - nb)
     reduced = blocks[:, :, :nb, :nb].at[:, 0].set(a - b @ dinv_bt)
     x_a = banded_cholesky_solve(reduced, rhs[:, :nb] - jnp.einsum("tij,tj->ti", b, dinv_g))
     x_b = dinv_g - jnp.einsum("tij,tj->ti", dinv_bt, x_a)

@@ -62,12 +62,16 @@ def scored_mask(trial: TrialRecord) -> np.ndarray:
     return m
 
 
-def trial_rows(trial: TrialRecord, model: BodyModel, height_m: float | None) -> TrialRows:
+def trial_rows(
+    trial: TrialRecord, model: BodyModel, height_m: float | None, scales: ft.BodyScales | None = None
+) -> TrialRows:
+    """A trial's database rows; ``scales``: the subject's :func:`~ddid_jax.prior.features.body_scales`
+    when the caller has them (they depend on the model and height only)."""
     if "chi_reconciled" not in trial.derived or "tau" not in trial.derived:
         raise InputError(
             f"trial {trial.name}: no reconciled ground truth in the database; run `ddid preprocess` first"
         )
-    scales = ft.body_scales(model, height_m)
+    scales = ft.body_scales(model, height_m) if scales is None else scales
     tf = ft.trial_features(model, trial.q, trial.qd, trial.qdd, trial.fps, scales)
     contact = contact_labels(trial)
     chi = np.asarray(trial.derived["chi_reconciled"], float) * contact[..., None]
@@ -150,7 +154,7 @@ class PriorDatabase:
         trials: Iterable[str] | None = None,
         on_trial: Callable[[str], None] | None = None,
     ) -> "PriorDatabase":
-        rows, models, skipped = [], {}, []
+        rows, models, scales, skipped = [], {}, {}, []
         with MotionDatabase(path) as db:
             names = list(trials) if trials is not None else db.trial_names()
             for name in names:
@@ -158,12 +162,13 @@ class PriorDatabase:
                 if not tr.has_measured_contact:
                     skipped.append((name, "no force plates: no measured contact to learn from"))
                     continue
-                if tr.subject not in models:
-                    models[tr.subject] = db.subject(tr.subject).body_model()
                 subj = db.subject(tr.subject)
+                if tr.subject not in models:
+                    models[tr.subject] = subj.body_model()
+                    scales[tr.subject] = ft.body_scales(models[tr.subject], subj.height_m)
                 if on_trial:
                     on_trial(name)
-                rows.append(trial_rows(tr, models[tr.subject], subj.height_m))
+                rows.append(trial_rows(tr, models[tr.subject], subj.height_m, scales[tr.subject]))
         if not rows:
             without = f" ({len(skipped)} trial(s) without force plates left out)" if skipped else ""
             raise InputError(f"{path}: no trials with measured contact to build a prior from{without}")

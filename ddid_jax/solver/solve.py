@@ -12,8 +12,9 @@ force of the motion ``M qdd + C + G`` and each foot's wrench Jacobian at its bod
 contact's generalized force is bilinear in (COP, force) and the solver never calls the physics
 engine inside an iteration. The kinematics are fixed, so these constants come from MuJoCo's C
 engine on the host (:func:`ddid_jax.dynamics.host.foot_frames`, equal to the jitted MJX
-:func:`clip_dynamics` to rounding): no MJX program to compile (or, in a new process, to load). Clips are padded to a multiple of :data:`FRAME_BUCKET` frames (masked out) so that a
-batch of trials shares a few compilations.
+:func:`clip_dynamics` to rounding): no MJX program to compile (or, in a new process, to load).
+Clips are padded to a multiple of :data:`FRAME_BUCKET` frames (masked out) so that a batch of
+trials shares a few compilations.
 
 Clips longer than :data:`WINDOW_FRAMES` are solved in overlapping windows (one compilation
 for all of them), each frame taken from the window where it lies farthest from an edge. What is

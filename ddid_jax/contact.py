@@ -332,18 +332,13 @@ def _point_kinematics_sequence(model: BodyModel, q: np.ndarray, qd: np.ndarray) 
     if _LAST_POINTS and _LAST_POINTS[0][0] is model and _LAST_POINTS[0][1] == digest:
         p, v = _LAST_POINTS[0][2]
         return p.copy(), v.copy()
-    p, v = _point_kinematics_chunks(model, q, qd)
-    _LAST_POINTS[:] = [(model, digest, (p, v))]
-    return p.copy(), v.copy()
-
-
-def _point_kinematics_chunks(model: BodyModel, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The contact points' positions and velocities, MuJoCo C on the host (no MJX program)."""
     from ddid_jax.dynamics import host
 
     pts, m = _foot_point_lists(model)
-    p, v = host.point_kinematics(model, q, qd, pts)
-    return p.reshape(q.shape[0], 2, m, 3), v.reshape(q.shape[0], 2, m, 3)
+    p, v = host.point_kinematics(model, q, qd, pts)  # MuJoCo C: no MJX program to load or compile
+    p, v = p.reshape(q.shape[0], 2, m, 3), v.reshape(q.shape[0], 2, m, 3)
+    _LAST_POINTS[:] = [(model, digest, (p, v))]
+    return p.copy(), v.copy()
 
 
 def kinematic_contact_detail(

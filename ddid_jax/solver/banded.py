@@ -55,7 +55,7 @@ def normal_blocks(
     ``diagonal_leaves``: positions (in the output's leaves; negative from the end) of ``(T, n)``
     leaves that scale each unknown by itself (``r[t, i] = D[t, i] y[t, i]``, the caller's
     promise), such as Levenberg-Marquardt's damping rows ``sqrt(lambda) y``: their diagonal is
-    read from the probes already made and adds ``D^2`` to the diagonal blocks, instead of a
+    their response to one all-ones probe and adds ``D^2`` to the diagonal blocks, instead of a
     dense ``n x n`` product per frame.
     """
     struct = operator.in_structure()

@@ -173,6 +173,25 @@ def test_sequence_equals_loop(models, key):
         assert_close(res.joint_torques[i], s.out["id_joint"], f"frame {i}: joint torques")
 
 
+@pytest.mark.parametrize("key", model_params())
+def test_host_lift_equals_the_traced_map(models, key):
+    """The numpy coordinate map of host code (qpos, qvel, qacc and J) is the jitted one's, coupled
+    coordinates included, to rounding."""
+    model = models(key)
+    rng = np.random.default_rng(3)
+    q = model.default_q()[None] + rng.normal(0, 0.3, (7, model.nc))
+    qd, qdd = rng.normal(0, 1.0, (2, 7, model.nc))
+
+    def traced(a, b, c):
+        return (*model.cmap.lift(a, b, c), jax.jacfwd(model.cmap.qpos)(a))
+
+    want = jax.jit(jax.vmap(traced))(jnp.asarray(q), jnp.asarray(qd), jnp.asarray(qdd))
+    got = model.cmap.host_lift(q, qd, qdd)
+    for name, g, w in zip(("qpos", "qvel", "qacc", "J"), got, want):
+        assert g.shape == w.shape, name
+        assert_close(g, np.asarray(w), f"host {name}")
+
+
 # ------------------------------------------------------------------------------------------------
 # Gradients
 # ------------------------------------------------------------------------------------------------

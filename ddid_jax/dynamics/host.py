@@ -6,9 +6,9 @@ and, for Eq. 4, the *inertial-parameter regressor* of the root rows. MJX compute
 a jitted MJX pass costs 1-2 minutes of XLA compilation per model on CPU, and Eq. 4 /
 Eq. 5 solved through MJX recompile per model, per clip length and per solver; here MuJoCo's C
 functions (``mj_kinematics``, ``mj_comPos``, ``mj_comVel``, ``mj_rne``, ``mj_jac``) run frame by
-frame, and only the coordinate map ``qpos = f(q)`` (OpenSim coordinates to MuJoCo dofs, exact
-polynomials) is jitted: one small vmapped function whose compile is shared by every model
-with the same array shapes.
+frame, and the coordinate map ``qpos = f(q)`` (OpenSim coordinates to MuJoCo dofs, exact
+polynomials) is evaluated in numpy (:meth:`~ddid_jax.model.build.CoordinateMap.host_lift`):
+nothing here compiles or loads an XLA program.
 
 The physical parameters (gravity, segment masses, centres of mass, inertias) are the model
 pytree's: :attr:`~ddid_jax.model.build.BodyModel.mj_model` is a C model carrying them, so an
@@ -32,27 +32,15 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import equinox as eqx
-import jax
-import jax.numpy as jnp
 import mujoco
 import numpy as np
 from jaxtyping import Float
 
-from ddid_jax.model.build import BodyModel, CoordinateMap
+from ddid_jax.model.build import BodyModel
 
 # ------------------------------------------------------------------------------------------------
-# Coordinates -> MuJoCo state (the only jitted piece)
+# Coordinates -> MuJoCo state
 # ------------------------------------------------------------------------------------------------
-
-
-@eqx.filter_jit
-def _lift_batch(cmap: CoordinateMap, q, qd, qdd):
-    def one(a, b, c):
-        qpos, qvel, qacc = cmap.lift(a, b, c)
-        return qpos, qvel, qacc, jax.jacfwd(cmap.qpos)(a)
-
-    return jax.vmap(one)(q, qd, qdd)
 
 
 class Lifted(NamedTuple):
@@ -64,16 +52,11 @@ class Lifted(NamedTuple):
     jac: Float[np.ndarray, "T nv nc"]
 
 
-def lift(model: BodyModel, q, qd, qdd, chunk: int = 256) -> Lifted:
-    """``(qpos, qvel, qacc)`` and ``J`` for every frame (fixed-size jitted chunks, one compile)."""
-    q, qd, qdd = (np.asarray(x, np.float64) for x in (q, qd, qdd))
-    n = q.shape[0]
-    parts = []
-    for s in range(0, n, chunk):
-        idx = np.minimum(np.arange(s, s + chunk), n - 1)
-        out = _lift_batch(model.cmap, jnp.asarray(q[idx]), jnp.asarray(qd[idx]), jnp.asarray(qdd[idx]))
-        parts.append([np.asarray(o)[: min(chunk, n - s)] for o in out])
-    return Lifted(*(np.concatenate(p, axis=0) for p in zip(*parts)))
+def lift(model: BodyModel, q, qd, qdd, chunk: int | None = None) -> Lifted:
+    """``(qpos, qvel, qacc)`` and ``J`` for every frame (numpy: :meth:`CoordinateMap.host_lift`).
+    ``chunk`` is accepted for old callers and unused."""
+    del chunk
+    return Lifted(*model.cmap.host_lift(q, qd, qdd))
 
 
 # ------------------------------------------------------------------------------------------------

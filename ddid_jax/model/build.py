@@ -89,6 +89,26 @@ class PackedFunctions(eqx.Module):
         return jax.vmap(_eval_piecewise)(self.knots, self.origins, self.coeffs, x)
 
 
+def _eval_piecewise_host(f: PackedFunctions, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Values and first and second derivatives of packed functions at ``x`` (T, n), numpy: the
+    same pieces and the same Horner recurrence as :func:`_eval_piecewise`."""
+    knots, origins, coeffs = (np.asarray(a) for a in (f.knots, f.origins, f.coeffs))
+    n = knots.shape[0]
+    piece = np.empty(x.shape, dtype=np.intp)
+    for j in range(n):
+        piece[:, j] = np.searchsorted(knots[j], x[:, j], side="right")
+    piece = np.minimum(piece, origins.shape[1] - 1)  # jnp's gather clamps (padded knots are inf)
+    col = np.arange(n)[None, :]
+    u = x - origins[col, piece]
+    c = coeffs[col, piece]  # (T, n, d)
+    val, d1, d2 = np.zeros_like(u), np.zeros_like(u), np.zeros_like(u)
+    for k in range(c.shape[-1] - 1, -1, -1):
+        d2 = d2 * u + 2.0 * d1
+        d1 = d1 * u + val
+        val = val * u + c[..., k]
+    return val, d1, d2
+
+
 def _eval_piecewise(knots, origins, coeffs, x):
     i = jnp.searchsorted(knots, x, side="right")
     u = x - origins[i]
@@ -138,6 +158,40 @@ class CoordinateMap(eqx.Module):
 
     def jacobian(self, q) -> Float[Array, "nq nc"]:
         return jax.jacfwd(self.qpos)(q)
+
+    def host_lift(
+        self, q: Float[np.ndarray, "T nc"], qd: Float[np.ndarray, "T nc"] | None = None,
+        qdd: Float[np.ndarray, "T nc"] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`lift` and :meth:`jacobian` of every frame at once in numpy, for host code:
+        ``(qpos, qvel, qacc, J)`` with ``J (T, nq, nc)`` (``qd``, ``qdd`` default zero).
+
+        Every MuJoCo dof is a 1-D function of one coordinate (directly, or through one coupled
+        coordinate), so the chain rule is elementwise: ``qvel = f'(a) a'``,
+        ``qacc = f''(a) a'^2 + f'(a) a''`` with ``a`` the coordinate (or coupled coordinate) the
+        dof follows. The same polynomials as the traced map, evaluated without XLA (no program
+        to compile or load per clip length); equal to it to rounding (tests/test_host.py)."""
+        q = np.atleast_2d(np.asarray(q, np.float64))
+        qd = np.zeros_like(q) if qd is None else np.atleast_2d(np.asarray(qd, np.float64))
+        qdd = np.zeros_like(q) if qdd is None else np.atleast_2d(np.asarray(qdd, np.float64))
+        T, nc = q.shape
+        dep = np.asarray(self.dep_source, dtype=np.intp)
+        src = np.asarray(self.jnt_source, dtype=np.intp)
+        follows = np.concatenate([np.arange(nc), dep])  # the coordinate each of [q, dependent] follows
+        if dep.size:
+            g, g1, g2 = _eval_piecewise_host(self.dep_function, q[:, dep])
+            a = np.concatenate([q, g], 1)
+            chain = np.concatenate([np.ones_like(q), g1], 1)  # d a / d q[follows]
+            ad = np.concatenate([qd, g1 * qd[:, dep]], 1)
+            add = np.concatenate([qdd, g2 * qd[:, dep] ** 2 + g1 * qdd[:, dep]], 1)
+        else:
+            a, chain, ad, add = q, np.ones_like(q), qd, qdd
+        f, f1, f2 = _eval_piecewise_host(self.jnt_function, a[:, src])
+        qvel = f1 * ad[:, src]
+        qacc = f2 * ad[:, src] ** 2 + f1 * add[:, src]
+        jac = np.zeros((T, src.size, nc))
+        jac[:, np.arange(src.size), follows[src]] = f1 * chain[:, src]
+        return f, qvel, qacc, jac
 
 
 # ------------------------------------------------------------------------------------------------
@@ -356,8 +410,8 @@ class BodyModel(eqx.Module):
         return np.array([self.spec.coordinate(n).default for n in self.coordinate_names])
 
     def default_qpos(self) -> np.ndarray:
-        """MuJoCo ``qpos`` of the default pose (one compiled program per model structure)."""
-        return np.asarray(_qpos_of(self.cmap, jnp.asarray(self.default_q())))
+        """MuJoCo ``qpos`` of the default pose (numpy, :meth:`CoordinateMap.host_lift`)."""
+        return self.cmap.host_lift(self.default_q()[None])[0][0]
 
     # -- editors -------------------------------------------------------------------------------
     def with_body_masses(self, masses: Float[Array, " nbody"]) -> "BodyModel":
@@ -455,11 +509,6 @@ class BodyModel(eqx.Module):
 # serve collision detection, which these models never run (contacts are disabled), so they are
 # zeroed: otherwise two bodies of one topology but other sizes would compile twice.
 _SIZE_DEPENDENT_STATICS = ("geom_rbound_hfield",)
-
-
-@eqx.filter_jit
-def _qpos_of(cmap: CoordinateMap, q: Float[Array, " nc"]) -> Float[Array, " nq"]:
-    return cmap.qpos(q)
 
 
 def _topology_only_statics(mx: mjx.Model) -> mjx.Model:

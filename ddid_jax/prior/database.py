@@ -200,7 +200,7 @@ class PriorDatabase:
         if not kin:
             raise InputError("the prior has no database frames left after the protocol's exclusions")
         # every trial's dynamic features at once (one compiled program, not one per trial length)
-        dyn = [np.asarray(_dynamic_rows(*(jnp.asarray(np.concatenate(x)) for x in (tau, chi, heading, hip, scales))))]
+        dyn = [np.asarray(_dynamic_rows(*(np.concatenate(x) for x in (tau, chi, heading, hip, scales))))]
         kin, dyn = np.concatenate(kin), np.concatenate(dyn)
         z = np.concatenate([kin, dyn], -1)
         mean = z.mean(0)

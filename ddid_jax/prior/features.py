@@ -30,8 +30,6 @@ from __future__ import annotations
 
 from typing import NamedTuple, Sequence
 
-import equinox as eqx
-import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -210,12 +208,11 @@ def heading_rotation(heading: Float[Array, "... 2"]) -> Float[Array, "... 3 3"]:
     )
 
 
-_heading_rotation = jax.jit(heading_rotation)
-
-
-@eqx.filter_jit
-def _qpos_sequence(model: BodyModel, q):
-    return jax.vmap(model.cmap.qpos)(q)
+def _heading_rotation_host(heading: np.ndarray) -> np.ndarray:
+    """:func:`heading_rotation` in numpy (host code: no program per clip length)."""
+    c, s = heading[..., 0], heading[..., 1]
+    z, o = np.zeros_like(c), np.ones_like(c)
+    return np.stack([np.stack([c, z, s], -1), np.stack([z, o, z], -1), np.stack([-s, z, c], -1)], -2)
 
 
 def _rotation_rate(r: np.ndarray, dt: float) -> np.ndarray:
@@ -234,7 +231,7 @@ def _rotation_rate(r: np.ndarray, dt: float) -> np.ndarray:
 
 def root_and_hips(model: BodyModel, q: np.ndarray):
     """Root body position and orientation and both hip centres per frame (MuJoCo C on the host)."""
-    qpos = np.asarray(_qpos_sequence(model, jnp.asarray(q)))
+    qpos = model.cmap.host_lift(q)[0]
     root = _root_body(model)
     hips = _hip_bodies(model)
     data = mujoco.MjData(model.mj_model)
@@ -273,7 +270,7 @@ def trial_features(
     fwd = r[:, :, 0]
     psi = np.arctan2(-fwd[:, 2], fwd[:, 0])
     heading = np.stack([np.cos(psi), np.sin(psi)], -1)
-    rot = np.asarray(_heading_rotation(jnp.asarray(heading)))  # (T, 3, 3) heading -> ground
+    rot = _heading_rotation_host(heading)  # (T, 3, 3) heading -> ground
     local = np.einsum("tji,tjk->tik", rot, r)  # R_h^T R
     dpsi = np.diff(psi, prepend=psi[0] - (w[0, UP] * dt))
     dpsi = (dpsi + np.pi) % (2 * np.pi) - np.pi

@@ -416,11 +416,12 @@ def clip_priors(
     z_db = prior.standardized()
     n = q.shape[0]
     builder = global_models if method == "global-pca" else local_models
-    db = (jnp.asarray(prior.kin), jnp.asarray(z_db), jnp.asarray(prior.primitive),
-          jnp.asarray(prior.layout.kin_weights(prior_config.alpha, prior_config.beta, prior_config.gamma)))
-    columns = jnp.asarray(varying_columns(z_db))
+    # numpy arguments: the cached_jit builder puts them on the device
+    db = (np.asarray(prior.kin), np.asarray(z_db), np.asarray(prior.primitive),
+          np.asarray(prior.layout.kin_weights(prior_config.alpha, prior_config.beta, prior_config.gamma)))
+    columns = np.asarray(varying_columns(z_db))
     def build(cfg: PriorConfig) -> PriorModels:
-        return in_blocks(lambda k, p: builder(jnp.asarray(k), jnp.asarray(p), *db, cfg, columns), n, block_frames(n), kin, prim)
+        return in_blocks(lambda k, p: builder(k, p, *db, cfg, columns), n, block_frames(n), kin, prim)
 
     priors = build(prior_config)
     if priors.knn_exact is not None and not bool(np.all(priors.knn_exact)):
@@ -501,22 +502,22 @@ def solve_clip(
     bias, origin, jac, points = host.foot_frames(model, q, qd, qdd)
     act_names = [model.coordinate_names[i] for i in model.actuated_index]
     clip = Clip(
-        row_scale=jnp.asarray(row_scales(model, scales)),
-        actuated=jnp.asarray(model.actuated_index, dtype=int),
-        unactuated=jnp.asarray(model.root_index, dtype=int),
-        tau_features=jnp.asarray([act_names.index(j) for j in prior.layout.joints], dtype=int),
-        cop_height=jnp.asarray(cop_height, float),
-        scales=ft.BodyScales(*[jnp.asarray(float(x)) for x in scales]),
+        row_scale=row_scales(model, scales),
+        actuated=np.asarray(model.actuated_index, dtype=int),
+        unactuated=np.asarray(model.root_index, dtype=int),
+        tau_features=np.asarray([act_names.index(j) for j in prior.layout.joints], dtype=int),
+        cop_height=np.asarray(cop_height, float),
+        scales=ft.BodyScales(*[np.asarray(float(x)) for x in scales]),
         basis=friction_basis(config.mu),
-        dyn_mean=jnp.asarray(prior.mean[n_kin:]),
-        dyn_std=jnp.asarray(prior.std[n_kin:]),
-        weight_scale=jnp.asarray(scales.gravity * scales.mass / (4.0 * points.shape[2])),
+        dyn_mean=np.asarray(prior.mean[n_kin:]),
+        dyn_std=np.asarray(prior.std[n_kin:]),
+        weight_scale=np.asarray(scales.gravity * scales.mass / (4.0 * points.shape[2])),
     )
     cfg = config.as_arrays()
     if method == "physics-only":
-        cfg = eqx.tree_at(lambda c: c.lambda_prior, cfg, jnp.asarray(0.0))
+        cfg = eqx.tree_at(lambda c: c.lambda_prior, cfg, np.asarray(0.0))
     elif method == "prior-only":
-        cfg = eqx.tree_at(lambda c: c.lambda_physical, cfg, jnp.asarray(0.0))
+        cfg = eqx.tree_at(lambda c: c.lambda_physical, cfg, np.asarray(0.0))
     per_frame = dict(
         bias=bias, origin=origin, jac=jac, points=points, contact=contact.astype(float),
         heading=np.asarray(tf.geometry.heading), hip=np.asarray(tf.geometry.hip), kin=kin_std,
@@ -530,9 +531,11 @@ def solve_clip(
     def frames_of(sl: slice, weight: np.ndarray) -> tuple[Frame, np.ndarray]:
         m = sl.stop - sl.start
         valid = np.arange(block) < m
-        fields = {k: jax.tree_util.tree_map(lambda x: jnp.asarray(_pad_to(x[sl], block)), v) for k, v in per_frame.items() if k != "contact"}
-        fields["contact"] = jnp.asarray(_pad_to(per_frame["contact"][sl], block) * valid[:, None])
-        return Frame(**fields, prior_weight=jnp.asarray(_pad_to(weight, block))), valid
+        # numpy leaves: cached_jit puts them on the device (jnp.asarray would compile a tiny
+        # program per new shape first)
+        fields = {k: jax.tree_util.tree_map(lambda x: _pad_to(x[sl], block), v) for k, v in per_frame.items() if k != "contact"}
+        fields["contact"] = _pad_to(per_frame["contact"][sl], block) * valid[:, None]
+        return Frame(**fields, prior_weight=_pad_to(weight, block)), valid
 
     # -- stage 1, once per frame
     t2 = time.perf_counter()
@@ -540,7 +543,7 @@ def solve_clip(
     for a in range(0, n, block):
         sl = slice(a, min(n, a + block))
         frames, _ = frames_of(sl, (frame_weight * clip_weight)[sl])
-        y0 = _initial_unknowns(frames, clip, jnp.asarray(_pad_to(nearest_dyn[sl], block)), d, m_pts)
+        y0 = _initial_unknowns(frames, clip, _pad_to(nearest_dyn[sl], block), d, m_pts)
         s1.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[: sl.stop - sl.start], stage_one(frames, clip, y0, cfg)))
     y1, ok1, conv1, steps1 = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, 0), *s1)
 
@@ -549,8 +552,8 @@ def solve_clip(
     for k, start in enumerate(starts):
         sl = slice(start, start + lengths[k])
         frames, valid = frames_of(sl, frame_weight[sl] * clip_weights[k])
-        y1w = jax.tree_util.tree_map(lambda x: jnp.asarray(_pad_to(x[sl], block)), y1)
-        y2, chi, gen, res2, steps2, nonfinite = stage_two(frames, clip, y1w, jnp.asarray(valid), cfg)
+        y1w = jax.tree_util.tree_map(lambda x: _pad_to(x[sl], block), y1)
+        y2, chi, gen, res2, steps2, nonfinite = stage_two(frames, clip, y1w, valid, cfg)
         m = lengths[k]
         gen = np.asarray(gen)[:m]
         parts.append(SolveResult(

@@ -46,6 +46,7 @@ from typing import NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from ddid_jax.dynamics.mjx_engine import FootWrench
@@ -85,7 +86,11 @@ class SolverConfig(eqx.Module):
 
     def as_arrays(self) -> "SolverConfig":
         """The same config with every weight a float64 array (one compilation for all values)."""
-        return jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), self)
+        # numpy for concrete values (a jitted consumer puts them on the device; jnp.asarray
+        # would compile a conversion per process), JAX for traced ones
+        return jax.tree_util.tree_map(
+            lambda x: jnp.asarray(x, jnp.float64) if isinstance(x, jax.core.Tracer) else np.asarray(x, np.float64), self
+        )
 
 
 class FrameUnknowns(NamedTuple):

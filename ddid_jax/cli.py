@@ -573,5 +573,24 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
+def run() -> None:  # pragma: no cover - the console script; tests call main()
+    """The ``ddid`` console script (and ``python -m ddid_jax.cli``): :func:`main`, then a prompt
+    exit.
+
+    Every file a command writes is closed, and its output flushed, when :func:`main` returns;
+    what the interpreter's teardown would do after that (destroy XLA's loaded programs and
+    buffers, collect every object: 0.5-0.8 s after a ``ddid estimate``) is skipped by
+    ``os._exit``. Argument errors (``SystemExit``) and uncaught exceptions leave the usual way.
+    """
+    import logging
+    import os
+
+    rc = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    logging.shutdown()
+    os._exit(rc)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    run()

@@ -519,6 +519,20 @@ def test_select_rows_features_and_exclusion(skeleton):
         db.trial("w3")
 
 
+def test_fast_neighbour_search_compiles_to_xlas_top_k():
+    """The float32 pre-selection of knn.smallest is XLA's TopK on the CPU, not a full sort of
+    every row (which reading only the k-th value by a slice of the last column used to cause:
+    0.19 s instead of 0.06 s per 200 queries against 5,152 examples)."""
+    from ddid_jax.prior import knn
+
+    if jax.default_backend() != "cpu":
+        pytest.skip("the TopK rewrite checked here is XLA's CPU backend's")
+    d = jax.ShapeDtypeStruct((8, 2000), jnp.float64)
+    hlo = jax.jit(knn.smallest, static_argnums=1).lower(d, 100).compile().as_text()
+    sorts = [line for line in hlo.splitlines() if " sort(" in line and "f32[8,2000]" in line]
+    assert "topk" in hlo.lower() and not sorts, sorts[:1]
+
+
 @pytest.mark.parametrize("case", ["distinct", "ties", "few_finite", "fewer_than_k"])
 def test_fast_neighbour_search_is_exactly_top_k_or_says_so(case):
     """knn.smallest: where it flags a row exact, values, indices and the order of ties are

@@ -98,7 +98,9 @@ def smallest(d: Float[Array, "Q N"], k: int) -> tuple[Float[Array, "Q k"], Int[A
         neg, idx = jax.lax.top_k(-d, k)
         return neg, idx, jnp.ones(d.shape[0], bool)
     neg32, cand = jax.lax.top_k(-d.astype(jnp.float32), m)
-    tau = -neg32[:, -1]
+    # the k-th value as the row's minimum, not neg32[:, -1]: a slice of the last column alone
+    # makes XLA lower the top-k as a full sort (0.24 s for 200 x 5,152) instead of its fast TopK
+    tau = -jnp.min(neg32, axis=1)
     cand = jnp.sort(cand, axis=1)  # index order: top_k below breaks ties by the lower index
     neg, pos = jax.lax.top_k(-jnp.take_along_axis(d, cand, axis=1), k)
     exact = (-neg[:, -1]).astype(jnp.float32) < tau

@@ -17,7 +17,7 @@ from __future__ import annotations
 from typing import Literal
 
 import numpy as np
-from scipy import interpolate, signal
+from scipy import interpolate
 
 from ddid_jax.errors import InputError
 
@@ -123,12 +123,37 @@ def _opensim_iir_coefficients(fs: float, cutoff_hz: float) -> tuple[np.ndarray, 
 
 def _iir_pass(num: np.ndarray, den: np.ndarray, x: np.ndarray) -> np.ndarray:
     # OpenSim: y[0..2] = x[0..2]; y[i] = sum_k num[k] x[i-k] - sum_k den[k] y[i-k] for i >= 3.
+    # scipy's lfiltic + lfilter (den[0] == 1), written out in their order of operations so that
+    # no scipy.signal import is needed (tests/test_kinematics.py checks it against them)
     y = np.empty_like(x)
     y[:3] = x[:3]
-    zi = np.stack(
-        [signal.lfiltic(num, den, y=x[2::-1, c], x=x[2::-1, c]) for c in range(x.shape[1])], axis=1
-    )
-    y[3:], _ = signal.lfilter(num, den, x[3:], axis=0, zi=zi)
+    if x.shape[0] > SCIPY_FILTER_SAMPLES:  # the same numbers from scipy's compiled loop
+        from scipy import signal
+
+        zi = np.stack([signal.lfiltic(num, den, y=x[2::-1, c], x=x[2::-1, c]) for c in range(x.shape[1])], axis=1)
+        y[3:], _ = signal.lfilter(num, den, x[3:], axis=0, zi=zi)
+        return y
+    if den[0] != 1.0:
+        raise ValueError("the IIR pass expects a normalised denominator (den[0] == 1)")
+    b, a = [float(c) for c in num], [float(c) for c in den]
+    order = len(a) - 1
+    past = x[2::-1]  # x[2], x[1], x[0]: the past inputs and (copied) outputs of frame 3
+    z = []
+    for m in range(order):  # lfiltic: zi[m] = sum b[m+1:] x[:M-m] - sum a[m+1:] y[:N-m]
+        acc = b[m + 1] * past[0]
+        for j in range(1, order - m):
+            acc = acc + b[m + 1 + j] * past[j]
+        sub = a[m + 1] * past[0]
+        for j in range(1, order - m):
+            sub = sub + a[m + 1 + j] * past[j]
+        z.append(acc - sub)
+    for t in range(3, x.shape[0]):  # lfilter, direct form II transposed
+        xn = x[t]
+        yn = z[0] + b[0] * xn
+        for n in range(order - 1):
+            z[n] = z[n + 1] + xn * b[n + 1] - yn * a[n + 1]
+        z[order - 1] = xn * b[order] - yn * a[order]
+        y[t] = yn
     return y
 
 
@@ -208,11 +233,213 @@ def butterworth_filtfilt(
     a, squeeze = _as_2d(x)
     if not (0 < cutoff_hz < 0.5 * fs):
         raise InputError(f"cutoff {cutoff_hz} Hz must be between 0 and half the sampling rate {fs} Hz")
-    sos = signal.butter(order, cutoff_hz, btype="low", fs=fs, output="sos")
+    sos = butterworth_sos(order, cutoff_hz, fs)
     default = 3 * (2 * len(sos) + 1)
     pl = min(default if padlen is None else padlen, a.shape[0] - 1) if padtype else None
-    y = signal.sosfiltfilt(sos, a, axis=0, padtype=padtype, padlen=pl)
+    y = sosfiltfilt(sos, a, padtype=padtype, padlen=pl)
     return y[:, 0].copy() if squeeze else np.ascontiguousarray(y)
+
+
+# ----------------------------------------------------------------------------------------
+# Butterworth design and zero-phase filtering without scipy.signal
+# ----------------------------------------------------------------------------------------
+# scipy.signal's import pulls in scipy.stats (0.5-0.7 s of every ``ddid`` process); the few
+# functions the package filters with are written out here, step for step as scipy 1.x computes
+# them (tests/test_kinematics.py checks them against scipy.signal to rounding).
+
+
+def _poly(roots: np.ndarray) -> np.ndarray:
+    """``np.poly`` of 1-D roots (real coefficients when the roots come in conjugate pairs)."""
+    return np.atleast_1d(np.poly(roots)) if roots.size else np.ones(1)
+
+
+def _cplxreal(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The complex roots with positive imaginary part (one of each conjugate pair) and the real
+    roots, each sorted as scipy's ``_cplxreal`` sorts them."""
+    z = np.atleast_1d(z)
+    if z.size == 0:
+        return z, z
+    tol = 100 * np.finfo((1.0 * z).dtype).eps
+    z = z[np.lexsort((abs(z.imag), z.real))]
+    real = abs(z.imag) <= tol * abs(z)
+    zr = z[real].real
+    if len(zr) == len(z):
+        return np.array([]), zr
+    z = z[~real]
+    zp, zn = z[z.imag > 0], z[z.imag < 0]
+    if len(zp) != len(zn):
+        raise ValueError("complex roots without their conjugates")
+    same_real = np.diff(zp.real) <= tol * abs(zp[:-1])
+    diffs = np.diff(np.concatenate(([0], same_real, [0])))
+    for start, stop in zip(np.nonzero(diffs > 0)[0], np.nonzero(diffs < 0)[0] + 1):
+        for chunk in (zp[start:stop], zn[start:stop]):
+            chunk[...] = chunk[np.lexsort([abs(chunk.imag)])]
+    return (zp + zn.conj()) / 2, zr
+
+
+def _nearest_idx(fro: np.ndarray, to: complex, which: str) -> int:
+    order = np.argsort(np.abs(fro - to))
+    if which == "any":
+        return int(order[0])
+    mask = np.isreal(fro[order])
+    if which == "complex":
+        mask = ~mask
+    return int(order[np.nonzero(mask)[0][0]])
+
+
+def _section(z, p, k: float) -> np.ndarray:
+    sos = np.zeros(6)
+    b, a = k * _poly(np.asarray(z)), _poly(np.asarray(p))
+    sos[3 - len(b):3] = b
+    sos[6 - len(a):6] = a
+    return sos
+
+
+def _zpk2sos(z: np.ndarray, p: np.ndarray, k: float) -> np.ndarray:
+    """scipy's ``zpk2sos(z, p, k)`` for a digital filter (pairing "nearest")."""
+    p = np.concatenate((p, np.zeros(max(len(z) - len(p), 0))))
+    z = np.concatenate((z, np.zeros(max(len(p) - len(z), 0))))
+    n_sections = (max(len(p), len(z)) + 1) // 2
+    if len(p) % 2 == 1:
+        p, z = np.concatenate((p, [0.0])), np.concatenate((z, [0.0]))
+    z, p = np.concatenate(_cplxreal(z)), np.concatenate(_cplxreal(p))
+    k = float(np.real(k))
+
+    def worst(q):  # nearest the unit circle
+        return int(np.argmin(np.abs(1 - np.abs(q))))
+
+    sos = np.zeros((n_sections, 6))
+    for si in range(n_sections - 1, -1, -1):  # the worst poles last
+        i = worst(p)
+        p1 = p[i]
+        p = np.delete(p, i)
+        if np.isreal(p1) and np.isreal(p).sum() == 0:
+            j = _nearest_idx(z, p1, "real")
+            z1 = z[j]
+            z = np.delete(z, j)
+            sos[si] = _section([z1, 0], [p1, 0], 1)
+        elif len(p) + 1 == len(z) and not np.isreal(p1) and np.isreal(p).sum() == 1 and np.isreal(z).sum() == 1:
+            j = _nearest_idx(z, p1, "complex")
+            z1 = z[j]
+            z = np.delete(z, j)
+            sos[si] = _section([z1, z1.conj()], [p1, p1.conj()], 1)
+        else:
+            if np.isreal(p1):
+                real_idx = np.flatnonzero(np.isreal(p))
+                j = real_idx[worst(p[real_idx])]
+                p2 = p[j]
+                p = np.delete(p, j)
+            else:
+                p2 = p1.conj()
+            if len(z) > 0:
+                j = _nearest_idx(z, p1, "any")
+                z1 = z[j]
+                z = np.delete(z, j)
+                if not np.isreal(z1):
+                    sos[si] = _section([z1, z1.conj()], [p1, p2], 1)
+                elif len(z) > 0:
+                    j = _nearest_idx(z, p1, "real")
+                    z2 = z[j]
+                    z = np.delete(z, j)
+                    sos[si] = _section([z1, z2], [p1, p2], 1)
+                else:
+                    sos[si] = _section([z1], [p1, p2], 1)
+            else:
+                sos[si] = _section([], [p1, p2], 1)
+    sos[0][:3] *= k
+    return sos
+
+
+def butterworth_sos(order: int, cutoff_hz: float, fs: float) -> np.ndarray:
+    """Second-order sections ``(n, 6)`` of a digital Butterworth low-pass of ``order`` with its
+    -3 dB point at ``cutoff_hz`` for sampling rate ``fs``: ``scipy.signal.butter(order,
+    cutoff_hz, fs=fs, output="sos")`` (analog prototype, pre-warped bilinear transform)."""
+    if int(order) != order or order < 1:
+        raise InputError(f"filter order must be a positive integer, got {order}")
+    if not 0 < cutoff_hz < 0.5 * fs:
+        raise InputError(f"cutoff {cutoff_hz} Hz must be between 0 and half the sampling rate {fs} Hz")
+    n = int(order)
+    wn = cutoff_hz / (fs / 2)
+    m = np.arange(-n + 1, n, 2, dtype=np.float64)
+    p = -np.exp(1j * np.pi * m / (2 * n))  # analog prototype poles (no zeros, gain 1)
+    warped = 2 * 2.0 * np.tan(np.pi * wn / 2.0)
+    p, k = warped * p, warped**n
+    fs2 = 2.0 * 2.0
+    p_z = (fs2 + p) / (fs2 - p)
+    z_z = -np.ones(n)
+    k_z = k * np.real(1.0 / np.prod(fs2 - p))
+    return _zpk2sos(z_z, p_z, k_z)
+
+
+def _sosfilt_zi(sos: np.ndarray) -> np.ndarray:
+    """Steady-state initial conditions ``(n, 2)`` of a unit step (scipy's ``sosfilt_zi``)."""
+    zi = np.empty((sos.shape[0], 2))
+    scale = 1.0
+    for s, (b, a) in enumerate(zip(sos[:, :3], sos[:, 3:])):
+        b, a = b / a[0], a / a[0]
+        companion = np.zeros((2, 2))
+        companion[0] = -a[1:]
+        companion[1, 0] = 1.0
+        zi[s] = scale * np.linalg.solve(np.eye(2) - companion.T, b[1:] - a[1:] * b[0])
+        scale *= b.sum() / a.sum()
+    return zi
+
+
+def _sosfilt(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> np.ndarray:
+    """Direct-form II transposed sections along axis 0 of ``x (T, C)`` from state ``zi (n, 2, C)``,
+    in scipy's order of operations."""
+    coeffs = [tuple(float(c) for c in row) for row in sos]
+    state = [[zi[s, 0].copy(), zi[s, 1].copy()] for s in range(len(coeffs))]
+    y = np.empty_like(x)
+    for t in range(x.shape[0]):
+        cur = x[t]
+        for (b0, b1, b2, _, a1, a2), z in zip(coeffs, state):
+            new = b0 * cur + z[0]
+            z[0] = b1 * cur - a1 * new + z[1]
+            z[1] = b2 * cur - a2 * new
+            cur = new
+        y[t] = cur
+    return y
+
+
+def sosfiltfilt(
+    sos: np.ndarray, x: np.ndarray, padtype: Literal["odd", "even", "constant"] | None = "odd", padlen: int | None = None
+) -> np.ndarray:
+    """Zero-phase filtering of ``x (T, C)`` along axis 0: scipy's ``sosfiltfilt(sos, x, axis=0,
+    padtype=..., padlen=...)`` (the edges extended by ``padlen`` samples, each pass started at
+    the steady state of its first sample)."""
+    x = np.asarray(x, np.float64)
+    sos = np.asarray(sos, np.float64)
+    ntaps = 2 * sos.shape[0] + 1 - min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum()))
+    if padtype not in ("odd", "even", "constant", None):
+        raise InputError(f"unknown padtype {padtype!r}")
+    edge = 0 if padtype is None else (ntaps * 3 if padlen is None else int(padlen))
+    if x.shape[0] <= edge:
+        raise InputError(f"the signal must be longer than the filter's padding ({edge} samples), got {x.shape[0]}")
+    if edge > 0:
+        left, right = x[edge:0:-1], x[-2:-(edge + 2):-1]
+        if padtype == "odd":
+            left, right = 2 * x[:1] - left, 2 * x[-1:] - right
+        elif padtype == "constant":
+            left, right = np.repeat(x[:1], edge, 0), np.repeat(x[-1:], edge, 0)
+        ext = np.concatenate([left, x, right], 0)
+    else:
+        ext = x
+    if ext.shape[0] > SCIPY_FILTER_SAMPLES:  # the same result, from scipy's compiled loop
+        from scipy import signal
+
+        y = signal.sosfiltfilt(sos, x, axis=0, padtype=padtype, padlen=edge if padtype else None)
+        return np.ascontiguousarray(y)
+    zi = _sosfilt_zi(sos)[:, :, None]
+    y = _sosfilt(sos, ext, zi * ext[0][None, None, :])
+    y = _sosfilt(sos, y[::-1], zi * y[-1][None, None, :])[::-1]
+    return y[edge:-edge] if edge > 0 else y
+
+
+SCIPY_FILTER_SAMPLES = 5000
+"""Signals longer than this (padding included) are filtered by ``scipy.signal.sosfiltfilt``:
+the loop above costs about 40 us a sample in Python, scipy's import 0.5-0.7 s once. Both give
+the same numbers (tests/test_kinematics.py)."""
 
 
 # ----------------------------------------------------------------------------------------

@@ -179,6 +179,46 @@ def test_butterworth_gain_at_cutoff() -> None:
         butterworth_filtfilt(t, fs, 150.0)
 
 
+@pytest.mark.parametrize("order", [1, 2, 3, 4, 5, 8])
+def test_butterworth_without_scipy_signal_is_scipys(order: int) -> None:
+    """The package's Butterworth design and zero-phase filter (written out so that a process
+    need not import scipy.signal) give scipy's numbers, for every padding, short and long."""
+    from scipy import signal
+
+    from ddid_jax import kinematics as K
+
+    for fs, fc in ((100.0, 6.0), (1000.0, 20.0), (60.0, 29.0), (250.0, 0.5)):
+        np.testing.assert_allclose(K.butterworth_sos(order, fc, fs),
+                                   signal.butter(order, fc, btype="low", fs=fs, output="sos"), rtol=1e-14, atol=0)
+    rng = np.random.default_rng(order)
+    sos = signal.butter(order, 6.0, fs=100.0, output="sos")
+    for n in (40, 700, K.SCIPY_FILTER_SAMPLES + 10):
+        x = np.cumsum(rng.standard_normal((n, 3)), 0)
+        for padtype, padlen in (("odd", None), ("odd", 5), ("even", None), ("constant", n - 1), (None, None)):
+            want = signal.sosfiltfilt(sos, x, axis=0, padtype=padtype, padlen=padlen)
+            np.testing.assert_allclose(K.sosfiltfilt(sos, x, padtype=padtype, padlen=padlen), want,
+                                       rtol=0, atol=1e-12 * np.abs(want).max(), err_msg=f"{padtype} {padlen} n={n}")
+    with pytest.raises(InputError, match="positive integer"):
+        K.butterworth_sos(0, 6.0, 100.0)
+
+
+def test_opensim_iir_pass_without_scipy_signal_is_scipys() -> None:
+    """OpenSim's recursive pass (written out) is scipy's lfiltic + lfilter, short and long."""
+    from scipy import signal
+
+    from ddid_jax import kinematics as K
+
+    rng = np.random.default_rng(5)
+    for (fs, fc), n in zip(((100.0, 6.0), (1000.0, 20.0), (60.0, 29.0)), (50, 900, K.SCIPY_FILTER_SAMPLES + 7)):
+        num, den = K._opensim_iir_coefficients(fs, fc)
+        x = np.cumsum(rng.standard_normal((n, 4)), 0)
+        want = np.empty_like(x)
+        want[:3] = x[:3]
+        zi = np.stack([signal.lfiltic(num, den, y=x[2::-1, c], x=x[2::-1, c]) for c in range(4)], axis=1)
+        want[3:], _ = signal.lfilter(num, den, x[3:], axis=0, zi=zi)
+        np.testing.assert_allclose(K._iir_pass(num, den, x), want, rtol=0, atol=1e-12 * np.abs(want).max())
+
+
 def test_finite_differences_on_sine() -> None:
     w = 2 * np.pi * 1.2
     errs = []

@@ -2,7 +2,9 @@
 
 * :func:`lowpass_filtfilt` reproduces what OpenSim's ``InverseDynamicsTool`` does to the
   coordinates before inverse dynamics (``Storage::pad`` + ``Storage::lowpassIIR``).
-* :func:`butterworth_filtfilt` is a generic zero-lag Butterworth filter (scipy).
+* :func:`butterworth_filtfilt` is a generic zero-lag Butterworth filter: scipy's ``butter`` +
+  ``sosfiltfilt``, written out (:func:`butterworth_sos`, :func:`sosfiltfilt`) so that no process
+  pays for importing ``scipy.signal``.
 * :func:`finite_differences` is the paper's scheme, :func:`spline_derivatives` the
   interpolating quintic spline that OpenSim's ID tool differentiates; :func:`derivatives`
   selects one of them.
@@ -26,6 +28,8 @@ __all__ = [
     "opensim_lowpass_iir",
     "opensim_pad",
     "butterworth_filtfilt",
+    "butterworth_sos",
+    "sosfiltfilt",
     "finite_differences",
     "natural_quintic_spline",
     "spline_derivatives",

@@ -198,3 +198,20 @@ def test_readme_map_matches_the_folders():
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(pytest.main([__file__, "-q"]))
+
+
+def test_console_script_passes_exit_codes_and_flushes(tmp_path):
+    """``python -m ddid_jax.cli`` (the ``ddid`` script's ``run``) ends with main's exit status and
+    its output flushed, though it skips the interpreter's teardown: 0 and the usage for
+    ``--help``, 2 and one error line for a bad call, and nothing written."""
+    env = {**os.environ, "DDID_JAX_CACHE": str(tmp_path / "xla")}
+    ok = subprocess.run([sys.executable, "-m", "ddid_jax.cli", "--help"], capture_output=True, text=True, env=env, timeout=120)
+    assert ok.returncode == 0 and ok.stdout.startswith("usage: ddid"), ok.stderr
+    bad = subprocess.run(
+        [sys.executable, "-m", "ddid_jax.cli", "estimate", "--model", "skeleton44", "--kinematics", str(tmp_path / "none.mot"),
+         "--out", str(tmp_path / "r.h5")], capture_output=True, text=True, env=env, timeout=120,
+    )
+    assert bad.returncode == 2
+    lines = [line for line in bad.stderr.splitlines() if line.startswith("ddid: error:")]
+    assert len(lines) == 1 and "--height" in lines[0] and "Traceback" not in bad.stderr, bad.stderr
+    assert not (tmp_path / "r.h5").exists()

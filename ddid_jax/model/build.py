@@ -170,7 +170,7 @@ class CoordinateMap(eqx.Module):
         coordinate), so the chain rule is elementwise: ``qvel = f'(a) a'``,
         ``qacc = f''(a) a'^2 + f'(a) a''`` with ``a`` the coordinate (or coupled coordinate) the
         dof follows. The same polynomials as the traced map, evaluated without XLA (no program
-        to compile or load per clip length); equal to it to rounding (tests/test_host.py)."""
+        to compile or load per clip length); equal to it to rounding (tests/test_dynamics.py)."""
         q = np.atleast_2d(np.asarray(q, np.float64))
         qd = np.zeros_like(q) if qd is None else np.atleast_2d(np.asarray(qd, np.float64))
         qdd = np.zeros_like(q) if qdd is None else np.atleast_2d(np.asarray(qdd, np.float64))

@@ -254,7 +254,7 @@ def butterworth_filtfilt(
 
 def _poly(roots: np.ndarray) -> np.ndarray:
     """``np.poly`` of 1-D roots (real coefficients when the roots come in conjugate pairs)."""
-    return np.atleast_1d(np.poly(roots)) if roots.size else np.ones(1)
+    return np.atleast_1d(np.poly(roots))
 
 
 def _cplxreal(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -420,6 +420,10 @@ def sosfiltfilt(
     edge = 0 if padtype is None else (ntaps * 3 if padlen is None else int(padlen))
     if x.shape[0] <= edge:
         raise InputError(f"the signal must be longer than the filter's padding ({edge} samples), got {x.shape[0]}")
+    if x.shape[0] + 2 * edge > SCIPY_FILTER_SAMPLES:  # the same result, from scipy's compiled loop
+        from scipy import signal
+
+        return np.ascontiguousarray(signal.sosfiltfilt(sos, x, axis=0, padtype=padtype, padlen=edge if padtype else None))
     if edge > 0:
         left, right = x[edge:0:-1], x[-2:-(edge + 2):-1]
         if padtype == "odd":
@@ -429,11 +433,6 @@ def sosfiltfilt(
         ext = np.concatenate([left, x, right], 0)
     else:
         ext = x
-    if ext.shape[0] > SCIPY_FILTER_SAMPLES:  # the same result, from scipy's compiled loop
-        from scipy import signal
-
-        y = signal.sosfiltfilt(sos, x, axis=0, padtype=padtype, padlen=edge if padtype else None)
-        return np.ascontiguousarray(y)
     zi = _sosfilt_zi(sos)[:, :, None]
     y = _sosfilt(sos, ext, zi * ext[0][None, None, :])
     y = _sosfilt(sos, y[::-1], zi * y[-1][None, None, :])[::-1]

@@ -190,6 +190,7 @@ def test_host_lift_equals_the_traced_map(models, key):
     for name, g, w in zip(("qpos", "qvel", "qacc", "J"), got, want):
         assert g.shape == w.shape, name
         assert_close(g, np.asarray(w), f"host {name}")
+    assert_close(model.cmap.host_qpos(q), np.asarray(want[0]), "host_qpos")
 
 
 # ------------------------------------------------------------------------------------------------

@@ -52,10 +52,8 @@ class Lifted(NamedTuple):
     jac: Float[np.ndarray, "T nv nc"]
 
 
-def lift(model: BodyModel, q, qd, qdd, chunk: int | None = None) -> Lifted:
-    """``(qpos, qvel, qacc)`` and ``J`` for every frame (numpy: :meth:`CoordinateMap.host_lift`).
-    ``chunk`` is accepted for old callers and unused."""
-    del chunk
+def lift(model: BodyModel, q, qd, qdd) -> Lifted:
+    """``(qpos, qvel, qacc)`` and ``J`` for every frame (numpy: :meth:`CoordinateMap.host_lift`)."""
     return Lifted(*model.cmap.host_lift(q, qd, qdd))
 
 

@@ -159,6 +159,13 @@ class CoordinateMap(eqx.Module):
     def jacobian(self, q) -> Float[Array, "nq nc"]:
         return jax.jacfwd(self.qpos)(q)
 
+    def host_qpos(self, q: Float[np.ndarray, "T nc"]) -> Float[np.ndarray, "T nq"]:
+        """:meth:`qpos` of every frame at once in numpy (host code that needs positions only)."""
+        q = np.atleast_2d(np.asarray(q, np.float64))
+        dep = np.asarray(self.dep_source, dtype=np.intp)
+        a = np.concatenate([q, _eval_piecewise_host(self.dep_function, q[:, dep])[0]], 1) if dep.size else q
+        return _eval_piecewise_host(self.jnt_function, a[:, np.asarray(self.jnt_source, dtype=np.intp)])[0]
+
     def host_lift(
         self, q: Float[np.ndarray, "T nc"], qd: Float[np.ndarray, "T nc"] | None = None,
         qdd: Float[np.ndarray, "T nc"] | None = None,
@@ -410,8 +417,8 @@ class BodyModel(eqx.Module):
         return np.array([self.spec.coordinate(n).default for n in self.coordinate_names])
 
     def default_qpos(self) -> np.ndarray:
-        """MuJoCo ``qpos`` of the default pose (numpy, :meth:`CoordinateMap.host_lift`)."""
-        return self.cmap.host_lift(self.default_q()[None])[0][0]
+        """MuJoCo ``qpos`` of the default pose (numpy, :meth:`CoordinateMap.host_qpos`)."""
+        return self.cmap.host_qpos(self.default_q())[0]
 
     # -- editors -------------------------------------------------------------------------------
     def with_body_masses(self, masses: Float[Array, " nbody"]) -> "BodyModel":

@@ -124,7 +124,6 @@ class BSPConfig:
         edge_frames: frames dropped at each end of a trial before choosing the K frames.
         units: ``"normalised"`` (default) or ``"si"`` (the paper's literal units); module docstring.
         rtol, atol, max_steps: Levenberg-Marquardt stopping criteria.
-        eval_chunk: frames per jitted call of the coordinate map when residuals are evaluated.
         mass_ratio_tol: a subject is flagged when mean measured vertical force / (m g) differs from
             1 by more than this.
         spread_tol: a subject is flagged when a segment mass of a per-trial fit differs from the
@@ -143,7 +142,6 @@ class BSPConfig:
     rtol: float = 1e-6
     atol: float = 1e-6
     max_steps: int = 500  # cheap with the regressor; slow trials need a few hundred
-    eval_chunk: int = 256
     mass_ratio_tol: float = 0.05
     spread_tol: float = 0.25
     plausibility_band: float = 0.35
@@ -533,13 +531,10 @@ def solve_bsp(y0: BSPParams, args: BSPArgs, solver: optx.AbstractLeastSquaresSol
     return sol.value, sol.result, sol.stats["num_steps"]
 
 
-def root_residuals(model: BodyModel, frames: Frames, chunk: int = 256, *, lifted: host.Lifted | None = None) -> np.ndarray:
-    """Root rows at every frame of ``frames`` (host array; MuJoCo C, :mod:`~ddid_jax.dynamics.host`).
-
-    ``chunk``: frames per call of the jitted coordinate map (its only compiled piece).
-    """
+def root_residuals(model: BodyModel, frames: Frames, *, lifted: host.Lifted | None = None) -> np.ndarray:
+    """Root rows at every frame of ``frames`` (host array; MuJoCo C, :mod:`~ddid_jax.dynamics.host`)."""
     q, qd, qdd = (np.asarray(a, np.float64) for a in (frames.q, frames.qd, frames.qdd))
-    lifted = host.lift(model, q, qd, qdd, chunk=chunk) if lifted is None else lifted
+    lifted = host.lift(model, q, qd, qdd) if lifted is None else lifted
     w = frames.wrench
     gen = host.generalized_forces(
         model, q, qd, qdd, np.asarray(w.force), np.asarray(w.cop), np.asarray(w.free_moment), lifted=lifted
@@ -691,13 +686,13 @@ def fit_trial(
     frames = trial_frames(trial, idx, w_fit)
     seg, msg, ok, steps = fit_frames(model, frames, config, init)
     fitted = with_segments(model, init, Segments(*map(jnp.asarray, seg)))
-    before_fit = residual_stats(model, root_residuals(model, frames, config.eval_chunk))
-    after_fit = residual_stats(model, root_residuals(fitted, frames, config.eval_chunk))
+    before_fit = residual_stats(model, root_residuals(model, frames))
+    after_fit = residual_stats(model, root_residuals(fitted, frames))
     before_all = after_all = None
     if wrench is None:
         every = trial_frames(trial, valid_frames(trial, config.edge_frames))
-        before_all = residual_stats(model, root_residuals(model, every, config.eval_chunk))
-        after_all = residual_stats(model, root_residuals(fitted, every, config.eval_chunk))
+        before_all = residual_stats(model, root_residuals(model, every))
+        after_all = residual_stats(model, root_residuals(fitted, every))
     return TrialFit(
         name=trial.name,
         mass=seg.mass,
@@ -766,10 +761,10 @@ def fit_subject_pooled(
         com=seg.com,
         inertia=seg.inertia,
         fit_frames=np.concatenate(idx),
-        before_fit=residual_stats(model, root_residuals(model, frames, config.eval_chunk)),
-        after_fit=residual_stats(model, root_residuals(fitted, frames, config.eval_chunk)),
-        before_all=residual_stats(model, root_residuals(model, every, config.eval_chunk)),
-        after_all=residual_stats(model, root_residuals(fitted, every, config.eval_chunk)),
+        before_fit=residual_stats(model, root_residuals(model, frames)),
+        after_fit=residual_stats(model, root_residuals(fitted, frames)),
+        before_all=residual_stats(model, root_residuals(model, every)),
+        after_all=residual_stats(model, root_residuals(fitted, every)),
         result=msg,
         success=ok,
         num_steps=steps,
@@ -817,17 +812,18 @@ def _combine(model, init, fits, config, subject) -> BSPFit:
 # ------------------------------------------------------------------------------------------------
 # Model-consistent contact (identifiability tests)
 # ------------------------------------------------------------------------------------------------
-def required_wrench(model: BodyModel, frames: Frames, chunk: int = 64) -> tuple[np.ndarray, np.ndarray]:
+def required_wrench(model: BodyModel, frames: Frames) -> tuple[np.ndarray, np.ndarray]:
     """Total external wrench per frame (force, moment about the world origin) zeroing the root rows.
 
     The root coordinates move the whole body rigidly, so the root rows of any external wrench
     depend only on its total force F and moment M_O and linearly: root(w) = r0 - B [F; M_O].
-    ``B`` is read off :func:`root_residuals` (the compiled evaluation, no extra jit) with unit
+    ``B`` is read off :func:`root_residuals` (one lift of the motion for all of them) with unit
     wrenches on the right foot: unit forces at the origin, force couples for the horizontal
     moments and the free moment for the vertical one. Then [F; M_O] = B^-1 r0 frame by frame.
     """
     up = model.up_axis
     t = int(frames.q.shape[0])
+    lifted = host.lift(model, *(np.asarray(a, np.float64) for a in (frames.q, frames.qd, frames.qdd)))
     zeros = dynamics.FootWrench(jnp.zeros((t, 2, 3)), jnp.zeros((t, 2, 3)), jnp.zeros((t, 2)))
 
     def rows(force=None, point=None, tau=0.0):
@@ -840,9 +836,9 @@ def required_wrench(model: BodyModel, frames: Frames, chunk: int = 64) -> tuple[
             c[:, 0] = point
         tz[:, 0] = tau
         w = dynamics.FootWrench(jnp.asarray(f), jnp.asarray(c), jnp.asarray(tz))
-        return root_residuals(model, frames._replace(wrench=w), chunk)
+        return root_residuals(model, frames._replace(wrench=w), lifted=lifted)
 
-    r0 = root_residuals(model, frames._replace(wrench=zeros), chunk)
+    r0 = root_residuals(model, frames._replace(wrench=zeros), lifted=lifted)
     eye = np.eye(3)
     cols = [r0 - rows(force=eye[b]) for b in range(3)]  # B columns of F_x, F_y, F_z
     for a in range(3):
@@ -861,7 +857,6 @@ def consistent_wrench(
     trial: TrialRecord,
     *,
     right_share: float = 0.5,
-    chunk: int = 64,
 ) -> dynamics.FootWrench:
     """Contact for every frame of ``trial`` that makes the model's root rows exactly zero.
 
@@ -877,7 +872,7 @@ def consistent_wrench(
     """
     require_trial_for_model(model, trial)
     frames = trial_frames(trial, np.arange(trial.n_frames))
-    force, moment = required_wrench(model, frames, chunk)
+    force, moment = required_wrench(model, frames)
     t = force.shape[0]
     h = np.asarray(trial.cop_height, float)
     measured_cop = np.asarray(frames.wrench.cop)

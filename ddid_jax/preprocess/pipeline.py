@@ -245,8 +245,8 @@ def preprocess_database(
                 before = {tf.name: tf.before_all for tf in fit.trials}
                 for t in aligned:
                     every = bsp.trial_frames(t, bsp.valid_frames(t, config.bsp.edge_frames))
-                    b = before.get(t.name) or bsp.residual_stats(base, bsp.root_residuals(base, every, config.bsp.eval_chunk))
-                    a = bsp.residual_stats(fitted, bsp.root_residuals(fitted, every, config.bsp.eval_chunk))
+                    b = before.get(t.name) or bsp.residual_stats(base, bsp.root_residuals(base, every))
+                    a = bsp.residual_stats(fitted, bsp.root_residuals(fitted, every))
                     res[t.name] = {"force_pct_bw_before": b.force_rms_pct_bw, "force_pct_bw_after": a.force_rms_pct_bw,
                                    "moment_n_m_before": b.moment_rms_n_m, "moment_n_m_after": a.moment_rms_n_m,
                                    "frames": b.frames}

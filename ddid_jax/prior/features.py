@@ -231,7 +231,7 @@ def _rotation_rate(r: np.ndarray, dt: float) -> np.ndarray:
 
 def root_and_hips(model: BodyModel, q: np.ndarray):
     """Root body position and orientation and both hip centres per frame (MuJoCo C on the host)."""
-    qpos = model.cmap.host_lift(q)[0]
+    qpos = model.cmap.host_qpos(q)
     root = _root_body(model)
     hips = _hip_bodies(model)
     data = mujoco.MjData(model.mj_model)

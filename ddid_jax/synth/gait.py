@@ -23,7 +23,6 @@ import mujoco
 import numpy as np
 from jaxtyping import Float
 
-from ddid_jax.dynamics import host
 from ddid_jax.errors import InputError
 from ddid_jax.model.build import BodyModel
 from ddid_jax.synth.body import model_height
@@ -67,7 +66,7 @@ def stride_length(model: BodyModel, speed: float, stride_scale: float = 1.0) -> 
 
 
 def _qpos(model: BodyModel, q: np.ndarray) -> np.ndarray:
-    return np.asarray(host.lift(model, q, np.zeros_like(q), np.zeros_like(q)).qpos)
+    return model.cmap.host_qpos(q)
 
 
 def contact_heights(model: BodyModel, q: np.ndarray) -> Float[np.ndarray, "T 2 P"]:

@@ -206,6 +206,38 @@ def test_normal_blocks_with_diagonal_leaves():
         jax.eval_shape(lambda: normal_blocks(op, res0(y0, None), n_frames, 2, diagonal_leaves=(0,)))
 
 
+def test_normal_blocks_with_fixed_leaves():
+    """``fixed_leaves``: a leaf whose Jacobian is constant (linear, here a difference stencil
+    across three frames) enters through its blocks computed once, and ``J^T r`` through the
+    transposed operator; blocks and right-hand side still equal the dense normal equations,
+    and missing blocks are refused."""
+    n_frames, n = 7, 3
+    res0, y0 = banded_problem(n_frames, n, 2)
+    c = jnp.asarray(np.random.default_rng(4).normal(size=(5, n)))
+
+    def stencil(y):
+        return (y[2:] - 2.0 * y[1:-1] + 0.5 * y[:-2]) @ c.T + 0.1
+
+    def res(y, args):
+        per, diff = res0(y, args)
+        return per, stencil(y), diff
+
+    fixed = jax.jit(lambda y: normal_blocks(lx.JacobianLinearOperator(lambda x, a: (stencil(x),), y, None),
+                                            (stencil(y),), n_frames, 2)[0])(y0 + 1.0)
+
+    @jax.jit
+    def both(y, fixed):
+        op = lx.JacobianLinearOperator(res, y, None)
+        return normal_blocks(op, res(y, None), n_frames, 2, fixed_leaves=(1,), fixed_blocks=fixed), dense_normal(res, y)
+
+    (blocks, rhs), (dense_n, dense_rhs) = both(y0, fixed)
+    np.testing.assert_allclose(banded_to_dense(np.asarray(blocks)), np.asarray(dense_n), rtol=0, atol=LINALG_TOL)
+    np.testing.assert_allclose(np.asarray(rhs).ravel(), np.asarray(dense_rhs), rtol=0, atol=LINALG_TOL)
+    op = lx.JacobianLinearOperator(res, y0, None)
+    with pytest.raises(ValueError, match="fixed_leaves need fixed_blocks"):
+        jax.eval_shape(lambda: normal_blocks(op, res(y0, None), n_frames, 2, fixed_leaves=(1,)))
+
+
 def test_banded_rejects_what_it_cannot_solve():
     res, y0 = banded_problem(7, 3, 2)
     op = lx.JacobianLinearOperator(res, y0, None)

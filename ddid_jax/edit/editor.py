@@ -69,6 +69,7 @@ from typing import Any, Literal, NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import lineax as lx
 import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Bool, Float
@@ -86,7 +87,7 @@ from ddid_jax.prior import pca as pca_mod
 from ddid_jax.prior.database import PriorData
 from ddid_jax.prior.local import PriorConfig
 from ddid_jax.solver import terms
-from ddid_jax.solver.banded import BandedLeastSquares
+from ddid_jax.solver.banded import BandedLeastSquares, normal_blocks
 from ddid_jax.solver.solve import (
     FRAME_BUCKET,
     WINDOW_FRAMES,
@@ -490,16 +491,59 @@ class _Dyn(NamedTuple):
 
 
 def _dynamics_model(q, qd, qdd, lin: Linearization, dt) -> _Dyn:
-    """The first-order model of the MJX quantities about ``lin`` at the motion ``q`` (frames first)."""
+    """The first-order model of the MJX quantities about ``lin`` at the motion ``q`` (frames first).
+
+    The wrench maps are those of the linearization (``lin.jac``); their change with the motion
+    enters the contact's generalized force through :func:`_moving_jacobian`, which
+    :func:`_model_frames` applies."""
     dq = q - lin.q
     qd0, qdd0 = differences(lin.q, dt)
     mv = lambda m, x: jnp.einsum("t...c,tc->t...", m, x)  # noqa: E731
     return _Dyn(
         generalized=lin.gen + mv(lin.gen_q, dq) + mv(lin.gen_qd, qd - qd0) + mv(lin.gen_qdd, qdd - qdd0),
-        origin=lin.origin + mv(lin.origin_q, dq), jac=lin.jac + mv(lin.jac_q, dq),
+        origin=lin.origin + mv(lin.origin_q, dq), jac=lin.jac,
         points=lin.points + mv(lin.points_q, dq), hip=lin.hip + mv(lin.hip_q, dq), fwd=lin.fwd + mv(lin.fwd_q, dq),
         pins=lin.pins + mv(lin.pins_q, dq),
     )
+
+
+@jax.custom_jvp
+def _moving_jacobian(jac_q: Float[Array, "T 2 nc 6 nc"], dq: Float[Array, "T nc"], wrench: Float[Array, "T 2 6"]):
+    """``sum_f (jac_q[f] dq)^T wrench[f]`` per frame (T, nc): the generalized force of the
+    contact wrench through the change of the wrench maps with the motion (first order).
+
+    Its derivative is written out so that the parts that depend on the linearization point
+    alone, ``jac_q^T wrench`` (T, nc, nc) and ``jac_q dq`` (T, 2, nc, 6), are formed once per
+    linearized step: each of the banded solver's Jacobian-vector probes then costs a product
+    with those, not a pass over ``jac_q`` (37 MB on the 44-DOF body over 200 frames), which was
+    most of the inner solve's time."""
+    return jnp.einsum("tfcws,ts,tfw->tc", jac_q, dq, wrench)
+
+
+def _moving_jacobian_jvp(primals, tangents):
+    jac_q, dq, wrench = primals
+    t_jac, t_dq, t_wrench = tangents
+    zero = jax.custom_derivatives.SymbolicZero
+    out = _moving_jacobian(jac_q, dq, wrench)
+    tan = jnp.zeros_like(out)
+    if not isinstance(t_dq, zero):
+        tan = tan + jnp.einsum("tcs,ts->tc", jnp.einsum("tfcws,tfw->tcs", jac_q, wrench), t_dq)
+    if not isinstance(t_wrench, zero):
+        tan = tan + jnp.einsum("tfcw,tfw->tc", jnp.einsum("tfcws,ts->tfcw", jac_q, dq), t_wrench)
+    if not isinstance(t_jac, zero):
+        tan = tan + _moving_jacobian(t_jac, dq, wrench)
+    return out, tan
+
+
+_moving_jacobian.defjvp(_moving_jacobian_jvp, symbolic_zeros=True)
+
+
+def _model_frames(frames: terms.Frame, v, u, q, lin: Linearization, clip: terms.Clip) -> terms.Frame:
+    """``frames`` (built on :func:`_dynamics_model`) with the wrench maps' first-order change
+    folded into the bias, so that :func:`ddid_jax.solver.terms.contact_generalized_force` is
+    ``bias - (jac + jac_q dq)^T wrench`` of the model."""
+    wrench = jax.vmap(lambda a, f: terms.contact_wrench(a, f, clip))(terms.FrameUnknowns(v=v, u=u), frames)
+    return frames._replace(bias=frames.bias - _moving_jacobian(lin.jac_q, q - lin.q, wrench))
 
 
 def exact_dynamics(q, qd, qdd, data: "EditData") -> _Dyn:
@@ -527,18 +571,15 @@ def edit_residuals(y: Float[Array, "T n"], data: EditData, lin: Linearization | 
         bias=fd.generalized, origin=fd.origin, jac=fd.jac, points=fd.points, contact=data.contact,
         heading=heading, hip=fd.hip, kin=data.kin, pca=data.pca, gmm=data.gmm, prior_weight=data.prior_weight,
     )
+    if lin is not None:
+        frames = _model_frames(frames, v, u, q, lin, clip)
     inner = jax.tree_util.tree_map(lambda x: x[1:-1], frames)
     yk = terms.FrameUnknowns(v=v[1:-1], u=u[1:-1])
     w_int = data.interior[:, None]
     physical = jax.vmap(lambda a, f: terms.physical_residual(a, f, clip, cfg))(yk, inner) * w_int
-    prior_dyn = jax.vmap(lambda a, f: terms.prior_residual(a, f, clip, cfg))(yk, inner) * w_int
-    # the joints' kinematic features of the unknown motion against the local subspace
-    kin_joint = jnp.stack([q[1:-1], qd[1:-1], qdd[1:-1]], 1)[:, :, data.joint_cols]  # (T-2, 3, nj)
-    z_kin = (kin_joint - data.kin_mean) / data.kin_std
-    recon = jax.vmap(pca_mod.reconstruct)(inner.pca, yk.u)  # (T-2, D)
-    scale = jnp.sqrt(cfg.lambda_prior) * jnp.sqrt(inner.prior_weight) / jnp.sqrt(inner.pca.residual_variance)
-    off_subspace = z_kin - recon[:, data.kin_rows] - data.kin_offset[1:-1]
-    prior_kin = off_subspace.reshape(z_kin.shape[0], -1) * scale[:, None] * w_int
+    # the GMM of u is the prior_gmm term below (every frame); here the subspace distance alone
+    prior_dyn = jax.vmap(lambda a, f: terms.prior_subspace_residual(a, f, clip, cfg))(yk, inner) * w_int
+    prior_kin = joint_prior_residual(y, data)
     # contact of every frame (smoothness) from the unknown motion's contact points
     contact_valid = data.contact * data.valid[:, None]
     _, force, cop3, tz = jax.vmap(lambda vv, p, c: terms.point_contact(vv, p, c, clip))(v, fd.points, contact_valid)
@@ -572,6 +613,37 @@ def edit_residuals(y: Float[Array, "T n"], data: EditData, lin: Linearization | 
     }
 
 
+def joint_prior_residual(y: Float[Array, "T n"], data: EditData) -> Float[Array, "T-2 r"]:
+    """The ``prior_kin`` term of :func:`edit_residuals`: the joints' kinematic features ``(q, qd,
+    qdd)`` of the unknown motion against the local subspace at the coefficients ``u``, less the
+    input's own distance (``EditData.kin_offset``), at the interior frames. Linear in ``y`` with
+    coefficients fixed for the whole edit (the input frames' local models), so its banded
+    ``J^T J`` is formed once per window (:func:`fixed_blocks`)."""
+    q, _, u = split_unknowns(y, data.model.nc, data.n_points)
+    qd, qdd = differences(q, data.dt)
+    pca = jax.tree_util.tree_map(lambda x: x[1:-1], data.pca)
+    kin_joint = jnp.stack([q[1:-1], qd[1:-1], qdd[1:-1]], 1)[:, :, data.joint_cols]  # (T-2, 3, nj)
+    z_kin = (kin_joint - data.kin_mean) / data.kin_std
+    recon = jax.vmap(pca_mod.reconstruct)(pca, u[1:-1])  # (T-2, D)
+    scale = jnp.sqrt(data.cfg.lambda_prior) * jnp.sqrt(data.prior_weight[1:-1]) / jnp.sqrt(pca.residual_variance)
+    off_subspace = z_kin - recon[:, data.kin_rows] - data.kin_offset[1:-1]
+    return off_subspace.reshape(z_kin.shape[0], -1) * (scale * data.interior)[:, None]
+
+
+FIXED_TERMS = ("prior_kin",)
+"""The terms of :func:`edit_residuals` whose Jacobian is constant for the whole edit."""
+
+
+@cached_jit
+def fixed_blocks(y: Float[Array, "T n"], data: EditData) -> Float[Array, "T 3 n n"]:
+    """The banded ``J^T J`` (:func:`ddid_jax.solver.banded.normal_blocks`) of the
+    :data:`FIXED_TERMS`, which every inner solve of the window adds instead of probing them."""
+    f = lambda x: (joint_prior_residual(x, data),)  # noqa: E731
+    _, lin_fn = jax.linearize(f, y)
+    op = lx.FunctionLinearOperator(lin_fn, jax.ShapeDtypeStruct(y.shape, y.dtype))
+    return normal_blocks(op, f(y), y.shape[0], 2)[0]
+
+
 class _Args(eqx.Module):
     data: EditData
     lin: Linearization
@@ -596,17 +668,22 @@ def _energies(y: Float[Array, "T n"], data: EditData, lin: Linearization) -> dic
 
 
 @cached_jit
-def inner_solve(y0: Float[Array, "T n"], data: EditData, lin: Linearization, prox: Array):
+def inner_solve(y0: Float[Array, "T n"], data: EditData, lin: Linearization, prox: Array, fixed: Array):
     """One inner solve: optimistix Levenberg-Marquardt on the first-order model ``lin`` from
     ``y0``, held near it by the trust-region term ``prox`` (per unknown), whose damped
     Gauss-Newton steps are the block-banded Cholesky of
-    :class:`~ddid_jax.solver.banded.BandedLeastSquares` (bandwidth 2: the difference stencil).
+    :class:`~ddid_jax.solver.banded.BandedLeastSquares` (bandwidth 2: the difference stencil;
+    the trust-region rows and optimistix's damping are diagonal, and ``fixed`` are the
+    :data:`FIXED_TERMS`' blocks, :func:`fixed_blocks`).
     Returns the unknowns (``y0`` if not finite), the result code, the steps and the model's
     energies at the new unknowns."""
     T = y0.shape[0]
     ecfg = data.ecfg
-    lm = optx.LevenbergMarquardt(rtol=ecfg.rtol, atol=ecfg.atol, linear_solver=BandedLeastSquares(n_frames=T, bandwidth=2))
     args = _Args(data=data, lin=lin, y0=y0, prox=prox)
+    keys = sorted(jax.eval_shape(_objective, y0, args))  # the order of the residual's leaves
+    solver = BandedLeastSquares(n_frames=T, bandwidth=2, diagonal_leaves=(keys.index("anchor"), -1),
+                                fixed_leaves=tuple(keys.index(k) for k in FIXED_TERMS), fixed_blocks=fixed)
+    lm = optx.LevenbergMarquardt(rtol=ecfg.rtol, atol=ecfg.atol, linear_solver=solver)
     sol = optx.least_squares(_objective, lm, y0, args=args, max_steps=ecfg.steps, throw=False)
     finite = jnp.all(jnp.isfinite(sol.value))
     y = jnp.where(finite, sol.value, y0)
@@ -636,6 +713,7 @@ def window_outputs(y: Float[Array, "T n"], data: EditData, lin: Linearization) -
         bias=fd.generalized, origin=fd.origin, jac=fd.jac, points=fd.points, contact=data.contact * data.valid[:, None],
         heading=jnp.zeros((q.shape[0], 2)), hip=fd.hip, kin=data.kin, pca=data.pca, gmm=data.gmm,
     )
+    frames = _model_frames(frames, v, u, q, lin, clip)
     ys = terms.FrameUnknowns(v=v, u=u)
     f_pts, force, cop3, tz = jax.vmap(lambda a, f: terms.contact_state(a, f, clip))(ys, frames)
     gen = jax.vmap(lambda a, f: terms.contact_generalized_force(a, f, clip))(ys, frames)
@@ -657,6 +735,7 @@ def solve_window(y0: np.ndarray, data: EditData, *, outer: int, prox_scale: np.n
     Returns the unknowns, the outputs at them and the iteration log.
     """
     y = jnp.asarray(y0)
+    fixed = fixed_blocks(y, data)
     lin = linearize_window(y[:, :data.model.nc], data)
     e = {k: float(v) for k, v in _energies(y, data, lin).items()}
     start = dict(e)
@@ -666,7 +745,7 @@ def solve_window(y0: np.ndarray, data: EditData, *, outer: int, prox_scale: np.n
     code = 0
     for it in range(outer):
         prox = jnp.asarray(np.sqrt(factor) / prox_scale)
-        y_new, code, steps, _ = inner_solve(y, data, lin, prox)
+        y_new, code, steps, _ = inner_solve(y, data, lin, prox, fixed)
         steps_total += int(steps)
         lin_new = linearize_window(y_new[:, :data.model.nc], data)
         e_new = {k: float(v) for k, v in _energies(y_new, data, lin_new).items()}

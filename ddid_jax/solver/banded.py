@@ -45,6 +45,8 @@ def normal_blocks(
     bandwidth: int,
     banded_columns: int | None = None,
     diagonal_leaves: tuple[int, ...] = (),
+    fixed_leaves: tuple[int, ...] = (),
+    fixed_blocks: Float[Array, "T b1 n n"] | None = None,
 ) -> tuple[Float[Array, "T b1 n n"], Float[Array, "T n"]]:
     """Banded ``J^T J`` (``blocks[t, d] = N[t, t + d]``) and ``J^T r`` of a frame-banded operator.
 
@@ -57,6 +59,11 @@ def normal_blocks(
     promise), such as Levenberg-Marquardt's damping rows ``sqrt(lambda) y``: their diagonal is
     their response to one all-ones probe and adds ``D^2`` to the diagonal blocks, instead of a
     dense ``n x n`` product per frame.
+    ``fixed_leaves``: positions of leaves whose Jacobian does not change between the calls (a
+    residual linear in the unknowns with constant coefficients), with ``fixed_blocks`` their
+    banded ``J^T J`` computed once (this function on an operator of those leaves alone): the
+    probes skip them (under jit XLA drops their part of each batch), and their ``J^T r`` comes
+    from one transposed product of the operator.
     """
     struct = operator.in_structure()
     n = struct.shape[1]
@@ -95,6 +102,9 @@ def normal_blocks(
     # which XLA's CPU backend runs element by element).
     n_leaves = len(windows)
     diagonal = {i % n_leaves for i in diagonal_leaves}
+    fixed = {i % n_leaves for i in fixed_leaves}
+    if fixed and (fixed_blocks is None or fixed_blocks.shape != (n_frames, period, n, n)):
+        raise ValueError(f"banded solve: fixed_leaves need fixed_blocks of shape ({n_frames}, {period}, {n}, {n})")
     local_jac, local_vec = [], []
     band = [jnp.zeros((n_frames, n, n), struct.dtype) for _ in range(period)]
     rhs = jnp.zeros((n_frames, n), struct.dtype)
@@ -102,6 +112,8 @@ def normal_blocks(
         if window > period:
             raise ValueError(f"banded solve: a residual with window {window} > bandwidth + 1 = {period}")
         length = all_leaf.shape[1]
+        if leaf in fixed:
+            continue
         if leaf in diagonal:
             if all_leaf.shape != (n, n_frames, n):
                 raise ValueError(f"banded solve: diagonal leaf {leaf} must have shape ({n_frames}, {n}), got {all_leaf.shape[1:]}")
@@ -132,6 +144,15 @@ def normal_blocks(
         rhs = rhs + jnp.einsum("tir,tr->ti", jac_1, vec_1)
         band[0] = band[0] + jnp.einsum("tir,tjr->tij", jac_1, jac_1)
     blocks = jnp.stack(band, axis=1)
+    if fixed:
+        # J^T r of the fixed leaves: the transpose of the operator's map to those leaves alone
+        # (the other leaves' parts get no cotangent, so JAX's transpose skips them)
+        order = sorted(fixed)
+        to_fixed = lambda t: [jax.tree_util.tree_leaves(operator.mv(t))[i] for i in order]  # noqa: E731
+        (jtr,) = jax.linear_transpose(to_fixed, jax.ShapeDtypeStruct(struct.shape, struct.dtype))(
+            [jax.tree_util.tree_leaves(vector)[i] for i in order])
+        rhs = rhs + jtr
+        blocks = blocks + fixed_blocks
     return blocks, rhs
 
 
@@ -249,14 +270,17 @@ class BandedLeastSquares(lx.AbstractLinearSolver):
 
     For use as ``optimistix.LevenbergMarquardt(linear_solver=BandedLeastSquares(T, 2))``; the
     unknown must be one ``(T, n)`` array. ``bandwidth`` = the largest residual window minus one;
-    ``banded_columns`` and ``diagonal_leaves`` as in :func:`normal_blocks` (optimistix appends
-    the damping rows as the operator's last leaf: ``-1`` there).
+    ``banded_columns``, ``diagonal_leaves``, ``fixed_leaves`` and ``fixed_blocks`` as in
+    :func:`normal_blocks` (optimistix appends the damping rows as the operator's last leaf:
+    ``-1`` there).
     """
 
     n_frames: int = eqx.field(static=True)
     bandwidth: int = eqx.field(static=True, default=2)
     banded_columns: int | None = eqx.field(static=True, default=None)
     diagonal_leaves: tuple[int, ...] = eqx.field(static=True, default=())
+    fixed_leaves: tuple[int, ...] = eqx.field(static=True, default=())
+    fixed_blocks: Array | None = None
 
     def init(self, operator: lx.AbstractLinearOperator, options: dict[str, Any]):
         del options
@@ -267,7 +291,8 @@ class BandedLeastSquares(lx.AbstractLinearSolver):
 
     def compute(self, state, vector, options):
         del options
-        blocks, rhs = normal_blocks(state, vector, self.n_frames, self.bandwidth, self.banded_columns, self.diagonal_leaves)
+        blocks, rhs = normal_blocks(state, vector, self.n_frames, self.bandwidth, self.banded_columns, self.diagonal_leaves,
+                                    self.fixed_leaves, self.fixed_blocks)
         nb = blocks.shape[-1] if self.banded_columns is None else int(self.banded_columns)
         x = schur_banded_solve(blocks, rhs, nb)
         ok = jnp.all(jnp.isfinite(x))

@@ -206,13 +206,19 @@ def chi_of(y: FrameUnknowns, frame: Frame, clip: Clip) -> Float[Array, "2 6"]:
     return wrench_to_chi(FootWrench(force, cop3, tz))
 
 
-def contact_generalized_force(y: FrameUnknowns, frame: Frame, clip: Clip) -> Float[Array, " nc"]:
-    """``M qdd + C + G - J_F^T F - J_tz^T tau_z`` in N / N m (Eq. 3 / 11 without the torques)."""
+def contact_wrench(y: FrameUnknowns, frame: Frame, clip: Clip) -> Float[Array, "2 6"]:
+    """Each foot's contact as a wrench ``(F, M)`` at its body origin (world frame): the force and
+    ``(COP - origin) x F`` plus the free moment about the vertical, what ``frame.jac`` maps to
+    generalized forces."""
     _, force, cop3, tz = contact_state(y, frame, clip)
     up = jnp.zeros(3).at[UP].set(1.0)
     moment = jnp.cross(cop3 - frame.origin, force) + tz[:, None] * up
-    wrench = jnp.concatenate([force, moment], -1)  # (2, 6)
-    return frame.bias - jnp.einsum("fcw,fw->c", frame.jac, wrench)
+    return jnp.concatenate([force, moment], -1)
+
+
+def contact_generalized_force(y: FrameUnknowns, frame: Frame, clip: Clip) -> Float[Array, " nc"]:
+    """``M qdd + C + G - J_F^T F - J_tz^T tau_z`` in N / N m (Eq. 3 / 11 without the torques)."""
+    return frame.bias - jnp.einsum("fcw,fw->c", frame.jac, contact_wrench(y, frame, clip))
 
 
 def joint_torques(y: FrameUnknowns, frame: Frame, clip: Clip) -> Float[Array, " na"]:
@@ -241,12 +247,23 @@ def dynamic_features(y: FrameUnknowns, frame: Frame, clip: Clip) -> Float[Array,
 
 
 def prior_residual(y, frame: Frame, clip: Clip, cfg: SolverConfig):
+    """Eq. 18-20's prior of one frame: the GMM of the subspace coefficients (its EM majoriser)
+    followed by :func:`prior_subspace_residual`."""
+    r = jnp.concatenate([gmm_mod.majorizer_residual(frame.gmm, y.u), _subspace_distance(y, frame, clip)])
+    return jnp.sqrt(cfg.lambda_prior) * _prior_scale(frame) * r
+
+
+def _subspace_distance(y, frame: Frame, clip: Clip):
     n_kin = frame.kin.shape[0]
     # the dynamic rows of reconstruct(pca, u) alone
     z_dyn = frame.pca.mean[n_kin:] + frame.pca.basis[n_kin:] @ jnp.where(frame.pca.mask, y.u, 0.0)
-    off = (dynamic_features(y, frame, clip) - z_dyn) / jnp.sqrt(frame.pca.residual_variance)
-    r = jnp.concatenate([gmm_mod.majorizer_residual(frame.gmm, y.u), off])
-    return jnp.sqrt(cfg.lambda_prior) * _prior_scale(frame) * r
+    return (dynamic_features(y, frame, clip) - z_dyn) / jnp.sqrt(frame.pca.residual_variance)
+
+
+def prior_subspace_residual(y, frame: Frame, clip: Clip, cfg: SolverConfig):
+    """The probabilistic-PCA distance of the frame's dynamic features ``(tau, chi)`` from the
+    local subspace at coefficients ``u`` (the rows of :func:`prior_residual` after the GMM's)."""
+    return jnp.sqrt(cfg.lambda_prior) * _prior_scale(frame) * _subspace_distance(y, frame, clip)
 
 
 def data_residual(y, frame: Frame, clip: Clip, cfg: SolverConfig):
@@ -317,7 +334,7 @@ def smooth_residual(
 
 __all__ = [
     "Clip", "DataTerm", "Frame", "FrameUnknowns", "SolverConfig", "chi_of", "contact_generalized_force",
-    "contact_state", "data_residual", "data_term", "dynamic_features", "floor_points", "frame_residuals",
+    "contact_state", "contact_wrench", "data_residual", "data_term", "dynamic_features", "floor_points", "frame_residuals",
     "friction_residual", "generalized_residual", "joint_torques", "physical_residual",
-    "point_contact", "point_weights", "prior_residual", "smooth_residual",
+    "point_contact", "point_weights", "prior_residual", "prior_subspace_residual", "smooth_residual",
 ]

@@ -123,39 +123,21 @@ def test_editing_objective_gradients(problem):
     check_grads(energy, args, order=1, modes=["rev"], eps=1e-6, atol=1e-3, rtol=2e-3)
 
 
-def test_first_order_model_is_exact_at_its_point_with_the_plain_derivative(problem):
-    """The inner solves' model of the MJX quantities (``linearize_window``) reproduces the exact
-    residuals at its linearization point, and its contact term (the wrench maps' change written
-    as ``_moving_jacobian`` with a hand-written JVP) has the value, JVP and gradient of the plain
-    first-order formula ``(jac + jac_q dq)^T wrench`` away from it."""
-    from ddid_jax.solver import terms
-
+def test_first_order_model_is_exact_at_its_point(problem):
+    """The inner solves' model of the MJX quantities (``linearize_window``: ``jax.jacfwd`` of the
+    inverse dynamics with the wrench maps' change folded in, MJX's point Jacobians for the
+    positions) has, at its linearization point, the exact residuals and their exact derivative:
+    the JVP of every term along a random direction of the motion, the contact and the subspace
+    coefficients equals the JVP of the exact objective (MJX evaluated at the motion)."""
     y0, data = problem
     y0 = jnp.asarray(y0)
-    nc = data.model.nc
-    lin = ed.linearize_window(y0[:, :nc], data)
-    exact, model = ed.edit_residuals(y0, data), ed.edit_residuals(y0, data, lin)
-    for k in exact:
-        np.testing.assert_allclose(np.asarray(model[k]), np.asarray(exact[k]), rtol=1e-9, atol=1e-9 * (1 + float(jnp.abs(exact[k]).max(initial=0))), err_msg=k)
-
-    def generalized(y, plain):
-        q, v, u = ed.split_unknowns(y, nc, data.n_points)
-        qd, qdd = ed.differences(q, data.dt)
-        fd = ed._dynamics_model(q, qd, qdd, lin, data.dt)
-        jac = lin.jac + jnp.einsum("tfcws,ts->tfcw", lin.jac_q, q - lin.q) if plain else fd.jac
-        frames = terms.Frame(bias=fd.generalized, origin=fd.origin, jac=jac, points=fd.points, contact=data.contact,
-                             heading=jnp.zeros((q.shape[0], 2)), hip=fd.hip, kin=data.kin, pca=data.pca, gmm=data.gmm)
-        if not plain:
-            frames = ed._model_frames(frames, v, u, q, lin, data.clip)
-        return jax.vmap(lambda a, f: terms.contact_generalized_force(a, f, data.clip))(terms.FrameUnknowns(v, u), frames)
-
     rng = np.random.default_rng(3)
-    y1 = y0 + 1e-2 * jnp.asarray(rng.normal(size=y0.shape))
+    y0 = y0 + 1e-3 * jnp.asarray(rng.normal(size=y0.shape))
+    lin = ed.linearize_window(y0, data)
     t = jnp.asarray(rng.normal(size=y0.shape))
-    ref = jax.jvp(lambda y: generalized(y, True), (y1,), (t,))
-    got = jax.jvp(lambda y: generalized(y, False), (y1,), (t,))
-    for a, b in zip(ref, got):
-        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-10, atol=1e-10 * float(jnp.abs(a).max()))
-    g_ref = jax.grad(lambda y: jnp.sum(jnp.sin(generalized(y, True))))(y1)
-    g_got = jax.grad(lambda y: jnp.sum(jnp.sin(generalized(y, False))))(y1)
-    np.testing.assert_allclose(np.asarray(g_got), np.asarray(g_ref), rtol=1e-10, atol=1e-10 * float(jnp.abs(g_ref).max()))
+    exact = jax.jit(lambda y, t: jax.jvp(lambda x: ed.edit_residuals(x, data), (y,), (t,)))(y0, t)
+    model = jax.jit(lambda y, t: jax.jvp(lambda x: ed.edit_residuals(x, data, lin), (y,), (t,)))(y0, t)
+    for part, (a, b) in enumerate(zip(exact, model)):
+        for k in a:
+            scale = 1.0 + float(jnp.abs(a[k]).max(initial=0.0))
+            np.testing.assert_allclose(np.asarray(b[k]), np.asarray(a[k]), rtol=0, atol=1e-8 * scale, err_msg=f"{k} {'value' if part == 0 else 'jvp'}")

@@ -27,6 +27,7 @@ from typing import NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 from mujoco import mjx
 
@@ -118,6 +119,38 @@ def point_jacobian_mj(
     ``d`` must have been through :func:`position_stage`. Returned as (nv, 3), MJX's layout.
     """
     return mjx.jac(m, d, point, body_id)
+
+
+def dof_masks(m: mjx.Model, bodies) -> np.ndarray:
+    """(P, nv) bool: which dofs move each of ``bodies`` (the body's own and its ancestors'),
+    from the model's topology on the host (what ``mjx.jac`` builds per call with a tree scan)."""
+    parent = np.asarray(m.body_parentid)
+    dof_body = np.asarray(m.dof_bodyid)
+    out = np.zeros((len(bodies), int(m.nv)), bool)
+    for k, b in enumerate(bodies):
+        chain = set()
+        b = int(b)
+        while True:
+            chain.add(b)
+            if b == 0:
+                break
+            b = int(parent[b])
+        out[k] = np.isin(dof_body, sorted(chain))
+    return out
+
+
+def point_jacobians(
+    m: mjx.Model, d: mjx.Data, points: Float[Array, "P 3"], bodies
+) -> tuple[Float[Array, "P nv 3"], Float[Array, "P nv 3"]]:
+    """Translational and rotational Jacobians (``mjx.jac``, MJX's (nv, 3) layout) of world points
+    fixed to ``bodies`` ((P,) int body ids, possibly traced), all at once; ``d`` has been through
+    :func:`position_stage`."""
+    bodies = jnp.asarray(bodies, int)
+    mask = jnp.asarray(dof_masks(m, range(int(m.nbody))), d.cdof.dtype)[bodies][..., None]  # (P, nv, 1)
+    offset = points - d.subtree_com[jnp.asarray(np.asarray(m.body_rootid))[bodies]]  # (P, 3)
+    ang, lin = d.cdof[None, :, :3], d.cdof[None, :, 3:]
+    jacp = (lin + jnp.cross(ang, offset[:, None, :])) * mask
+    return jacp, jnp.broadcast_to(ang, jacp.shape) * mask
 
 
 def contact_qfrc_mj(model: BodyModel, d: mjx.Data, wrench: FootWrench) -> Float[Array, " nv"]:
@@ -321,6 +354,7 @@ __all__ = [
     "center_of_mass",
     "contact_generalized_force",
     "contact_qfrc_mj",
+    "dof_masks",
     "foot_jacobians",
     "foot_segments",
     "frame_dynamics",
@@ -332,6 +366,7 @@ __all__ = [
     "mass_matrix",
     "mass_matrix_mj",
     "point_jacobian_mj",
+    "point_jacobians",
     "position_stage",
     "wrench_jacobian",
 ]

@@ -75,6 +75,7 @@ import optimistix as optx
 from jaxtyping import Array, Bool, Float
 
 from ddid_jax import dynamics
+from ddid_jax.dynamics import mjx_engine
 from ddid_jax.aot import cached_jit
 from ddid_jax.config import require_x64
 from ddid_jax.contact import DEFAULT_MU, checked_surface_velocity, friction_basis
@@ -424,14 +425,20 @@ def differences(q: Float[Array, "T nc"], dt) -> tuple[Array, Array]:
 
 
 class Linearization(NamedTuple):
-    """The MJX quantities of a window's frames and their exact Jacobians (``jax.jacfwd``) at the
-    motion ``q`` (frames first): the model the inner Levenberg-Marquardt works on.
+    """The MJX quantities of a window's frames and their exact derivatives at the unknowns ``y``
+    (frames first): the first-order model the inner Levenberg-Marquardt works on.
 
-    ``gen*``: ``M qdd + C + G`` (nc,) and its derivatives by ``q``, ``qd``, ``qdd`` (nc, nc);
-    ``origin*`` (2, 3), ``jac*`` (2, nc, 6): each foot's body origin and wrench map
-    (:func:`ddid_jax.dynamics.frame_dynamics`); ``points*`` (2, M, 3) the contact points; ``hip*``
-    (2, 3) the hip centres; ``fwd*`` (3,) the root body's forward axis; ``pins*`` (P, 3) the
-    pinned points. Each ``*_q`` has a trailing ``nc`` axis.
+    ``gen`` (nc,) is ``M qdd + C + G``; ``gen_q``, ``gen_qd``, ``gen_qdd`` (nc, nc) are the
+    derivatives (``jax.jacfwd`` through MJX) of ``M qdd + C + G - J(q)^T w0``, with ``w0`` the
+    contact wrench of ``y`` (:func:`ddid_jax.solver.terms.point_wrench`): the wrench maps'
+    change with the motion enters there, so the model's contact term is ``jac^T w`` with the maps
+    ``jac`` (2, nc, 6) of ``y``'s motion held, first-order exact in the motion and the contact
+    together, and no (T, 2, nc, 6, nc) derivative of the maps is formed. ``origin`` (2, 3) each
+    foot body's origin, ``points`` (2, M, 3) the contact points, ``hip`` (2, 3) the hip centres,
+    ``fwd`` (3,) the root body's forward axis, ``pins`` (P, 3) the pinned points; each ``*_q``
+    is its derivative by ``q`` (a trailing ``nc`` axis) from the point Jacobians of MJX's
+    kinematics (:func:`ddid_jax.dynamics.mjx_engine.point_jacobians`; no differentiation of the
+    kinematics).
     """
 
     q: Array
@@ -442,7 +449,6 @@ class Linearization(NamedTuple):
     origin: Array
     origin_q: Array
     jac: Array
-    jac_q: Array
     points: Array
     points_q: Array
     hip: Array
@@ -454,30 +460,63 @@ class Linearization(NamedTuple):
 
 
 def _positions(model: BodyModel, q, data: "EditData"):
-    """Everything of one frame that depends on ``q`` alone (one kinematics pass)."""
-    z = jnp.zeros_like(q)
-    fd = dynamics.frame_dynamics(model, q, z, z)
-    pins = fd.xpos[data.pin_body] + jnp.einsum("pij,pj->pi", fd.xmat[data.pin_body], data.pin_point)
-    return fd.origin, fd.jac, fd.points, fd.xpos[jnp.asarray(data.hip_bodies)], fd.xmat[data.root_body][:, 0], pins
+    """Everything of one frame that depends on ``q`` alone (one kinematics pass): each foot's
+    origin and wrench map, the contact points, the hip centres, the root's forward axis and the
+    pinned points."""
+    d = mjx_engine.position_stage(model.mjx_model, model.cmap.qpos(q))
+    origin, jac = mjx_engine._foot_maps(model, q, d)
+    points = jnp.stack([jnp.stack([d.xpos[b] + d.xmat[b] @ jnp.asarray(p) for b, p in foot.contact_points])
+                        for foot in model.feet])
+    pins = d.xpos[data.pin_body] + jnp.einsum("pij,pj->pi", d.xmat[data.pin_body], data.pin_point)
+    return origin, jac, points, d.xpos[jnp.asarray(data.hip_bodies)], d.xmat[data.root_body][:, 0], pins, d
+
+
+def _position_model(model: BodyModel, q, data: "EditData"):
+    """:func:`_positions` of one frame with the derivative of each point (and of the forward
+    axis) by ``q``: MJX's point Jacobians times the coordinate map's Jacobian."""
+    origin, jac, points, hip, fwd, pins, d = _positions(model, q, data)
+    jc = jax.jacfwd(model.cmap.qpos)(q)  # (nv, nc)
+    m = model.mjx_model
+    point_bodies = [b for foot in model.feet for b, _ in foot.contact_points]
+    bodies = jnp.concatenate([jnp.asarray(point_bodies + [f.body_id for f in model.feet] + list(data.hip_bodies)
+                                          + [data.root_body], int), jnp.asarray(data.pin_body, int)])
+    world = jnp.concatenate([points.reshape(-1, 3), origin, hip, d.xpos[data.root_body][None], pins])
+    jacp, jacr = mjx_engine.point_jacobians(m, d, world, bodies)  # (P, nv, 3)
+    dp = jnp.einsum("pvx,vc->pxc", jacp, jc)
+    n_pts = len(point_bodies)
+    k = n_pts + 2 + 2
+    dfwd = jnp.einsum("vx,vc->xc", jnp.cross(jacr[k], fwd), jc)
+    return (origin, dp[n_pts:n_pts + 2], jac, points, dp[:n_pts].reshape(points.shape + (-1,)), hip,
+            dp[n_pts + 2:k], fwd, dfwd, pins, dp[k + 1:])
 
 
 @cached_jit
-def linearize_window(q: Float[Array, "T nc"], data: "EditData") -> Linearization:
-    """:class:`Linearization` of the window's motion ``q`` (exact Jacobians by ``jax.jacfwd``
-    through MJX, vmapped over frames; velocities and accelerations the paper's differences)."""
+def linearize_window(y: Float[Array, "T n"], data: "EditData") -> Linearization:
+    """:class:`Linearization` of the window's unknowns ``y`` (exact derivatives: ``jax.jacfwd``
+    of the MJX inverse dynamics, vmapped over frames, and MJX's point Jacobians; velocities and
+    accelerations the paper's differences)."""
     model = data.model
+    q, v, _ = split_unknowns(y, model.nc, data.n_points)
     qd, qdd = differences(q, data.dt)
+    (origin, origin_q, jac, points, points_q, hip, hip_q, fwd, fwd_q, pins, pins_q) = jax.vmap(
+        lambda a: _position_model(model, a, data))(q)
+    w0 = jax.vmap(lambda vv, p, o, c: terms.point_wrench(vv, p, o, c, data.clip))(v, points, origin, data.contact)
 
-    def one(a, b, c):
-        gen = lambda x, y, w: dynamics.generalized_force(model, x, y, w)  # noqa: E731
-        g = gen(a, b, c)
-        gq, gqd, gqdd = jax.jacfwd(gen, argnums=(0, 1, 2))(a, b, c)
-        pos = _positions(model, a, data)
-        dpos = jax.jacfwd(lambda x: _positions(model, x, data))(a)
-        return (g, gq, gqd, gqdd) + tuple(x for pair in zip(pos, dpos) for x in pair)
+    def net(a, b, c, w):
+        qpos, qvel, qacc = model.cmap.lift(a, b, c)
+        dd = mjx_engine.inverse_stage(model.mjx_model, qpos, qvel, qacc)
+        gen = model.cmap.project(a, dd.qfrc_bias)
+        _, maps = mjx_engine._foot_maps(model, a, dd)
+        return gen - jnp.einsum("fcw,fw->c", maps, w), gen
 
-    out = jax.vmap(one)(q, qd, qdd)
-    return Linearization(q, *out)
+    def one(a, b, c, w):
+        (gq, gqd, gqdd), gen = jax.jacfwd(net, argnums=(0, 1, 2), has_aux=True)(a, b, c, w)
+        return gen, gq, gqd, gqdd
+
+    gen, gen_q, gen_qd, gen_qdd = jax.vmap(one)(q, qd, qdd, w0)
+    return Linearization(q=q, gen=gen, gen_q=gen_q, gen_qd=gen_qd, gen_qdd=gen_qdd, origin=origin, origin_q=origin_q,
+                         jac=jac, points=points, points_q=points_q, hip=hip, hip_q=hip_q, fwd=fwd, fwd_q=fwd_q,
+                         pins=pins, pins_q=pins_q)
 
 
 class _Dyn(NamedTuple):
@@ -491,11 +530,8 @@ class _Dyn(NamedTuple):
 
 
 def _dynamics_model(q, qd, qdd, lin: Linearization, dt) -> _Dyn:
-    """The first-order model of the MJX quantities about ``lin`` at the motion ``q`` (frames first).
-
-    The wrench maps are those of the linearization (``lin.jac``); their change with the motion
-    enters the contact's generalized force through :func:`_moving_jacobian`, which
-    :func:`_model_frames` applies."""
+    """The first-order model of the MJX quantities about ``lin`` at the motion ``q`` (frames
+    first); the wrench maps are held at ``lin.jac`` (their change is in ``lin.gen_q``)."""
     dq = q - lin.q
     qd0, qdd0 = differences(lin.q, dt)
     mv = lambda m, x: jnp.einsum("t...c,tc->t...", m, x)  # noqa: E731
@@ -507,50 +543,11 @@ def _dynamics_model(q, qd, qdd, lin: Linearization, dt) -> _Dyn:
     )
 
 
-@jax.custom_jvp
-def _moving_jacobian(jac_q: Float[Array, "T 2 nc 6 nc"], dq: Float[Array, "T nc"], wrench: Float[Array, "T 2 6"]):
-    """``sum_f (jac_q[f] dq)^T wrench[f]`` per frame (T, nc): the generalized force of the
-    contact wrench through the change of the wrench maps with the motion (first order).
-
-    Its derivative is written out so that the parts that depend on the linearization point
-    alone, ``jac_q^T wrench`` (T, nc, nc) and ``jac_q dq`` (T, 2, nc, 6), are formed once per
-    linearized step: each of the banded solver's Jacobian-vector probes then costs a product
-    with those, not a pass over ``jac_q`` (37 MB on the 44-DOF body over 200 frames), which was
-    most of the inner solve's time."""
-    return jnp.einsum("tfcws,ts,tfw->tc", jac_q, dq, wrench)
-
-
-def _moving_jacobian_jvp(primals, tangents):
-    jac_q, dq, wrench = primals
-    t_jac, t_dq, t_wrench = tangents
-    zero = jax.custom_derivatives.SymbolicZero
-    out = _moving_jacobian(jac_q, dq, wrench)
-    tan = jnp.zeros_like(out)
-    if not isinstance(t_dq, zero):
-        tan = tan + jnp.einsum("tcs,ts->tc", jnp.einsum("tfcws,tfw->tcs", jac_q, wrench), t_dq)
-    if not isinstance(t_wrench, zero):
-        tan = tan + jnp.einsum("tfcw,tfw->tc", jnp.einsum("tfcws,ts->tfcw", jac_q, dq), t_wrench)
-    if not isinstance(t_jac, zero):
-        tan = tan + _moving_jacobian(t_jac, dq, wrench)
-    return out, tan
-
-
-_moving_jacobian.defjvp(_moving_jacobian_jvp, symbolic_zeros=True)
-
-
-def _model_frames(frames: terms.Frame, v, u, q, lin: Linearization, clip: terms.Clip) -> terms.Frame:
-    """``frames`` (built on :func:`_dynamics_model`) with the wrench maps' first-order change
-    folded into the bias, so that :func:`ddid_jax.solver.terms.contact_generalized_force` is
-    ``bias - (jac + jac_q dq)^T wrench`` of the model."""
-    wrench = jax.vmap(lambda a, f: terms.contact_wrench(a, f, clip))(terms.FrameUnknowns(v=v, u=u), frames)
-    return frames._replace(bias=frames.bias - _moving_jacobian(lin.jac_q, q - lin.q, wrench))
-
-
 def exact_dynamics(q, qd, qdd, data: "EditData") -> _Dyn:
     """The MJX quantities of the motion ``q`` themselves (what :func:`_dynamics_model` models)."""
     model = data.model
     gen = jax.vmap(lambda a, b, c: dynamics.generalized_force(model, a, b, c))(q, qd, qdd)
-    origin, jac, points, hip, fwd, pins = jax.vmap(lambda a: _positions(model, a, data))(q)
+    origin, jac, points, hip, fwd, pins, _ = jax.vmap(lambda a: _positions(model, a, data))(q)
     return _Dyn(generalized=gen, origin=origin, jac=jac, points=points, hip=hip, fwd=fwd, pins=pins)
 
 
@@ -571,8 +568,6 @@ def edit_residuals(y: Float[Array, "T n"], data: EditData, lin: Linearization | 
         bias=fd.generalized, origin=fd.origin, jac=fd.jac, points=fd.points, contact=data.contact,
         heading=heading, hip=fd.hip, kin=data.kin, pca=data.pca, gmm=data.gmm, prior_weight=data.prior_weight,
     )
-    if lin is not None:
-        frames = _model_frames(frames, v, u, q, lin, clip)
     inner = jax.tree_util.tree_map(lambda x: x[1:-1], frames)
     yk = terms.FrameUnknowns(v=v[1:-1], u=u[1:-1])
     w_int = data.interior[:, None]
@@ -713,7 +708,6 @@ def window_outputs(y: Float[Array, "T n"], data: EditData, lin: Linearization) -
         bias=fd.generalized, origin=fd.origin, jac=fd.jac, points=fd.points, contact=data.contact * data.valid[:, None],
         heading=jnp.zeros((q.shape[0], 2)), hip=fd.hip, kin=data.kin, pca=data.pca, gmm=data.gmm,
     )
-    frames = _model_frames(frames, v, u, q, lin, clip)
     ys = terms.FrameUnknowns(v=v, u=u)
     f_pts, force, cop3, tz = jax.vmap(lambda a, f: terms.contact_state(a, f, clip))(ys, frames)
     gen = jax.vmap(lambda a, f: terms.contact_generalized_force(a, f, clip))(ys, frames)
@@ -736,7 +730,7 @@ def solve_window(y0: np.ndarray, data: EditData, *, outer: int, prox_scale: np.n
     """
     y = jnp.asarray(y0)
     fixed = fixed_blocks(y, data)
-    lin = linearize_window(y[:, :data.model.nc], data)
+    lin = linearize_window(y, data)
     e = {k: float(v) for k, v in _energies(y, data, lin).items()}
     start = dict(e)
     factor = 1.0
@@ -747,7 +741,7 @@ def solve_window(y0: np.ndarray, data: EditData, *, outer: int, prox_scale: np.n
         prox = jnp.asarray(np.sqrt(factor) / prox_scale)
         y_new, code, steps, _ = inner_solve(y, data, lin, prox, fixed)
         steps_total += int(steps)
-        lin_new = linearize_window(y_new[:, :data.model.nc], data)
+        lin_new = linearize_window(y_new, data)
         e_new = {k: float(v) for k, v in _energies(y_new, data, lin_new).items()}
         total, total_new = sum(e.values()), sum(e_new.values())
         accepted = bool(np.isfinite(total_new) and total_new < total)

@@ -206,14 +206,22 @@ def chi_of(y: FrameUnknowns, frame: Frame, clip: Clip) -> Float[Array, "2 6"]:
     return wrench_to_chi(FootWrench(force, cop3, tz))
 
 
-def contact_wrench(y: FrameUnknowns, frame: Frame, clip: Clip) -> Float[Array, "2 6"]:
-    """Each foot's contact as a wrench ``(F, M)`` at its body origin (world frame): the force and
-    ``(COP - origin) x F`` plus the free moment about the vertical, what ``frame.jac`` maps to
-    generalized forces."""
-    _, force, cop3, tz = contact_state(y, frame, clip)
+def point_wrench(
+    v: Float[Array, "2 M 4"], points: Float[Array, "2 M 3"], origin: Float[Array, "2 3"], contact: Float[Array, " 2"],
+    clip: Clip,
+) -> Float[Array, "2 6"]:
+    """Each foot's contact (:func:`point_contact`) as a wrench ``(F, M)`` at its body origin
+    (world frame): the force and ``(COP - origin) x F`` plus the free moment about the vertical,
+    what a frame's ``jac`` maps to generalized forces."""
+    _, force, cop3, tz = point_contact(v, points, contact, clip)
     up = jnp.zeros(3).at[UP].set(1.0)
-    moment = jnp.cross(cop3 - frame.origin, force) + tz[:, None] * up
+    moment = jnp.cross(cop3 - origin, force) + tz[:, None] * up
     return jnp.concatenate([force, moment], -1)
+
+
+def contact_wrench(y: FrameUnknowns, frame: Frame, clip: Clip) -> Float[Array, "2 6"]:
+    """:func:`point_wrench` of the unknowns at the frame's contact points."""
+    return point_wrench(y.v, frame.points, frame.origin, frame.contact, clip)
 
 
 def contact_generalized_force(y: FrameUnknowns, frame: Frame, clip: Clip) -> Float[Array, " nc"]:
@@ -336,5 +344,5 @@ __all__ = [
     "Clip", "DataTerm", "Frame", "FrameUnknowns", "SolverConfig", "chi_of", "contact_generalized_force",
     "contact_state", "contact_wrench", "data_residual", "data_term", "dynamic_features", "floor_points", "frame_residuals",
     "friction_residual", "generalized_residual", "joint_torques", "physical_residual",
-    "point_contact", "point_weights", "prior_residual", "prior_subspace_residual", "smooth_residual",
+    "point_contact", "point_weights", "point_wrench", "prior_residual", "prior_subspace_residual", "smooth_residual",
 ]

@@ -342,9 +342,11 @@ def _edit_progress(con, run):
 
 
 def _edit_outputs(args, con, result, summary) -> None:
-    from ddid_jax.edit.run import write_edit_result
+    from ddid_jax.edit.run import write_edit_opensim, write_edit_result
     from ddid_jax.evaluation.protocols import write_json_atomic
 
+    if args.opensim is not None:  # first: it refuses what OpenSim could not take (e.g. non-finite torques)
+        write_edit_opensim(args.opensim, result)
     write_edit_result(args.out, result, summary)
     write_json_atomic(args.json, summary)
     i, o = summary["input"], summary["output"]
@@ -361,7 +363,11 @@ def _edit_outputs(args, con, result, summary) -> None:
             f"l {v['peak_friction_ratio'][1]:.3f}; slip {v['slip_mm_per_frame']:.2f} mm/frame; "
             f"joint change {v['joint_change_deg_rms']:.2f} deg"
         )
-    con.print(f"wrote {args.out}, {args.json}")
+    con.print(f"wrote {args.out}, {args.json}" + (f", {args.opensim}/ (OpenSim)" if args.opensim is not None else ""))
+
+
+_OPENSIM_EDIT_HELP = ("folder for OpenSim files of the result: model.osim (with the edit's gravity and masses), motion.mot, "
+                      "grf.mot, external_loads.xml, torques.sto")
 
 
 def _check_edit_outputs(args):
@@ -373,6 +379,27 @@ def _check_edit_outputs(args):
     check_output_path(args.json, "JSON")
     if out.resolve() == Path(args.db).resolve():
         raise DDIDError("--out must not be the database")
+    if args.opensim is not None:
+        check_output_path(args.opensim, "OpenSim", folder=True)
+        _check_trial_osim(args.db, args.trial)
+
+
+def _check_trial_osim(db, trial) -> None:
+    """``--opensim`` of an edit needs the trial's model to come from an .osim that still exists
+    (checked before the edit runs, so that nothing is written when it cannot be exported)."""
+    from ddid_jax.api import Database
+
+    if not Path(db).is_file():
+        return  # the edit itself says so
+    with Database(db) as d:
+        if trial not in d.trial_names():
+            return
+        model = d.load_trial(trial).model
+    source = str(model.spec.source or "")
+    if not source.lower().endswith(".osim"):
+        raise DDIDError(f"--opensim needs the trial's OpenSim model, and {trial!r} has none ({model.name})")
+    if not Path(source).is_file():
+        raise DDIDError(f"--opensim: the trial's OpenSim model {source} is not there any more")
 
 
 def cmd_edit(args: argparse.Namespace) -> int:
@@ -528,6 +555,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="treadmill belt velocity, m/s (default: estimated from the trial, 0 overground)")
     s.add_argument("--out", required=True, help="HDF5 result file (edited motion, contact, torques)")
     s.add_argument("--json", required=True, help="summary JSON (validity of the input and the output)")
+    s.add_argument("--opensim", help=_OPENSIM_EDIT_HELP)
     s.set_defaults(func=cmd_edit)
 
     s = sub.add_parser("filter", help="foot-skate filtering of a database trial (physics-based, with the foot-lock baseline)")
@@ -538,6 +566,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="treadmill belt velocity, m/s (default: estimated from the trial, 0 overground)")
     s.add_argument("--out", required=True, help="HDF5 result file (filtered motion, contact, torques)")
     s.add_argument("--json", required=True, help="summary JSON (validity of the input, the output and the foot-lock baseline)")
+    s.add_argument("--opensim", help=_OPENSIM_EDIT_HELP)
     s.set_defaults(func=cmd_filter)
 
     s = sub.add_parser("synthesize", help="generate the physically valid synthetic motion library (spacetime-corrected)")

@@ -205,8 +205,6 @@ def test_bad_input(tmp_path):
     afile.write_text("x")
     with pytest.raises(InputError, match="is not a folder"):
         write_opensim(afile, osim, trial.model, trial.time, trial.q, truth)
-    with pytest.raises(InputError, match="edited masses or gravity"):
-        write_opensim(tmp_path / "b", osim, trial.model.with_added_mass("calcn_r", 10.0), trial.time, trial.q, truth)
     with pytest.raises(InputError, match="q must have shape"):
         write_opensim(tmp_path / "c", osim, trial.model, trial.time, trial.q[:, :-1], truth)
     with pytest.raises(InputError, match="frames"):
@@ -255,3 +253,72 @@ def test_coupled_coordinates_are_written_unconverted(tmp_path):
     np.testing.assert_allclose(cols["knee_angle_r_beta"], [0.1, 0.4, 0.8, 1.2], rtol=1e-12)
     torques = _columns(paths["torques"])
     assert "hip_adduction_l_moment" in torques and "knee_angle_r_beta_force" not in torques
+
+
+def test_body_inertials_of_the_unedited_model_are_the_files():
+    """The model's MuJoCo inertials mapped back to each OpenSim body frame are the file's own
+    values (the inverse of the spec's placement), so an unedited model rewrites nothing."""
+    from ddid_jax.io.opensim_export import _body_inertials, edited_model_xml
+
+    trial, _ = _trial()
+    got = _body_inertials(trial.model)
+    for b in trial.model.spec.bodies:
+        m, com, inertia = got[b.name]
+        assert m == pytest.approx(b.mass, rel=1e-12, abs=1e-12)
+        np.testing.assert_allclose(com, b.com, rtol=0, atol=1e-12, err_msg=b.name)
+        np.testing.assert_allclose(inertia, b.inertia, rtol=1e-9, atol=1e-12, err_msg=b.name)
+    assert edited_model_xml(GAIT / "subject01_simbody.osim", trial.model) is None
+
+
+@pytest.mark.opensim
+def test_opensim_inverse_dynamics_of_an_edited_export_is_torques_sto(tmp_path):
+    """An edited body (a 10 kg load with its own inertia, off the right calcaneus' origin, and
+    moon gravity) is exported with its gravity and segment inertials rewritten in model.osim;
+    OpenSim reads that mass, centre of mass, inertia and gravity, and its InverseDynamicsTool on
+    the five files reproduces torques.sto (our host inverse dynamics on the edited model with the
+    same loads) within 2 % of each coordinate's peak, the issue's bar for ``--opensim``."""
+    opensim = pytest.importorskip("opensim", reason="opensim python package not installed")
+    opensim.Logger.removeFileSink()
+    opensim.Logger.setLevelString("error")
+    from ddid_jax.evaluation.protocols import Estimate
+
+    trial, truth = _trial()
+    model = trial.model.with_added_mass("calcn_r", 10.0, (0.05, 0.01, 0.0), (0.01, 0.02, 0.015, 0.001, 0.0, 0.0))
+    model = model.with_gravity(np.array([0.0, -1.62, 0.0]))
+    gen = host.generalized_forces(model, trial.q, trial.qd, trial.qdd, truth.force, truth.cop, truth.free_moment)
+    est = Estimate(chi=truth.chi, tau=gen[:, list(model.actuated_index)], root_residual=gen[:, list(model.root_index)],
+                   coordinate_names=tuple(model.coordinate_names[i] for i in model.actuated_index), cop_height=truth.cop_height)
+    paths = write_opensim(tmp_path / "export", GAIT / "subject01_simbody.osim", model, trial.time, trial.q, est)
+    assert paths["model"].read_bytes() != (GAIT / "subject01_simbody.osim").read_bytes()
+
+    osim = opensim.Model(str(paths["model"]))
+    state = osim.initSystem()
+    assert osim.getTotalMass(state) == pytest.approx(model.mass, rel=1e-9)
+    g = osim.getGravity()
+    np.testing.assert_allclose([g.get(i) for i in range(3)], [0.0, -1.62, 0.0], rtol=0, atol=1e-12)
+    body = osim.getBodySet().get("calcn_r")
+    spec = next(b for b in trial.model.spec.bodies if b.name == "calcn_r")
+    assert body.getMass() == pytest.approx(spec.mass + 10.0, rel=1e-12)
+    c = body.getMassCenter()
+    expected_com = (spec.mass * np.asarray(spec.com) + 10.0 * np.array([0.05, 0.01, 0.0])) / (spec.mass + 10.0)
+    np.testing.assert_allclose([c.get(i) for i in range(3)], expected_com, rtol=0, atol=1e-12)
+
+    tool = opensim.InverseDynamicsTool()
+    tool.setModel(osim)
+    tool.setCoordinatesFileName(str(paths["motion"]))
+    tool.setExternalLoadsFileName(str(paths["external_loads"]))
+    tool.setStartTime(float(trial.time[0]))
+    tool.setEndTime(float(trial.time[-1]))
+    tool.setLowpassCutoffFrequency(-1)
+    excluded = opensim.ArrayStr()
+    excluded.append("Muscles")
+    tool.setExcludedForces(excluded)
+    tool.setResultsDir(str(tmp_path / "id"))
+    tool.setOutputGenForceFileName("id.sto")
+    tool.run()
+    ours, theirs = _columns(paths["torques"]), _columns(tmp_path / "id" / "id.sto")
+    assert set(ours) == set(theirs)
+    keep = slice(2, -2)  # OpenSim's spline derivatives are poor at the ends
+    worst = max(np.sqrt(np.mean((theirs[c][keep] - ours[c][keep]) ** 2)) / max(np.abs(ours[c][keep]).max(), 1e-6)
+                for c in ours if c != "time" and np.abs(ours[c]).max() > 1.0)
+    assert worst <= 0.02, worst

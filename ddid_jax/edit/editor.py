@@ -47,7 +47,10 @@ prior, constraints, friction, smooth):
   its start, or free), pinned body points, closeness to the input motion (all coordinates
   weakly, chosen joints or frames strongly);
 * **friction**: exact by construction (above);
-* **smooth** (Eq. 22): second differences of each foot's force, COP and free moment.
+* **smooth** (Eq. 22): second differences of each foot's force, COP and free moment; and
+  (``smooth_motion``, weight ``lambda_smooth``) the change of the coordinates' accelerations
+  from the input (:func:`change_smoothness_residual`: without it the optimiser meets the physics
+  by frame-to-frame zig-zags of the motion, to which central differences are blind).
 
 Derivatives are exact, by JAX through the MJX dynamics (the Jacobian-vector products that
 :class:`~ddid_jax.solver.banded.BandedLeastSquares` colours); the damped Gauss-Newton step of
@@ -326,7 +329,9 @@ class EditConfig(eqx.Module):
     ``sigma_physics`` is the solver's (:class:`~ddid_jax.solver.terms.SolverConfig`). The
     constraint residuals are in units of ``constraint_scale_m`` (slip, floor, pins) and
     ``root_scale_m`` (root path); closeness in ``close_scale_rad`` / ``close_scale_m`` and, for
-    the kept joints and frames, ``keep_scale_rad``. ``trust_rad`` / ``trust_m``: the initial
+    the kept joints and frames, ``keep_scale_rad``; the smoothness of the edit's change
+    (:func:`change_smoothness_residual`, weight ``lambda_smooth``) in ``change_accel_scale``
+    (rad/s^2 or m/s^2). ``trust_rad`` / ``trust_m``: the initial
     trust region of each outer iteration's coordinate change (:func:`solve_window`); ``steps``
     inner Levenberg-Marquardt steps per outer iteration, at most ``outer_steps`` of those (5 x 10:
     the inner model is only as good as its linearization, so solving it to the end wastes steps;
@@ -348,6 +353,7 @@ class EditConfig(eqx.Module):
     close_scale_rad: float = 0.1
     close_scale_m: float = 0.05
     keep_scale_rad: float = 0.005
+    change_accel_scale: float = 3.0
     anchor: float = 1e-4
     trust_rad: float = 0.02
     trust_m: float = 0.01
@@ -575,6 +581,7 @@ def edit_residuals(y: Float[Array, "T n"], data: EditData, lin: Linearization | 
     # the GMM of u is the prior_gmm term below (every frame); here the subspace distance alone
     prior_dyn = jax.vmap(lambda a, f: terms.prior_subspace_residual(a, f, clip, cfg))(yk, inner) * w_int
     prior_kin = joint_prior_residual(y, data)
+    smooth_motion = change_smoothness_residual(y, data)
     # contact of every frame (smoothness) from the unknown motion's contact points
     contact_valid = data.contact * data.valid[:, None]
     _, force, cop3, tz = jax.vmap(lambda vv, p, c: terms.point_contact(vv, p, c, clip))(v, fd.points, contact_valid)
@@ -605,6 +612,7 @@ def edit_residuals(y: Float[Array, "T n"], data: EditData, lin: Linearization | 
         "root": c_scale * root,
         "pins": c_scale * pins.reshape(pins.shape[0], -1),
         "close": close,
+        "smooth_motion": smooth_motion,
     }
 
 
@@ -625,7 +633,32 @@ def joint_prior_residual(y: Float[Array, "T n"], data: EditData) -> Float[Array,
     return off_subspace.reshape(z_kin.shape[0], -1) * (scale * data.interior)[:, None]
 
 
-FIXED_TERMS = ("prior_kin",)
+def change_smoothness_residual(y: Float[Array, "T n"], data: EditData) -> Float[Array, "T-2 nc"]:
+    """The ``smooth_motion`` term of :func:`edit_residuals`: the change of every coordinate's
+    acceleration from the input (the second differences of ``q - q_ref`` over ``dt^2``), in
+    ``EditConfig.change_accel_scale``, at the interior frames.
+
+    Why: accelerations are central differences of the unknown ``q``, so a change that alternates
+    from frame to frame (0.1 mm, say) moves them by metres per second squared for almost no
+    closeness cost, and without this term the optimiser meets the physics that way: on the
+    Gait2354 walk with a 10 kg shoe the edited motion's RMS jerk was 120 times the input's, and
+    OpenSim's inverse dynamics (which differentiates a quintic spline of the motion, not the
+    paper's differences) then disagreed with the edit's own torques by 28 % of a coordinate's
+    peak at heel strike. The scale, measured on that edit (``ddid edit --opensim``, then
+    ``../shared/tools/osim_check.py``, for each ``change_accel_scale``): 10 rad/s^2 left 5x the
+    input's jerk (OpenSim's worst torque difference 12.9 %), 3 (the default) 1.9x (8.2 %), 1
+    1.1x (7.1 %) and 0.3 0.9x (7.5 %, with the planted feet floating 3.6 mm and the root
+    residual up from 0.22 to 0.46 % BW): what remains at the smooth end is the two
+    differentiation schemes themselves (5.2 % on the unedited input with its data-driven
+    contact). Linear in ``y`` with constant coefficients (a :data:`FIXED_TERMS` member)."""
+    q = y[:, :data.model.nc]
+    change = q - data.q_ref
+    acc = (change[2:] - 2.0 * change[1:-1] + change[:-2]) / data.dt**2
+    w = jnp.sqrt(2.0 * data.ecfg.lambda_smooth) / data.ecfg.change_accel_scale * data.interior
+    return acc * w[:, None]
+
+
+FIXED_TERMS = ("prior_kin", "smooth_motion")
 """The terms of :func:`edit_residuals` whose Jacobian is constant for the whole edit."""
 
 
@@ -633,7 +666,7 @@ FIXED_TERMS = ("prior_kin",)
 def fixed_blocks(y: Float[Array, "T n"], data: EditData) -> Float[Array, "T 3 n n"]:
     """The banded ``J^T J`` (:func:`ddid_jax.solver.banded.normal_blocks`) of the
     :data:`FIXED_TERMS`, which every inner solve of the window adds instead of probing them."""
-    f = lambda x: (joint_prior_residual(x, data),)  # noqa: E731
+    f = lambda x: (joint_prior_residual(x, data), change_smoothness_residual(x, data))  # noqa: E731
     _, lin_fn = jax.linearize(f, y)
     op = lx.FunctionLinearOperator(lin_fn, jax.ShapeDtypeStruct(y.shape, y.dtype))
     return normal_blocks(op, f(y), y.shape[0], 2)[0]

@@ -28,7 +28,8 @@ from ddid_jax.kinematics import finite_differences
 from ddid_jax.edit.validity import motion_validity
 from ddid_jax.errors import InputError
 
-__all__ = ["com_sequence", "momentum_balance", "edit_summary", "edit_trial", "filter_trial", "gait_numbers", "write_edit_result"]
+__all__ = ["com_sequence", "edit_estimate", "edit_summary", "edit_trial", "filter_trial", "gait_numbers", "momentum_balance",
+           "write_edit_opensim", "write_edit_result"]
 
 PathLike = str | os.PathLike
 
@@ -272,3 +273,26 @@ def write_edit_result(path: PathLike, result: EditResult, summary: dict[str, Any
 
     atomic_write(p, fill)
     return p
+
+
+def edit_estimate(result: EditResult):
+    """The edited motion's contact, torques and root residual as an
+    :class:`~ddid_jax.evaluation.protocols.Estimate` (the package's one result type: what the
+    OpenSim export and the reports take)."""
+    from ddid_jax.evaluation.protocols import Estimate
+
+    model = result.model
+    return Estimate(chi=np.asarray(result.chi), tau=np.asarray(result.tau), root_residual=np.asarray(result.root_residual),
+                    method="edit", coordinate_names=tuple(model.coordinate_names[i] for i in model.actuated_index),
+                    cop_height=result.cop_height(), stats={"result": result.result})
+
+
+def write_edit_opensim(folder: PathLike, result: EditResult) -> dict[str, Path]:
+    """An edit or a filtered motion as OpenSim files (:func:`ddid_jax.io.opensim_export.write_opensim`):
+    ``model.osim`` is the model's file with the edit's gravity and segment masses written in,
+    the edited motion, its per-foot GRF, COP and free moment with their ExternalLoads, and its
+    torques and root residual under OpenSim's ID column names, so that OpenSim's own
+    InverseDynamicsTool checks the edit (``../shared/tools/osim_check.py DIR``)."""
+    from ddid_jax.io.opensim_export import write_opensim
+
+    return write_opensim(folder, None, result.model, result.time, result.q, edit_estimate(result))

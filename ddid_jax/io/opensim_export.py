@@ -3,7 +3,9 @@
 :func:`write_opensim` writes one folder of five files:
 
 =====================  ===========================================================================
-``model.osim``         a byte copy of the user's model file
+``model.osim``         a byte copy of the user's model file, or, for a model whose gravity or
+                       segment masses differ from the file (an edit, :func:`edited_model_xml`),
+                       the file with those values rewritten
 ``motion.mot``         time and every coordinate (the model's own, then the coupled ones it
                        follows), ``inDegrees=yes``: degrees for the coordinates OpenSim calls
                        rotational, radians / metres for the others, as OpenSim converts them
@@ -51,7 +53,7 @@ from ddid_jax.model.build import BodyModel
 if TYPE_CHECKING:
     from ddid_jax.evaluation.protocols import Estimate
 
-__all__ = ["OPENSIM_FILES", "opensim_motion_types", "read_opensim_table", "write_opensim"]
+__all__ = ["OPENSIM_FILES", "edited_model_xml", "opensim_motion_types", "read_opensim_table", "write_opensim"]
 
 OPENSIM_FILES: dict[str, str] = {
     "model": "model.osim",
@@ -228,14 +230,87 @@ def _check_model_matches(path: Path, model: BodyModel) -> tuple[dict[str, str], 
     feet = tuple(model.body_names[f.body_id] for f in model.feet)
     if any(b not in bodies for b in feet):
         raise InputError(f"has no foot body {[b for b in feet if b not in bodies]} of the model {model.name!r}", path)
-    spec_mass, spec_g = model.spec.mass, np.asarray(model.spec.gravity, np.float64)
-    if not np.isclose(model.mass, spec_mass, rtol=1e-9, atol=1e-9) or not np.allclose(model.gravity, spec_g, rtol=1e-9, atol=1e-12):
-        raise InputError(
-            f"does not carry the model's edited masses or gravity ({model.mass:.6g} kg, g={model.gravity.tolist()} "
-            f"against {spec_mass:.6g} kg, g={spec_g.tolist()} in the file); export the unedited model",
-            path,
-        )
     return types, feet  # type: ignore[return-value]
+
+
+def _body_inertials(model: BodyModel) -> dict[str, tuple[float, np.ndarray, np.ndarray]]:
+    """Each body's mass (kg), centre of mass (m) and inertia about it ``(xx yy zz xy xz yz)``
+    (kg m^2) in its OpenSim body frame ``B``, from the model's current (possibly edited) MuJoCo
+    parameters: the inverse of the spec's ``M = child_pos + R(child_quat) B`` placement."""
+    from ddid_jax.model.build import quat_to_mat
+
+    mx = model.mjx_model
+    mass, ipos = np.asarray(mx.body_mass, np.float64), np.asarray(mx.body_ipos, np.float64)
+    iquat, inertia = np.asarray(mx.body_iquat, np.float64), np.asarray(mx.body_inertia, np.float64)
+    out = {}
+    for b in model.spec.bodies:
+        i = model.body_id(b.name)
+        r_i = quat_to_mat(iquat[i])
+        i_m = (r_i * inertia[i]) @ r_i.T
+        r_mb = quat_to_mat(b.child_quat)
+        com = r_mb.T @ (ipos[i] - np.asarray(b.child_pos, np.float64))
+        i_b = r_mb.T @ i_m @ r_mb
+        out[b.name] = (float(mass[i]), com, np.array([i_b[0, 0], i_b[1, 1], i_b[2, 2], i_b[0, 1], i_b[0, 2], i_b[1, 2]]))
+    return out
+
+
+def _edited_bodies(model: BodyModel) -> dict[str, tuple[float, np.ndarray, np.ndarray]]:
+    """The bodies whose mass, centre of mass or inertia differ from the model's file (an edit:
+    an added load, fitted segment masses)."""
+    now = _body_inertials(model)
+    out = {}
+    for b in model.spec.bodies:
+        m, c, i = now[b.name]
+        scale = max(1e-9, abs(b.mass))
+        if (abs(m - b.mass) > 1e-9 * scale or not np.allclose(c, b.com, rtol=0, atol=1e-9)
+                or not np.allclose(i, b.inertia, rtol=1e-9, atol=1e-12)):
+            out[b.name] = now[b.name]
+    return out
+
+
+def _numbers(x) -> str:
+    return " ".join(repr(float(v)) for v in np.atleast_1d(x))
+
+
+def edited_model_xml(model_path: str | Path, model: BodyModel) -> str | None:
+    """The ``.osim`` of ``model_path`` with ``model``'s gravity and the mass, centre of mass and
+    inertia of every body that differs from the file (:meth:`BodyModel.with_added_mass`, fitted
+    masses), or None when nothing differs (the file can be copied as it is). Only the
+    ``<gravity>`` of the model and the ``<mass>``, ``<mass_center>`` and ``<inertia>`` of the
+    changed bodies are rewritten; the rest of the document is kept (comments aside)."""
+    path = Path(model_path)
+    bodies = _edited_bodies(model)
+    g_file = np.asarray(model.spec.gravity, np.float64)
+    g_new = np.asarray(model.gravity, np.float64)
+    new_gravity = not np.allclose(g_new, g_file, rtol=1e-12, atol=1e-12)
+    if not bodies and not new_gravity:
+        return None
+    try:
+        tree = ET.parse(path)
+    except ET.ParseError as e:
+        raise InputError(f"is not a readable OpenSim model ({e})", path) from None
+    root = tree.getroot()
+    osim_model = root.find("Model")
+    if osim_model is None:
+        raise InputError("has no <Model> element", path)
+    if new_gravity:
+        g = osim_model.find("gravity")
+        if g is None:
+            g = ET.SubElement(osim_model, "gravity")
+        g.text = _numbers(g_new)
+    by_name = {el.get("name"): el for el in osim_model.iter("Body")}
+    for name, (m, com, inertia) in bodies.items():
+        el = by_name.get(name)
+        if el is None:
+            raise InputError(f"has no <Body name={name!r}> for the edited segment", path)
+        for tag, value in (("mass", m), ("mass_center", com), ("inertia", inertia)):
+            sub = el.find(tag)
+            if sub is None:
+                if tag == "inertia" and el.find("inertia_xx") is not None:
+                    raise InputError("uses the OpenSim 3 inertia layout (inertia_xx ...); open and save it in OpenSim 4 first", path)
+                sub = ET.SubElement(el, tag)
+            sub.text = _numbers(value)
+    return '<?xml version="1.0" encoding="UTF-8" ?>\n' + ET.tostring(root, encoding="unicode") + "\n"
 
 
 def _finite(name: str, x: np.ndarray, time: np.ndarray) -> None:
@@ -308,7 +383,11 @@ def _external_loads_xml(feet: tuple[str, str], datafile: str) -> str:
 
 def _write_files(tmp: Path, model_path: Path, model: BodyModel, time: np.ndarray, q: np.ndarray,
                  estimate: "Estimate", types: dict[str, str], feet: tuple[str, str]) -> None:
-    shutil.copyfile(model_path, tmp / OPENSIM_FILES["model"])
+    edited = edited_model_xml(model_path, model)
+    if edited is None:
+        shutil.copyfile(model_path, tmp / OPENSIM_FILES["model"])
+    else:
+        (tmp / OPENSIM_FILES["model"]).write_text(edited, encoding="utf-8")
 
     names = list(model.coordinate_names) + list(model.dependent_names)
     values = np.concatenate([q, _dependent_values(model, q)], axis=1)

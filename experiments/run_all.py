@@ -13,6 +13,8 @@ leave_subject_out   experiments/eval_leave_subject_out.py       evaluation_leave
 leave_trial_out     experiments/eval_leave_trial_out.py         evaluation_leave_trial_out/
 leave_category_out  experiments/eval_leave_category_out.py      evaluation_leave_category_out/
 heavy_object        experiments/heavy_object.py                 heavy_object.{json,md,png}
+editing             experiments/editing.py                      editing.{json,md} (Section 6.1)
+filtering           experiments/filtering.py                    filtering.{json,md} (Section 6.2)
 ==================  ==========================================  =======================================
 
 Leave-subject-out runs first so that the two others take the records of the methods that need
@@ -30,7 +32,8 @@ and the git commit.
 
 ``--db`` missing and ``--data DIR`` given: the database is built first with
 ``ddid import DIR --db DB`` and ``ddid preprocess --db DB --json RESULTS/logs/preprocess.json``.
-``--quick``: two short walks per evaluation script (``--trials`` to choose others); results go to
+``--quick``: two short walks per evaluation script (``--trials`` to choose others), one edit and
+one filtered walk of Gait2354 for the applications; results go to
 ``--results-dir`` (default a folder under the system's temporary directory, never
 ``experiments/results``). ``--resume``: scripts that finished with the same arguments in an
 earlier run (``RESULTS/logs/run_all_state.json``) are not run again. ``--report-only``: only
@@ -75,19 +78,30 @@ class Script:
 
     name: str
     path: str  # relative to the repository
-    kind: str  # "evaluation" or "heavy"
+    kind: str  # "evaluation", "heavy", or one of APPLICATIONS
     folder: str = ""  # evaluation output folder under the results folder (ground-truth labels)
     reuse_from: str | None = None  # name of the script whose JSON feeds --reuse-json
 
     def out_dir(self, results: Path, labels: str = "ground-truth") -> Path:
-        if self.kind == "heavy":
+        if self.kind != "evaluation":
             return results
         return results / (self.folder + ("_kinematic_labels" if labels == "kinematic" else ""))
 
     def json_path(self, results: Path, labels: str = "ground-truth") -> Path:
         if self.kind == "heavy":
             return results / "heavy_object.json"
+        if self.kind in APPLICATIONS:
+            return results / f"{self.kind}.json"
         return self.out_dir(results, labels) / "evaluation.json"
+
+
+APPLICATIONS = ("editing", "filtering")
+"""Script kinds of the paper's Section 6 (``experiments/editing.py``, ``filtering.py``): their
+JSON and markdown tables sit in the results folder (``editing.json`` / ``editing.md`` ...)."""
+QUICK_APPLICATION_ARGS = {
+    "editing": ["--trials", "OpenSimGait2354_Walk/subject01/walk1", "--edits", "mu0.2", "--no-synthetic"],
+    "filtering": ["--trials", "OpenSimGait2354_Walk/subject01/walk1", "--no-synthetic"],
+}
 
 
 SCRIPTS: tuple[Script, ...] = (
@@ -97,6 +111,8 @@ SCRIPTS: tuple[Script, ...] = (
     Script("leave_category_out", "experiments/eval_leave_category_out.py", "evaluation",
            "evaluation_leave_category_out", reuse_from="leave_subject_out"),
     Script("heavy_object", "experiments/heavy_object.py", "heavy"),
+    Script("editing", "experiments/editing.py", "editing"),
+    Script("filtering", "experiments/filtering.py", "filtering"),
 )
 BY_NAME = {s.name: s for s in SCRIPTS}
 
@@ -214,6 +230,9 @@ def quick_trials(db: Path) -> list[str]:
 
 
 def script_argv(s: Script, o: Options, trials: list[str] | None) -> list[str]:
+    if s.kind in APPLICATIONS:  # the dev walks and the synthetic walk; --quick: one walk
+        argv = [sys.executable, str(C.REPO / s.path), "--db", str(o.db), "--results-dir", str(o.results)]
+        return argv + (QUICK_APPLICATION_ARGS[s.kind] if o.quick else [])
     argv = [sys.executable, str(C.REPO / s.path), "--db", str(o.db), "--out", str(s.out_dir(o.results, o.labels))]
     if s.kind == "heavy":
         return argv
@@ -478,6 +497,16 @@ def write_report(path: Path, results: Path, runs: dict[str, Run], meta: dict, la
                 L.append(f"- {m} not run (not in METHODS)")
             L.append("")
             L += C.metric_tables(doc, heading="###")
+        elif s.kind in APPLICATIONS:
+            md = results / f"{s.kind}.md"
+            n = len(doc.get("results", [])) if isinstance(doc, dict) else 0
+            bad = [r for r in doc.get("results", []) if "error" in r] if isinstance(doc, dict) else []
+            L += [f"- [{md.name}]({_rel(md, here)}), [{jp.name}]({_rel(jp, here)}); {n} run(s)"
+                  + (f", {len(bad)} failed: " + "; ".join(f"{r.get('trial')} {r.get('edit_name', '')}: {r['error']}" for r in bad)
+                     if bad else ""), ""]
+            if md.is_file():  # its tables, one heading level down
+                body = md.read_text(encoding="utf-8").splitlines()
+                L += ["#" + line if line.startswith("#") else line for line in body[1:]] + [""]
         else:
             L += [f"- [heavy_object.md]({_rel(results / 'heavy_object.md', here)}), [heavy_object.json]({_rel(jp, here)}); "
                   f"trial `{doc.get('trial')}`, {C.fmt(doc.get('load_kg'))} kg at `{doc.get('body')}`; coronal external "

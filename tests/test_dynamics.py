@@ -239,3 +239,27 @@ def test_frame_dynamics_is_the_separate_functions(models, key):
         assert_close(f.jac, jac, f"state {i}: frame_dynamics jac")
         assert_close(f.points, points, f"state {i}: frame_dynamics points")
         assert f.xpos.shape == (model.mj_model.nbody, 3) and f.xmat.shape == (model.mj_model.nbody, 3, 3)
+
+
+def _points_probe(model, q):
+    from mujoco import mjx
+
+    from ddid_jax.dynamics import mjx_engine as me
+
+    d = me.position_stage(model.mjx_model, model.cmap.qpos(q))
+    bodies = list(range(1, model.mjx_model.nbody))
+    points = d.xpos[jnp.asarray(bodies)] + 0.05 * jnp.sin(jnp.arange(3 * len(bodies)).reshape(-1, 3) + 1.0)
+    jacp, jacr = me.point_jacobians(model.mjx_model, d, points, jnp.asarray(bodies))
+    ref = [mjx.jac(model.mjx_model, d, p, b) for p, b in zip(points, bodies)]
+    return jacp, jacr, jnp.stack([r[0] for r in ref]), jnp.stack([r[1] for r in ref])
+
+
+@pytest.mark.parametrize("key", [p for p in osim_params() if p.values[0] in ("gait2354", "rajagopal")])
+def test_point_jacobians_are_mjx_jac(models, key):
+    """``point_jacobians`` (all points at once, dof masks from the topology on the host: what the
+    motion editor's linearization uses) equals ``mjx.jac`` point by point on every body."""
+    model, states = _states(models, key)
+    for s in states[:2]:
+        jacp, jacr, ref_p, ref_r = jax.tree.map(np.asarray, jitted(model, _points_probe)(model, jnp.asarray(s.q)))
+        assert_close(jacp, ref_p, "point_jacobians translational")
+        assert_close(jacr, ref_r, "point_jacobians rotational")

@@ -114,3 +114,22 @@ def test_cli_refuses_bad_edits_with_one_line_and_writes_nothing(tmp_path, capsys
     assert not out.exists() and not js.exists()
     rc = main(["edit", "--db", "x.h5", "--trial", "a/b/c", "--out", str(tmp_path / "e.txt"), "--json", str(js)])
     assert rc == 2 and "ending in .h5" in capsys.readouterr().err
+
+
+def test_cli_opensim_needs_an_osim_model_and_a_folder(tmp_path, capsys):
+    """``--opensim`` is checked before the edit runs: a trial whose model has no .osim (the
+    44-DOF library body) and a folder path that is a file each give one error line, and nothing
+    is written."""
+    from ddid_jax.cli import main
+
+    db = ddid_jax.synthetic_database(tmp_path / "lib.h5", motions=["walk"], duration_s=0.5)
+    out, js, osim = tmp_path / "e.h5", tmp_path / "e.json", tmp_path / "osim"
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    for command in ("edit", "filter"):
+        for folder, message in ((osim, "needs the trial's OpenSim model"), (afile, "folder is a file")):
+            rc = main([command, "--db", str(db), "--trial", "SyntheticValid/s2/walk_slow", "--out", str(out), "--json", str(js),
+                       "--opensim", str(folder)])
+            err = capsys.readouterr().err.strip().splitlines()
+            assert rc == 2 and len(err) == 1 and message in err[0], err
+    assert not out.exists() and not js.exists() and not osim.exists()

@@ -2,7 +2,9 @@
 
 Each notebook is executed in a fresh kernel of this interpreter, from the notebooks folder, with
 the Agg backend; a cell that raises fails the test with the cell's traceback. The quickstart's
-and 06's ``scores`` cells (tagged) are read back and checked: the solve produced finite scores.
+and 06's ``scores`` cells (tagged) are read back and checked: the solve produced finite scores;
+02's edits are physically valid under their own physics and 03's filter stops the feet sliding
+with a small root residual.
 A notebook of the development data (``NEEDS_SHARED_DATA``) is skipped when ../shared/data, next
 to the repository, is absent.
 """
@@ -72,6 +74,20 @@ def test_notebook_executes(path):
         for key in ("grf_err_n_per_kg", "cop_err_cm", "tau_hka_rmse_n_m_per_kg", "root_residual_pct_bw"):
             assert math.isfinite(scores[key]), (key, scores)
         assert scores["friction_violation_frac"] == 0.0
+    if path.name == "02_motion_editing.ipynb":
+        # every edit physically valid under its own physics (host inverse dynamics, outside the editor)
+        scores = ast.literal_eval(_tagged_output(nb, "scores"))
+        assert set(scores) == {"heavy shoe", "moon", "ice (mu 0.1)"}
+        for name, v in scores.items():
+            assert v["root_residual_force_pct_bw_mean"] <= 1.0 and v["root_residual_force_pct_bw_max"] <= 3.0, (name, v)
+            assert v["cone_violation_frac"] == 0.0 and v["peak_friction_ratio"] <= v["mu"] + 1e-6, (name, v)
+            assert abs(v["balance_error_pct"]) <= 2.0, (name, v)
+    if path.name == "03_foot_skate_filtering.ipynb":
+        scores = ast.literal_eval(_tagged_output(nb, "scores"))
+        noisy, ours = scores["noisy input"], scores["ddid filter"]
+        assert ours["slip_mm_per_frame"] < 0.5 * noisy["slip_mm_per_frame"], scores
+        assert ours["root_residual_force_pct_bw_mean"] <= 1.0, scores
+        assert scores["foot lock"]["slip_mm_per_frame"] < noisy["slip_mm_per_frame"], scores
     if path.name == "06_your_own_kinematics.ipynb":
         scores = ast.literal_eval(_tagged_output(nb, "scores"))
         for key in ("grf_err_n_per_kg", "cop_err_cm", "tau_hka_rmse_n_m_per_kg", "root_residual_pct_bw"):

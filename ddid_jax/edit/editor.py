@@ -394,6 +394,7 @@ class EditData(eqx.Module):
     floor: Array  # ()
     surface_step: Array  # (3,) the support surface's motion per frame (a treadmill belt; 0 overground)
     q_ref: Array  # (T, nc) the input motion (or the previous window's result)
+    held: Array  # (T,) 1 where an earlier window owns the frame: its q is q_ref exactly (pinned_unknowns)
     close_weight: Array  # (T, nc) residual scale of q - q_ref (1 / units)
     root_weight: Array  # (T, nh) residual scale of the root's horizontal position
     root_cols: Array  # (nh,) int columns of the root's horizontal translations
@@ -420,6 +421,17 @@ def split_unknowns(y: Float[Array, "T n"], nc: int, m: int) -> tuple[Array, Arra
     """``(q (T, nc), v (T, 2, M, 4), u (T, d))`` of the raveled unknowns ``[q | v | u]``."""
     T = y.shape[0]
     return y[:, :nc], y[:, nc:nc + 8 * m].reshape(T, 2, m, 4), y[:, nc + 8 * m:]
+
+
+def pinned_unknowns(y: Float[Array, "T n"], data: "EditData") -> Float[Array, "T n"]:
+    """``y`` with the coordinates of the frames an earlier window owns (``data.held``) replaced
+    by that window's result (``data.q_ref``): they are not free, so the windows meet without a
+    seam (a held frame that drifted by a millimetre would put metres per second squared into
+    the stitched motion's central differences). Their unknowns then reach no residual but the
+    trust region's, which keeps them where they start."""
+    nc = data.model.nc
+    q = jnp.where(data.held[:, None] > 0, data.q_ref, y[:, :nc])
+    return jnp.concatenate([q, y[:, nc:]], axis=1)
 
 
 def differences(q: Float[Array, "T nc"], dt) -> tuple[Array, Array]:
@@ -502,6 +514,7 @@ def linearize_window(y: Float[Array, "T n"], data: "EditData") -> Linearization:
     of the MJX inverse dynamics, vmapped over frames, and MJX's point Jacobians; velocities and
     accelerations the paper's differences)."""
     model = data.model
+    y = pinned_unknowns(y, data)
     q, v, _ = split_unknowns(y, model.nc, data.n_points)
     qd, qdd = differences(q, data.dt)
     (origin, origin_q, jac, points, points_q, hip, hip_q, fwd, fwd_q, pins, pins_q) = jax.vmap(
@@ -565,6 +578,7 @@ def edit_residuals(y: Float[Array, "T n"], data: EditData, lin: Linearization | 
     ``T - w + 1`` couples ``w`` consecutive frames: what the banded solve needs)."""
     model, clip, cfg, ecfg = data.model, data.clip, data.cfg, data.ecfg
     nc = model.nc
+    y = pinned_unknowns(y, data)
     q, v, u = split_unknowns(y, nc, data.n_points)
     qd, qdd = differences(q, data.dt)
     fd = exact_dynamics(q, qd, qdd, data) if lin is None else _dynamics_model(q, qd, qdd, lin, data.dt)
@@ -622,7 +636,7 @@ def joint_prior_residual(y: Float[Array, "T n"], data: EditData) -> Float[Array,
     input's own distance (``EditData.kin_offset``), at the interior frames. Linear in ``y`` with
     coefficients fixed for the whole edit (the input frames' local models), so its banded
     ``J^T J`` is formed once per window (:func:`fixed_blocks`)."""
-    q, _, u = split_unknowns(y, data.model.nc, data.n_points)
+    q, _, u = split_unknowns(pinned_unknowns(y, data), data.model.nc, data.n_points)
     qd, qdd = differences(q, data.dt)
     pca = jax.tree_util.tree_map(lambda x: x[1:-1], data.pca)
     kin_joint = jnp.stack([q[1:-1], qd[1:-1], qdd[1:-1]], 1)[:, :, data.joint_cols]  # (T-2, 3, nj)
@@ -651,7 +665,7 @@ def change_smoothness_residual(y: Float[Array, "T n"], data: EditData) -> Float[
     residual up from 0.22 to 0.46 % BW): what remains at the smooth end is the two
     differentiation schemes themselves (5.2 % on the unedited input with its data-driven
     contact). Linear in ``y`` with constant coefficients (a :data:`FIXED_TERMS` member)."""
-    q = y[:, :data.model.nc]
+    q = pinned_unknowns(y, data)[:, :data.model.nc]
     change = q - data.q_ref
     acc = (change[2:] - 2.0 * change[1:-1] + change[:-2]) / data.dt**2
     w = jnp.sqrt(2.0 * data.ecfg.lambda_smooth) / data.ecfg.change_accel_scale * data.interior
@@ -734,6 +748,7 @@ def window_outputs(y: Float[Array, "T n"], data: EditData, lin: Linearization) -
     """``q``, point forces, ``chi``, generalized forces and the energies of a window's unknowns
     (``lin`` taken at ``y``'s motion: then every number is the exact dynamics')."""
     model, clip = data.model, data.clip
+    y = pinned_unknowns(y, data)
     q, v, u = split_unknowns(y, model.nc, data.n_points)
     qd, qdd = differences(q, data.dt)
     fd = _dynamics_model(q, qd, qdd, lin, data.dt)
@@ -792,7 +807,7 @@ def solve_window(y0: np.ndarray, data: EditData, *, outer: int, prox_scale: np.n
     out = jax.tree_util.tree_map(np.asarray, window_outputs(y, data, lin))
     stats = {"result": result_name(int(code)), "steps": steps_total, "outer": log,
              "energy": {k: float(v) for k, v in out.energy.items()}, "energy_start": start}
-    return np.asarray(y), out, stats
+    return np.asarray(pinned_unknowns(y, data)), out, stats
 
 
 # ------------------------------------------------------------------------------------------------
@@ -1079,14 +1094,15 @@ def edit_motion(
         sl = slice(s0, s0 + m)
         fields = {key: jax.tree_util.tree_map(lambda x: np.asarray(x)[sl], val) for key, val in per_frame.items()}
         held = done[sl]
-        if held.any():  # frames an earlier window owns: held at its result
+        fields["held"] = held.astype(float)
+        if held.any():  # frames an earlier window owns: held at its result (exactly: pinned_unknowns)
             fields["q_ref"] = np.where(held[:, None], y_cur[sl, :model.nc], fields["q_ref"])
             fields["close_weight"] = np.where(held[:, None], keep, fields["close_weight"])
         weight = cp.frame_weight[sl] * reach_weights(cp.distance[sl])[1]
         valid = np.arange(block) < m
         interior = valid[1:-1] & (np.arange(1, block - 1) < m - 1)
         padded = {key: jax.tree_util.tree_map(lambda x: jnp.asarray(pad_frames(np.asarray(x), block)), val) for key, val in fields.items()}
-        for key in ("contact", "standing", "pin_weight", "root_weight"):
+        for key in ("contact", "standing", "pin_weight", "root_weight", "held"):
             padded[key] = padded[key] * jnp.asarray(valid, float).reshape((-1,) + (1,) * (padded[key].ndim - 1))
         data = EditData(
             model=edited, clip=clip, cfg=cfg, ecfg=ecfg, dt=jnp.asarray(dt), valid=jnp.asarray(valid, float),

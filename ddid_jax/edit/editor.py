@@ -393,8 +393,9 @@ class EditData(eqx.Module):
     target_height: Array  # (T, 2, M) their height above the floor
     floor: Array  # ()
     surface_step: Array  # (3,) the support surface's motion per frame (a treadmill belt; 0 overground)
-    q_ref: Array  # (T, nc) the input motion (or the previous window's result)
-    held: Array  # (T,) 1 where an earlier window owns the frame: its q is q_ref exactly (pinned_unknowns)
+    q_ref: Array  # (T, nc) the input motion
+    held: Array  # (T,) 1 where an earlier window owns the frame: its q is q_hold exactly (pinned_unknowns)
+    q_hold: Array  # (T, nc) the earlier window's result at the held frames (q_ref elsewhere)
     close_weight: Array  # (T, nc) residual scale of q - q_ref (1 / units)
     root_weight: Array  # (T, nh) residual scale of the root's horizontal position
     root_cols: Array  # (nh,) int columns of the root's horizontal translations
@@ -425,12 +426,16 @@ def split_unknowns(y: Float[Array, "T n"], nc: int, m: int) -> tuple[Array, Arra
 
 def pinned_unknowns(y: Float[Array, "T n"], data: "EditData") -> Float[Array, "T n"]:
     """``y`` with the coordinates of the frames an earlier window owns (``data.held``) replaced
-    by that window's result (``data.q_ref``): they are not free, so the windows meet without a
+    by that window's result (``data.q_hold``): they are not free, so the windows meet without a
     seam (a held frame that drifted by a millimetre would put metres per second squared into
     the stitched motion's central differences). Their unknowns then reach no residual but the
-    trust region's, which keeps them where they start."""
+    trust region's, which keeps them where they start. (``q_ref`` stays the input there: the
+    change from the input is then continuous across the seam, which the smoothness of the
+    change, :func:`change_smoothness_residual`, needs; with ``q_ref`` the earlier result, its
+    jump from zero to the earlier window's change at the first free frame pulled that frame back
+    towards the input: a one-frame 5 mm dip of a planted toe on Arnold walk3.)"""
     nc = data.model.nc
-    q = jnp.where(data.held[:, None] > 0, data.q_ref, y[:, :nc])
+    q = jnp.where(data.held[:, None] > 0, data.q_hold, y[:, :nc])
     return jnp.concatenate([q, y[:, nc:]], axis=1)
 
 
@@ -747,11 +752,18 @@ class WindowOutput(NamedTuple):
 def window_outputs(y: Float[Array, "T n"], data: EditData, lin: Linearization) -> WindowOutput:
     """``q``, point forces, ``chi``, generalized forces and the energies of a window's unknowns
     (``lin`` taken at ``y``'s motion: then every number is the exact dynamics')."""
+    return window_solution(y, data, lin)
+
+
+def window_solution(y: Float[Array, "T n"], data: EditData, lin: Linearization | None = None) -> WindowOutput:
+    """:func:`window_outputs` as a plain JAX function; with ``lin=None`` from the exact MJX
+    dynamics of ``y``'s motion (differentiable in ``y`` and in every leaf of ``data``: what the
+    sensitivities of :mod:`ddid_jax.edit.sensitivity` differentiate)."""
     model, clip = data.model, data.clip
     y = pinned_unknowns(y, data)
     q, v, u = split_unknowns(y, model.nc, data.n_points)
     qd, qdd = differences(q, data.dt)
-    fd = _dynamics_model(q, qd, qdd, lin, data.dt)
+    fd = exact_dynamics(q, qd, qdd, data) if lin is None else _dynamics_model(q, qd, qdd, lin, data.dt)
     frames = terms.Frame(
         bias=fd.generalized, origin=fd.origin, jac=fd.jac, points=fd.points, contact=data.contact * data.valid[:, None],
         heading=jnp.zeros((q.shape[0], 2)), hip=fd.hip, kin=data.kin, pca=data.pca, gmm=data.gmm,
@@ -764,7 +776,7 @@ def window_outputs(y: Float[Array, "T n"], data: EditData, lin: Linearization) -
 
 
 def solve_window(y0: np.ndarray, data: EditData, *, outer: int, prox_scale: np.ndarray,
-                 say: Callable[[str], None] = lambda s: None) -> tuple[np.ndarray, WindowOutput, dict[str, Any]]:
+                 say: Callable[[str], None] = lambda s: None, tol: float = 1e-4) -> tuple[np.ndarray, WindowOutput, dict[str, Any]]:
     """Eq. 23 on one window by a trust-region sequence of inner solves.
 
     Each outer iteration linearizes the MJX dynamics at the current motion
@@ -774,7 +786,8 @@ def solve_window(y0: np.ndarray, data: EditData, *, outer: int, prox_scale: np.n
     times after a rejected one), and accepts the new motion when the *exact* objective (the
     model re-taken at the new motion, where it is exact) went down. At a fixed point the
     linearization is taken at the solution, so the stationarity is that of the exact objective.
-    Returns the unknowns, the outputs at them and the iteration log.
+    It stops after ``outer`` iterations or when an accepted one lowered the energy by less than
+    ``tol`` of it. Returns the unknowns, the outputs at them and the iteration log.
     """
     y = jnp.asarray(y0)
     fixed = fixed_blocks(y, data)
@@ -800,7 +813,7 @@ def solve_window(y0: np.ndarray, data: EditData, *, outer: int, prox_scale: np.n
             change = (total - total_new) / max(total, 1e-12)
             y, lin, e = y_new, lin_new, e_new
             factor = max(factor / 2.0, 1e-3)
-            if change < 1e-4:
+            if change < tol:
                 break
         else:
             factor *= 4.0
@@ -813,6 +826,17 @@ def solve_window(y0: np.ndarray, data: EditData, *, outer: int, prox_scale: np.n
 # ------------------------------------------------------------------------------------------------
 # The editor on a clip (host side)
 # ------------------------------------------------------------------------------------------------
+class EditWindow(NamedTuple):
+    """One window's problem and solution: frames ``start .. start + frames - 1`` of the clip,
+    the unknowns ``y`` (padded to ``data``'s frames; :func:`split_unknowns`) and the objective's
+    constants ``data``. What :func:`ddid_jax.edit.sensitivity.edit_sensitivities` differentiates."""
+
+    start: int
+    frames: int
+    y: np.ndarray
+    data: EditData
+
+
 @dataclasses.dataclass(frozen=True)
 class EditResult:
     """An edited motion with its contact and torques, under the edited physics.
@@ -823,7 +847,8 @@ class EditResult:
     ``model`` the edited model (gravity and masses); ``edit`` and ``constraints`` as used;
     ``input_q`` the motion before the edit and ``input_chi`` / ``input_point_forces`` its
     data-driven solution under the edited physics (the start); ``stats`` per window (result,
-    steps, energies per term); ``seconds`` per step.
+    steps, energies per term); ``seconds`` per step; ``windows`` each window's problem and
+    solution (:class:`EditWindow`).
     """
 
     time: np.ndarray
@@ -845,6 +870,7 @@ class EditResult:
     input_tau: np.ndarray
     stats: tuple[dict[str, Any], ...]
     seconds: dict[str, float]
+    windows: tuple["EditWindow", ...] = ()
 
     @property
     def result(self) -> str:
@@ -1088,6 +1114,7 @@ def edit_motion(
     y_cur = y_start.copy()
     done = np.zeros(n, bool)
     stats = []
+    windows: list[EditWindow] = []
     q_out, chi_out, pf_out, gen_out = (np.zeros((n,) + s) for s in ((model.nc,), (2, 6), (2, m_pts, 3), (model.nc,)))
     for k, (s0, m) in enumerate(zip(starts, lengths)):
         say(f"editing window {k + 1}/{len(starts)} (frames {s0}-{s0 + m - 1})")
@@ -1095,9 +1122,8 @@ def edit_motion(
         fields = {key: jax.tree_util.tree_map(lambda x: np.asarray(x)[sl], val) for key, val in per_frame.items()}
         held = done[sl]
         fields["held"] = held.astype(float)
-        if held.any():  # frames an earlier window owns: held at its result (exactly: pinned_unknowns)
-            fields["q_ref"] = np.where(held[:, None], y_cur[sl, :model.nc], fields["q_ref"])
-            fields["close_weight"] = np.where(held[:, None], keep, fields["close_weight"])
+        # frames an earlier window owns: held at its result (exactly: pinned_unknowns)
+        fields["q_hold"] = np.where(held[:, None], y_cur[sl, :model.nc], fields["q_ref"])
         weight = cp.frame_weight[sl] * reach_weights(cp.distance[sl])[1]
         valid = np.arange(block) < m
         interior = valid[1:-1] & (np.arange(1, block - 1) < m - 1)
@@ -1117,12 +1143,19 @@ def edit_motion(
         y_win, out, st = solve_window(pad_frames(y_cur[sl], block), data, outer=config.outer_steps,
                                       prox_scale=prox_scale, say=lambda t: say(f"window {k + 1}/{len(starts)}: {t}"))
         y_cur[sl] = y_win[:m]
-        take = owner[sl] == k
-        idx = np.arange(s0, s0 + m)[take]
+        # a frame's contact and forces come from the last window in which it is interior: its
+        # physics there is solved with its neighbours' final coordinates (the window's own or
+        # held), while a window's last owned frames had their next neighbour moved by the next
+        # window (Arnold walk3 under mu 0.8: 26.7 % BW root residual at such a seam frame)
+        local_idx = np.arange(m)
+        write = ((local_idx >= 1) & (local_idx <= m - 2)) | ((local_idx == 0) & (s0 == 0)) | (
+            (local_idx == m - 1) & (s0 + m == n))
+        idx = np.arange(s0, s0 + m)[write]
         q_out[idx], chi_out[idx], pf_out[idx], gen_out[idx] = (
-            out.q[:m][take], out.chi[:m][take], out.point_forces[:m][take], out.generalized[:m][take])
-        done[sl] |= take
+            out.q[:m][write], out.chi[:m][write], out.point_forces[:m][write], out.generalized[:m][write])
+        done[sl] |= owner[sl] == k
         stats.append({"window": [int(s0), int(s0 + m)], **st})
+        windows.append(EditWindow(start=int(s0), frames=int(m), y=y_win, data=data))
     timings["solve_s"] = time_mod.perf_counter() - t2
     timings["total_s"] = time_mod.perf_counter() - t0
     w_in = start
@@ -1132,7 +1165,7 @@ def edit_motion(
         root_residual=gen_out[:, list(model.root_index)], contact=contact, planted=planted, floor_height=floor,
         surface_velocity=belt,
         model=edited, edit=edit, constraints=constraints, input_q=q, input_chi=np.asarray(w_in.chi),
-        input_point_forces=pf_in, input_tau=np.asarray(w_in.tau), stats=tuple(stats), seconds=timings,
+        input_point_forces=pf_in, input_tau=np.asarray(w_in.tau), stats=tuple(stats), seconds=timings, windows=tuple(windows),
     )
 
 

@@ -12,7 +12,14 @@ synthetic library; the kinematic generator's walk, not physically valid as it is
 (spacetime-corrected), with the library's other subjects as the prior. Every result is checked outside the editor
 (:func:`ddid_jax.edit.validity.motion_validity`: host MuJoCo inverse dynamics under the edited
 physics) and written to ``editing.json`` after each edit (``--resume`` skips the edits already
-there), with ``editing.md`` (one table per edit) beside it.
+there), with ``editing.md`` (one table per edit) beside it. Each edited motion is kept in
+``editing_motions/`` (npz, not committed) so that ``joint_change_vs_mu0.8_deg_rms`` (the joint
+angles' RMS distance from the ``mu0.8`` edit of the same trial) can be read beside
+``joint_change_deg_rms`` (from the input). ``mu0.8`` is the default friction: its edit changes
+no physics and is the editor's validity alone (the foot-skate filter's problem), and real motion
+capture has its planted feet centimetres into or above the floor, which the validity the issue
+asks for moves the joints to fix whatever the edit; the distance from it is the edit's own
+change.
 """
 
 from __future__ import annotations
@@ -31,6 +38,7 @@ import ddid_jax
 DEV_WALKS = ("OpenSimGait2354_Walk/subject01/walk1", "Rajagopal2016_Walk/subject_walk/walk", "Arnold2013_Walk/subject02/walk3")
 SYNTHETIC = "synthetic/skeleton44/walk"
 EDITS = ("mu0.8", "moon", "heavy_foot", "mu0.2", "mu0.1", "mu0.05")
+REFERENCE = "mu0.8"
 
 
 def make_edit(name: str):
@@ -45,7 +53,17 @@ def make_edit(name: str):
     raise SystemExit(f"unknown edit {name!r}; choose from {', '.join(EDITS)}")
 
 
-def run_one(db: str | None, trial: str, edit_name: str) -> dict:
+def _motion_file(out: Path, trial: str, edit_name: str) -> Path:
+    return out / "editing_motions" / f"{trial.replace('/', '__')}__{edit_name}.npz"
+
+
+def joint_distance_deg(model_kinds: list[str], root_index: list[int], q_a: np.ndarray, q_b: np.ndarray) -> float:
+    """RMS (deg) over frames and the non-root rotational coordinates of ``q_a - q_b``."""
+    joints = [i for i, k in enumerate(model_kinds) if k == "rotational" and i not in set(root_index)]
+    return float(np.degrees(np.sqrt(np.mean(np.square(q_a[:, joints] - q_b[:, joints])))))
+
+
+def run_one(db: str | None, trial: str, edit_name: str, out: Path | None = None) -> dict:
     from ddid_jax.edit.editor import edit_motion
     from ddid_jax.edit.run import edit_summary, edit_trial
 
@@ -65,6 +83,15 @@ def run_one(db: str | None, trial: str, edit_name: str) -> dict:
     s = edit_summary(result, trial)
     s["edit_name"] = edit_name
     s["wall_s"] = time.perf_counter() - t0
+    if out is not None:
+        f = _motion_file(out, trial, edit_name)
+        f.parent.mkdir(parents=True, exist_ok=True)
+        kinds = list(result.model.coordinate_kinds)
+        np.savez(f, q=result.q, input_q=result.input_q, kinds=np.asarray(kinds), root_index=np.asarray(result.model.root_index))
+        ref = _motion_file(out, trial, REFERENCE)
+        if ref.is_file() and edit_name != REFERENCE:
+            c = np.load(ref)
+            s["output"][f"joint_change_vs_{REFERENCE}_deg_rms"] = joint_distance_deg(kinds, list(result.model.root_index), result.q, c["q"])
     return s
 
 
@@ -78,13 +105,15 @@ def write_markdown(path: Path, results: list[dict]) -> None:
     lines = ["# Motion editing (issue 13)", "",
              "Written by `python experiments/editing.py`; every number measured outside the editor "
              "(host MuJoCo inverse dynamics of the edited motion with its contact, under the edited physics). "
-             "`in`/`out`: the input motion with its data-driven contact under the edited physics / the edited motion.", ""]
+             "`in`/`out`: the input motion with its data-driven contact under the edited physics / the edited motion. "
+             "Joint change: RMS from the input, and in brackets from the trial's `mu0.8` edit (the default friction: no "
+             "physics changed, the motion only made valid, its planted feet put on the floor).", ""]
     for edit in EDITS:
         rows = [r for r in results if r.get("edit_name") == edit]
         if not rows:
             continue
         lines += [f"## {edit}", "",
-                  "| trial | result | root F % BW mean / max (in -> out) | peak friction r/l (in -> out) | cone out | COP out | slip mm/frame | penetration mm | float mm | joint change deg | root change cm | mean vGRF N (in -> out) | step m | cadence /min | Froude | s |",
+                  "| trial | result | root F % BW mean / max (in -> out) | peak friction r/l (in -> out) | cone out | COP out | slip mm/frame | penetration mm | float mm | joint change deg (vs mu0.8) | root change cm | mean vGRF N (in -> out) | step m | cadence /min | Froude | s |",
                   "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in rows:
             i, o = r["input"], r["output"]
@@ -93,7 +122,7 @@ def write_markdown(path: Path, results: list[dict]) -> None:
                 f"{_f(o['root_residual_force_pct_bw_mean'])} / {_f(o['root_residual_force_pct_bw_max'])} | "
                 f"{_f(i['peak_friction_ratio'], '.3f')} -> {_f(o['peak_friction_ratio'], '.3f')} | {_f(o['cone_violation_frac'], '.3f')} | "
                 f"{_f(o['cop_outside_frac'], '.3f')} | {_f(o['slip_mm_per_frame'])} | {_f(o['penetration_mm'])} | {_f(o['float_mm'])} | "
-                f"{_f(o['joint_change_deg_rms'])} | {_f(o['root_change_cm_rms'])} | {_f(i['mean_vertical_grf_n'], '.1f')} -> {_f(o['mean_vertical_grf_n'], '.1f')} | "
+                f"{_f(o['joint_change_deg_rms'])} ({_f(o.get(f'joint_change_vs_{REFERENCE}_deg_rms'))}) | {_f(o['root_change_cm_rms'])} | {_f(i['mean_vertical_grf_n'], '.1f')} -> {_f(o['mean_vertical_grf_n'], '.1f')} | "
                 f"{_f(i['step_length_m'], '.3f')} -> {_f(o['step_length_m'], '.3f')} | {_f(i['cadence_steps_per_min'], '.1f')} -> {_f(o['cadence_steps_per_min'], '.1f')} | "
                 f"{_f(o['froude'], '.3f')} | {_f(r['wall_s'], '.0f')} |"
             )
@@ -130,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
                 raise SystemExit("--db is needed for the database trials")
             print(f"{trial}: {edit} ...", flush=True)
             try:
-                r = run_one(a.db, trial, edit)
+                r = run_one(a.db, trial, edit, out)
             except Exception as exc:  # noqa: BLE001 - reported, the others still run
                 r = {"trial": trial, "edit_name": edit, "error": f"{type(exc).__name__}: {exc}"}
                 print(f"  failed: {r['error']}", flush=True)

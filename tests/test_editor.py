@@ -141,3 +141,41 @@ def test_first_order_model_is_exact_at_its_point(problem):
         for k in a:
             scale = 1.0 + float(jnp.abs(a[k]).max(initial=0.0))
             np.testing.assert_allclose(np.asarray(b[k]), np.asarray(a[k]), rtol=0, atol=1e-8 * scale, err_msg=f"{k} {'value' if part == 0 else 'jvp'}")
+
+
+@pytest.fixture(scope="module")
+def short_case(case):
+    """The heavy-foot edit on the walk's first 30 frames (the same padded shape as ``case``:
+    its compiled programs serve), solved to near stationarity."""
+    model, mot, prior, _ = case
+    n = 30
+    edit = ed.Edit(added_mass=(ed.AddedMass("calcn_r", KG),))
+    return ed.edit_motion(model, mot.time[:n], mot.q[:n], mot.contact[:n], prior, edit, height_m=1.75,
+                          config=ed.EditConfig(outer_steps=8))
+
+
+def test_implicit_sensitivities_agree_with_re_solves(short_case):
+    """``ddid_jax.edit.sensitivity``: the implicit derivatives of the edited solution's peak right
+    hip extension torque and mean vertical GRF with respect to the load's mass equal the central
+    differences of two re-solves (Newton on the exact objective from the solution, at 10 +- 0.5
+    kg) within 5 %; the mean vertical GRF rises by about g per kg (the load's weight)."""
+    from ddid_jax.edit import sensitivity as se
+
+    r = short_case
+    win = r.windows[0]
+    scalars = (se.peak_torque("hip_flexion_r", -1.0), se.mean_vertical_grf())
+    sens = [se.edit_sensitivities(r, sc, refine_steps=3) for sc in scalars]
+    delta = 0.5
+    p0 = se.edit_parameters(r.edit, win.data.model)
+    solved = []
+    for sign in (1.0, -1.0):
+        d = se.with_parameters(win.data, r.edit, p0._replace(added_kg=p0.added_kg + sign * delta))
+        y, log = se.refine(sens[0].y, d, steps=6, eps=1e-8)
+        solved.append((jnp.asarray(y), d))
+    for sc, s in zip(scalars, sens):
+        assert s.solve["relative_residual"] < 1e-3, s.solve
+        fd = (float(se.scalar_at(*solved[0], sc)) - float(se.scalar_at(*solved[1], sc))) / (2 * delta)
+        implicit = float(s.gradient.added_kg[0])
+        assert implicit == pytest.approx(fd, rel=0.05), (sc, implicit, fd)
+    g = float(np.linalg.norm(r.model.gravity))
+    assert 0.8 * g < float(sens[1].gradient.added_kg[0]) < 1.2 * g

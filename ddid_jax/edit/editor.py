@@ -775,6 +775,14 @@ def window_solution(y: Float[Array, "T n"], data: EditData, lin: Linearization |
                         energy=energies(y, data, lin))
 
 
+def trust_scales(model: BodyModel, n: int, config: EditConfig) -> np.ndarray:
+    """(n,) the trust region's scale of each unknown of a frame (:func:`solve_window`): the
+    coordinates' ``trust_m`` / ``trust_rad``, none (inf) for the contact and prior unknowns."""
+    kinds = np.asarray(model.coordinate_kinds)
+    return np.concatenate([np.where(kinds == "translational", config.trust_m, config.trust_rad),
+                           np.full(n - model.nc, np.inf)])
+
+
 def solve_window(y0: np.ndarray, data: EditData, *, outer: int, prox_scale: np.ndarray,
                  say: Callable[[str], None] = lambda s: None, tol: float = 1e-4) -> tuple[np.ndarray, WindowOutput, dict[str, Any]]:
     """Eq. 23 on one window by a trust-region sequence of inner solves.
@@ -958,6 +966,11 @@ def check_support(model: BodyModel, q, qd, qdd, contact, floor: float, threshold
         )
 
 
+CHANGE_FADE_FRAMES = 20
+"""Frames over which a window's last change of the joints fades into the input where the next
+window starts (:func:`edit_motion`)."""
+
+
 def edit_motion(
     model: BodyModel,
     time: Float[np.ndarray, " T"],
@@ -1093,8 +1106,7 @@ def edit_motion(
     ecfg = config.as_arrays()
     d = cp.priors.pca.mask.shape[1]
     y_start = np.concatenate([q, start.unknowns_v.reshape(n, -1), start.unknowns_u], 1)
-    prox_scale = np.concatenate([np.where(kinds == "translational", config.trust_m, config.trust_rad),
-                                 np.full(y_start.shape[1] - model.nc, np.inf)])
+    prox_scale = trust_scales(model, y_start.shape[1], config)
     per_frame = dict(
         contact=contact.astype(float), standing=standing.astype(float), target_height=target_h, q_ref=q.copy(),
         close_weight=close_w, root_weight=root_w, pin_target=pin_target, pin_weight=pin_weight,
@@ -1143,6 +1155,19 @@ def edit_motion(
         y_win, out, st = solve_window(pad_frames(y_cur[sl], block), data, outer=config.outer_steps,
                                       prox_scale=prox_scale, say=lambda t: say(f"window {k + 1}/{len(starts)}: {t}"))
         y_cur[sl] = y_win[:m]
+        if s0 + m < n:
+            # the frames no window has reached yet start with the root's horizontal position
+            # moved by its change at this window's last frame: starting them from the input put
+            # a jump of the edit's whole change of path into the next window's start (Arnold
+            # walk3 under moon gravity: the root had moved by decimetres, the next window started
+            # at an energy of 1e13 and ended with a 47 % BW root residual). The other
+            # coordinates' change depends on the gait's phase: it fades out over
+            # CHANGE_FADE_FRAMES frames.
+            rest = np.arange(s0 + m, n)
+            change = y_cur[s0 + m - 1, :model.nc] - q[s0 + m - 1]
+            fade = np.clip(1.0 - (rest - (s0 + m - 1)) / CHANGE_FADE_FRAMES, 0.0, 1.0)[:, None] * np.ones(model.nc)
+            fade[:, root_cols] = 1.0
+            y_cur[rest, :model.nc] = q[rest] + fade * change
         # a frame's contact and forces come from the last window in which it is interior: its
         # physics there is solved with its neighbours' final coordinates (the window's own or
         # held), while a window's last owned frames had their next neighbour moved by the next

@@ -15,7 +15,6 @@ leave_category_out  experiments/eval_leave_category_out.py      evaluation_leave
 heavy_object        experiments/heavy_object.py                 heavy_object.{json,md,png}
 editing             experiments/editing.py                      editing.{json,md} (Section 6.1)
 filtering           experiments/filtering.py                    filtering.{json,md} (Section 6.2)
-sensitivity         experiments/sensitivity.py                  sensitivity.{json,md} (beyond the paper)
 ==================  ==========================================  =======================================
 
 Leave-subject-out runs first so that the two others take the records of the methods that need
@@ -96,14 +95,12 @@ class Script:
         return self.out_dir(results, labels) / "evaluation.json"
 
 
-APPLICATIONS = ("editing", "filtering", "sensitivity")
-"""Script kinds of the paper's Section 6 (``experiments/editing.py``, ``filtering.py``) and the
-edits' sensitivities (``sensitivity.py``): their JSON and markdown tables sit in the results
-folder (``editing.json`` / ``editing.md`` ...)."""
+APPLICATIONS = ("editing", "filtering")
+"""Script kinds of the paper's Section 6 (``experiments/editing.py``, ``filtering.py``): their
+JSON and markdown tables sit in the results folder (``editing.json`` / ``editing.md`` ...)."""
 QUICK_APPLICATION_ARGS = {
     "editing": ["--trials", "OpenSimGait2354_Walk/subject01/walk1", "--edits", "mu0.2", "--no-synthetic"],
     "filtering": ["--trials", "OpenSimGait2354_Walk/subject01/walk1", "--no-synthetic"],
-    "sensitivity": ["--cases", "heavy_foot"],
 }
 
 
@@ -116,7 +113,6 @@ SCRIPTS: tuple[Script, ...] = (
     Script("heavy_object", "experiments/heavy_object.py", "heavy"),
     Script("editing", "experiments/editing.py", "editing"),
     Script("filtering", "experiments/filtering.py", "filtering"),
-    Script("sensitivity", "experiments/sensitivity.py", "sensitivity"),
 )
 BY_NAME = {s.name: s for s in SCRIPTS}
 

@@ -757,8 +757,7 @@ def window_outputs(y: Float[Array, "T n"], data: EditData, lin: Linearization) -
 
 def window_solution(y: Float[Array, "T n"], data: EditData, lin: Linearization | None = None) -> WindowOutput:
     """:func:`window_outputs` as a plain JAX function; with ``lin=None`` from the exact MJX
-    dynamics of ``y``'s motion (differentiable in ``y`` and in every leaf of ``data``: what the
-    sensitivities of :mod:`ddid_jax.edit.sensitivity` differentiate)."""
+    dynamics of ``y``'s motion (differentiable in ``y`` and in every leaf of ``data``)."""
     model, clip = data.model, data.clip
     y = pinned_unknowns(y, data)
     q, v, u = split_unknowns(y, model.nc, data.n_points)
@@ -837,7 +836,8 @@ def solve_window(y0: np.ndarray, data: EditData, *, outer: int, prox_scale: np.n
 class EditWindow(NamedTuple):
     """One window's problem and solution: frames ``start .. start + frames - 1`` of the clip,
     the unknowns ``y`` (padded to ``data``'s frames; :func:`split_unknowns`) and the objective's
-    constants ``data``. What :func:`ddid_jax.edit.sensitivity.edit_sensitivities` differentiates."""
+    constants ``data`` (with :func:`window_solution`, a solution's outputs as a differentiable
+    function of the unknowns and the physics)."""
 
     start: int
     frames: int

@@ -57,15 +57,10 @@ def _motion_file(out: Path, trial: str, edit_name: str) -> Path:
     return out / "editing_motions" / f"{trial.replace('/', '__')}__{edit_name}.npz"
 
 
-def joint_distance_deg(model_kinds: list[str], root_index: list[int], q_a: np.ndarray, q_b: np.ndarray) -> float:
-    """RMS (deg) over frames and the non-root rotational coordinates of ``q_a - q_b``."""
-    joints = [i for i, k in enumerate(model_kinds) if k == "rotational" and i not in set(root_index)]
-    return float(np.degrees(np.sqrt(np.mean(np.square(q_a[:, joints] - q_b[:, joints])))))
-
-
 def run_one(db: str | None, trial: str, edit_name: str, out: Path | None = None) -> dict:
     from ddid_jax.edit.editor import edit_motion
     from ddid_jax.edit.run import edit_summary, edit_trial
+    from ddid_jax.edit.validity import joint_change_deg
 
     edit = make_edit(edit_name)
     t0 = time.perf_counter()
@@ -86,12 +81,10 @@ def run_one(db: str | None, trial: str, edit_name: str, out: Path | None = None)
     if out is not None:
         f = _motion_file(out, trial, edit_name)
         f.parent.mkdir(parents=True, exist_ok=True)
-        kinds = list(result.model.coordinate_kinds)
-        np.savez(f, q=result.q, input_q=result.input_q, kinds=np.asarray(kinds), root_index=np.asarray(result.model.root_index))
+        np.savez(f, q=result.q, input_q=result.input_q)
         ref = _motion_file(out, trial, REFERENCE)
         if ref.is_file() and edit_name != REFERENCE:
-            c = np.load(ref)
-            s["output"][f"joint_change_vs_{REFERENCE}_deg_rms"] = joint_distance_deg(kinds, list(result.model.root_index), result.q, c["q"])
+            s["output"][f"joint_change_vs_{REFERENCE}_deg_rms"] = joint_change_deg(result.model, result.q, np.load(ref)["q"])
     return s
 
 

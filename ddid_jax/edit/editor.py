@@ -752,17 +752,11 @@ class WindowOutput(NamedTuple):
 def window_outputs(y: Float[Array, "T n"], data: EditData, lin: Linearization) -> WindowOutput:
     """``q``, point forces, ``chi``, generalized forces and the energies of a window's unknowns
     (``lin`` taken at ``y``'s motion: then every number is the exact dynamics')."""
-    return window_solution(y, data, lin)
-
-
-def window_solution(y: Float[Array, "T n"], data: EditData, lin: Linearization | None = None) -> WindowOutput:
-    """:func:`window_outputs` as a plain JAX function; with ``lin=None`` from the exact MJX
-    dynamics of ``y``'s motion (differentiable in ``y`` and in every leaf of ``data``)."""
     model, clip = data.model, data.clip
     y = pinned_unknowns(y, data)
     q, v, u = split_unknowns(y, model.nc, data.n_points)
     qd, qdd = differences(q, data.dt)
-    fd = exact_dynamics(q, qd, qdd, data) if lin is None else _dynamics_model(q, qd, qdd, lin, data.dt)
+    fd = _dynamics_model(q, qd, qdd, lin, data.dt)
     frames = terms.Frame(
         bias=fd.generalized, origin=fd.origin, jac=fd.jac, points=fd.points, contact=data.contact * data.valid[:, None],
         heading=jnp.zeros((q.shape[0], 2)), hip=fd.hip, kin=data.kin, pca=data.pca, gmm=data.gmm,
@@ -774,16 +768,8 @@ def window_solution(y: Float[Array, "T n"], data: EditData, lin: Linearization |
                         energy=energies(y, data, lin))
 
 
-def trust_scales(model: BodyModel, n: int, config: EditConfig) -> np.ndarray:
-    """(n,) the trust region's scale of each unknown of a frame (:func:`solve_window`): the
-    coordinates' ``trust_m`` / ``trust_rad``, none (inf) for the contact and prior unknowns."""
-    kinds = np.asarray(model.coordinate_kinds)
-    return np.concatenate([np.where(kinds == "translational", config.trust_m, config.trust_rad),
-                           np.full(n - model.nc, np.inf)])
-
-
 def solve_window(y0: np.ndarray, data: EditData, *, outer: int, prox_scale: np.ndarray,
-                 say: Callable[[str], None] = lambda s: None, tol: float = 1e-4) -> tuple[np.ndarray, WindowOutput, dict[str, Any]]:
+                 say: Callable[[str], None] = lambda s: None) -> tuple[np.ndarray, WindowOutput, dict[str, Any]]:
     """Eq. 23 on one window by a trust-region sequence of inner solves.
 
     Each outer iteration linearizes the MJX dynamics at the current motion
@@ -793,8 +779,7 @@ def solve_window(y0: np.ndarray, data: EditData, *, outer: int, prox_scale: np.n
     times after a rejected one), and accepts the new motion when the *exact* objective (the
     model re-taken at the new motion, where it is exact) went down. At a fixed point the
     linearization is taken at the solution, so the stationarity is that of the exact objective.
-    It stops after ``outer`` iterations or when an accepted one lowered the energy by less than
-    ``tol`` of it. Returns the unknowns, the outputs at them and the iteration log.
+    Returns the unknowns, the outputs at them and the iteration log.
     """
     y = jnp.asarray(y0)
     fixed = fixed_blocks(y, data)
@@ -820,7 +805,7 @@ def solve_window(y0: np.ndarray, data: EditData, *, outer: int, prox_scale: np.n
             change = (total - total_new) / max(total, 1e-12)
             y, lin, e = y_new, lin_new, e_new
             factor = max(factor / 2.0, 1e-3)
-            if change < tol:
+            if change < 1e-4:
                 break
         else:
             factor *= 4.0
@@ -833,18 +818,6 @@ def solve_window(y0: np.ndarray, data: EditData, *, outer: int, prox_scale: np.n
 # ------------------------------------------------------------------------------------------------
 # The editor on a clip (host side)
 # ------------------------------------------------------------------------------------------------
-class EditWindow(NamedTuple):
-    """One window's problem and solution: frames ``start .. start + frames - 1`` of the clip,
-    the unknowns ``y`` (padded to ``data``'s frames; :func:`split_unknowns`) and the objective's
-    constants ``data`` (with :func:`window_solution`, a solution's outputs as a differentiable
-    function of the unknowns and the physics)."""
-
-    start: int
-    frames: int
-    y: np.ndarray
-    data: EditData
-
-
 @dataclasses.dataclass(frozen=True)
 class EditResult:
     """An edited motion with its contact and torques, under the edited physics.
@@ -855,8 +828,7 @@ class EditResult:
     ``model`` the edited model (gravity and masses); ``edit`` and ``constraints`` as used;
     ``input_q`` the motion before the edit and ``input_chi`` / ``input_point_forces`` its
     data-driven solution under the edited physics (the start); ``stats`` per window (result,
-    steps, energies per term); ``seconds`` per step; ``windows`` each window's problem and
-    solution (:class:`EditWindow`).
+    steps, energies per term); ``seconds`` per step.
     """
 
     time: np.ndarray
@@ -878,7 +850,6 @@ class EditResult:
     input_tau: np.ndarray
     stats: tuple[dict[str, Any], ...]
     seconds: dict[str, float]
-    windows: tuple["EditWindow", ...] = ()
 
     @property
     def result(self) -> str:
@@ -1106,7 +1077,8 @@ def edit_motion(
     ecfg = config.as_arrays()
     d = cp.priors.pca.mask.shape[1]
     y_start = np.concatenate([q, start.unknowns_v.reshape(n, -1), start.unknowns_u], 1)
-    prox_scale = trust_scales(model, y_start.shape[1], config)
+    prox_scale = np.concatenate([np.where(kinds == "translational", config.trust_m, config.trust_rad),
+                                 np.full(y_start.shape[1] - model.nc, np.inf)])
     per_frame = dict(
         contact=contact.astype(float), standing=standing.astype(float), target_height=target_h, q_ref=q.copy(),
         close_weight=close_w, root_weight=root_w, pin_target=pin_target, pin_weight=pin_weight,
@@ -1126,7 +1098,6 @@ def edit_motion(
     y_cur = y_start.copy()
     done = np.zeros(n, bool)
     stats = []
-    windows: list[EditWindow] = []
     q_out, chi_out, pf_out, gen_out = (np.zeros((n,) + s) for s in ((model.nc,), (2, 6), (2, m_pts, 3), (model.nc,)))
     for k, (s0, m) in enumerate(zip(starts, lengths)):
         say(f"editing window {k + 1}/{len(starts)} (frames {s0}-{s0 + m - 1})")
@@ -1180,7 +1151,6 @@ def edit_motion(
             out.q[:m][write], out.chi[:m][write], out.point_forces[:m][write], out.generalized[:m][write])
         done[sl] |= owner[sl] == k
         stats.append({"window": [int(s0), int(s0 + m)], **st})
-        windows.append(EditWindow(start=int(s0), frames=int(m), y=y_win, data=data))
     timings["solve_s"] = time_mod.perf_counter() - t2
     timings["total_s"] = time_mod.perf_counter() - t0
     w_in = start
@@ -1190,7 +1160,7 @@ def edit_motion(
         root_residual=gen_out[:, list(model.root_index)], contact=contact, planted=planted, floor_height=floor,
         surface_velocity=belt,
         model=edited, edit=edit, constraints=constraints, input_q=q, input_chi=np.asarray(w_in.chi),
-        input_point_forces=pf_in, input_tau=np.asarray(w_in.tau), stats=tuple(stats), seconds=timings, windows=tuple(windows),
+        input_point_forces=pf_in, input_tau=np.asarray(w_in.tau), stats=tuple(stats), seconds=timings,
     )
 
 

@@ -43,6 +43,7 @@ __all__ = [
     "VALIDITY_KEYS",
     "distance_outside_polygon",
     "format_validity",
+    "joint_change_deg",
     "motion_validity",
 ]
 
@@ -176,6 +177,17 @@ def _gait(contact, heel, root_xyz, time, floor_axes) -> tuple[float, float]:
 # ------------------------------------------------------------------------------------------------
 # The validity numbers
 # ------------------------------------------------------------------------------------------------
+def joint_change_deg(model: BodyModel, q: Float[np.ndarray, "T nc"], q_ref: Float[np.ndarray, "T nc"]) -> float:
+    """RMS (deg) over the frames and the non-root rotational coordinates of ``q - q_ref`` (NaN
+    for a model with none): the ``joint_change_deg_rms`` of :func:`motion_validity`."""
+    kinds = np.asarray(model.coordinate_kinds)
+    joints = np.flatnonzero((kinds == "rotational") & ~np.isin(np.arange(model.nc), model.root_index))
+    if not joints.size:
+        return _NAN
+    dq = np.asarray(q, float)[:, joints] - np.asarray(q_ref, float)[:, joints]
+    return float(np.degrees(np.sqrt(np.mean(np.square(dq)))))
+
+
 def motion_validity(
     model: BodyModel,
     time: Float[np.ndarray, " T"],
@@ -343,13 +355,11 @@ def motion_validity(
     # -- change from the input motion -----------------------------------------------------------
     kinds = np.asarray(model.coordinate_kinds)
     is_root = np.isin(np.arange(model.nc), model.root_index)
-    joints = np.flatnonzero((kinds == "rotational") & ~is_root)
     root_t = np.flatnonzero((kinds == "translational") & is_root)
     joint_change = root_change = _NAN
     if input_q is not None:
         dq = q - input_q
-        if joints.size:
-            joint_change = float(np.degrees(np.sqrt(np.mean(np.square(dq[:, joints])))))
+        joint_change = joint_change_deg(model, q, input_q)
         if root_t.size:
             root_change = float(100.0 * np.sqrt(np.mean(np.sum(np.square(dq[:, root_t]), axis=1))))
 

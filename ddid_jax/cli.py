@@ -29,11 +29,22 @@ def cmd_import(args: argparse.Namespace) -> int:
     from ddid_jax.io.importer import ImportOptions, discover_trials, import_trials
 
     con = _console()
+    db = Path(args.db)
+    if db.is_dir() or not db.parent.is_dir():
+        raise DDIDError(f"{db}: cannot write the database here (a folder, or its folder does not exist)")
+    if db.exists() and not args.overwrite:
+        from ddid_jax.io.database import MotionDatabase
+
+        MotionDatabase(db).close()  # a file to add to must be a database this version reads: checked first
     trials, skipped = discover_trials(args.dir)
     for name, why in skipped:
         con.print(f"skipped {name}: {why}")
     if not trials:
-        raise DDIDError(f"no trial found under {args.dir}")
+        if skipped:
+            why = "; ".join(f"{n}: {r}" for n, r in skipped[:2]) + (f" (and {len(skipped) - 2} more above)" if len(skipped) > 2 else "")
+            raise DDIDError(f"no trial could be imported, the database was not written: {why}")
+        raise DDIDError(f"{args.dir}: no trial found (a trials.csv manifest, or DATASET/SUBJECT folders with an .osim "
+                        "model and .mot files)")
     cutoff = "auto" if args.cutoff_hz is None else (None if args.cutoff_hz <= 0 else args.cutoff_hz)
     opts = ImportOptions(fps=args.fps, cutoff_hz=cutoff, derivatives=args.derivatives)
     with Progress(console=con, transient=True) as prog:
@@ -61,8 +72,9 @@ def cmd_import(args: argparse.Namespace) -> int:
 
         subjects, records, failed = import_trials(trials, opts, on_result=report)
     if not records:
-        raise DDIDError("no trial could be imported; the database was not written")
-    db = Path(args.db)
+        why = [f"{name}: {reason}" for name, reason in [*skipped, *failed]]
+        more = f" (and {len(why) - 2} more above)" if len(why) > 2 else ""
+        raise DDIDError("no trial could be imported, the database was not written: " + "; ".join(why[:2]) + more)
     if db.exists() and not args.overwrite:
         update_database(db, subjects=subjects, trials=records, replace=True)
     else:

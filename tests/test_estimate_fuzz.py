@@ -110,7 +110,7 @@ MOTION_CASES = {
     "pelvis_ty_spike": (lambda s: _set_column(s, "pelvis_ty", lambda i, v: v + 5.0 if i == 40 else v), [], "faster than"),
     "millimetres": (lambda s: _set_column(s, "pelvis_tx", lambda i, v: 1000.0 * v), [], "millimetres"),
     "pelvis_ty_1e6_all": (lambda s: _set_column(s, "pelvis_ty", lambda i, v: 1e6), [], "farther than"),
-    "degrees_flagged_radians": (lambda s: s.replace("inDegrees=yes", "inDegrees=no"), [], "no foot contact"),
+    "degrees_flagged_radians": (lambda s: s.replace("inDegrees=yes", "inDegrees=no"), [], "look like degrees"),
     "bad_indegrees": (lambda s: s.replace("inDegrees=yes", "inDegrees=maybe"), [], "inDegrees"),
     "no_indegrees": (lambda s: s.replace("inDegrees=yes\n", ""), [], "inDegrees"),
 }

@@ -567,6 +567,8 @@ class Evaluation:
     def test_trials(self, trials: Sequence[str] | None = None) -> list[str]:
         """The test trials (all of the test database by default), checked to exist."""
         have = self._test.trial_names()
+        if not have:
+            raise InputError(f"{self.test_path}: holds no trial to evaluate; import some first (ddid import)")
         if trials is None:
             return have
         names = list(dict.fromkeys(t.strip() for t in trials if t.strip()))

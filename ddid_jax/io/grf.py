@@ -80,6 +80,7 @@ class GRFRecording:
     path: str
     time: np.ndarray
     groups: tuple[ForceGroup, ...]
+    external_loads: str | None = None  # the ExternalLoads file that named the groups, if any
 
     def group(self, name: str) -> ForceGroup:
         """The group called ``name`` (InputError listing the groups if absent)."""
@@ -329,7 +330,9 @@ def read_grf(
         return c3d_recording(path)
     table = read_table(path)
     if external_loads is None:
-        return GRFRecording(table.path, table.time, tuple(detect_force_groups(table)))
+        rec = GRFRecording(table.path, table.time, tuple(detect_force_groups(table)))
+        check_up_axis(rec)
+        return rec
     if isinstance(external_loads, (str, Path)):
         xml = str(external_loads)
         specs = read_external_loads(external_loads)
@@ -354,7 +357,55 @@ def read_grf(
             ForceGroup(name, cols["force"], cols["point"], torque, s.applied_to_body,
                        (s.force_identifier, s.point_identifier, s.torque_identifier))
         )
-    return GRFRecording(table.path, table.time, tuple(groups))
+    rec = GRFRecording(table.path, table.time, tuple(groups), xml)
+    check_up_axis(rec)
+    return rec
+
+
+UP_SHARE_MIN = 0.5
+"""Loaded frames of a GRF file whose force is mostly vertical (y) must be at least this share:
+in Y-up walking, running and jumping the vertical component dominates every stance."""
+LOADED_TOTAL_N = 50.0
+"""A frame counts as loaded, for :func:`check_up_axis`, when the summed force exceeds this."""
+
+
+def check_up_axis(recording: GRFRecording) -> None:
+    """Refuses a GRF recording whose forces are not Y-up (the ground frame of OpenSim and of
+    this package).
+
+    Over the frames where the summed force of all groups exceeds :data:`LOADED_TOTAL_N`, the
+    median share of the force along +y must be at least :data:`UP_SHARE_MIN`; a Z-up lab frame
+    (C3D's usual one, here in a ``.mot``) puts it along z, and a plate's own reaction (the
+    force on the plate, not on the body) points it down.
+
+    Raises:
+        InputError: naming the file and the axis the load is along.
+    """
+    if not recording.groups:
+        return
+    total = np.sum([np.nan_to_num(g.force) for g in recording.groups], axis=0)  # (T, 3)
+    mag = np.linalg.norm(total, axis=1)
+    loaded = mag > LOADED_TOTAL_N
+    if loaded.sum() < 3:
+        return
+    share = total[loaded] / mag[loaded, None]
+    up = float(np.median(share[:, UP_AXIS]))
+    if up >= UP_SHARE_MIN:
+        return
+    axis = int(np.argmax(np.median(np.abs(share), axis=0)))
+    name = "xyz"[axis]
+    sign = "-" if np.median(share[:, axis]) < 0 else "+"
+    if axis == UP_AXIS:
+        why = "the vertical force points down: the force on the plate rather than on the body? (negate it)"
+    elif name == "z":
+        why = "a Z-up recording? the ground frame must be Y-up (OpenSim's): rotate it (y = z, z = -y)"
+    else:
+        why = "the ground frame must be Y-up (OpenSim's)"
+    raise InputError(
+        f"the ground reaction force is mostly along {sign}{name}, not +y (median vertical share {up:.2f} "
+        f"over {int(loaded.sum())} loaded frames): {why}",
+        recording.external_loads and f"{recording.path} (with {recording.external_loads})" or recording.path,
+    )
 
 
 def foot_of_body(body: str) -> str | None:
@@ -574,7 +625,9 @@ def build_foot_loads(
                 foot, method = foot_of_body(g.body), "external_loads"
                 if foot is None and bouts:
                     raise InputError(
-                        f"force group '{g.name}' is applied to body '{g.body}', which is not a right or left foot (_r/_l)",
+                        f"force group '{g.name}' is applied to body '{g.body}'"
+                        + (f" by {recording.external_loads}" if recording.external_loads else "")
+                        + ", which is not a right or left foot (_r/_l)",
                         recording.path,
                     )
             else:

@@ -114,9 +114,31 @@ def category_from_name(name: str) -> str:
     return "other"
 
 
-def _opt_float(text: str | None) -> float | None:
+MANIFEST_MASS_KG = (1.0, 500.0)
+"""A manifest's ``mass_kg`` outside this range is refused (grams for kilograms, a typo)."""
+MANIFEST_HEIGHT_M = (0.5, 2.5)
+"""A manifest's ``height_m`` outside this range is refused (centimetres for metres)."""
+
+
+def _opt_float(text: str | None, column: str = "", bounds: tuple[float, float] | None = None) -> float | None:
+    """The number in a manifest cell (None when empty), checked against ``bounds``.
+
+    Raises:
+        ValueError: not a number, not finite, or outside ``bounds`` (the caller adds the file
+            and row).
+    """
     text = (text or "").strip()
-    return float(text) if text else None
+    if not text:
+        return None
+    try:
+        v = float(text)
+    except ValueError:
+        raise ValueError(f"column {column!r} is {text!r}, not a number") from None
+    if bounds is not None and not (np.isfinite(v) and bounds[0] <= v <= bounds[1]):
+        unit = column.rpartition("_")[2]
+        raise ValueError(f"column {column!r} is {text}, not a person's {column.partition('_')[0]} "
+                         f"({bounds[0]:g} to {bounds[1]:g} {unit})")
+    return v
 
 
 def discover_trials(root: str | Path) -> tuple[list[TrialFiles], list[tuple[str, str]]]:
@@ -128,16 +150,31 @@ def discover_trials(root: str | Path) -> tuple[list[TrialFiles], list[tuple[str,
     found: list[TrialFiles] = []
     skipped: list[tuple[str, str]] = []
     if manifest.is_file():
-        with open(manifest, newline="") as fh:
-            rows = list(csv.DictReader(fh))
+        try:
+            with open(manifest, newline="", encoding="utf-8-sig") as fh:
+                reader = csv.DictReader(fh)
+                rows = list(reader)
+                columns = [c.strip() for c in reader.fieldnames or []]
+        except (UnicodeDecodeError, csv.Error) as exc:
+            raise InputError(f"is not a CSV manifest ({exc})", str(manifest)) from None
+        if not columns:
+            raise InputError("is empty; it needs a header line (trial,category,model,kinematics,grf,...) and a row "
+                             "per trial", str(manifest))
+        rows = [{(k or "").strip(): v for k, v in r.items()} for r in rows]
         need = {"trial", "model", "kinematics"}
-        if rows and not need <= set(rows[0]):
-            raise InputError(f"manifest lacks the column(s) {sorted(need - set(rows[0]))}", str(manifest))
+        if not need <= set(columns):
+            raise InputError(f"manifest lacks the column(s) {sorted(need - set(columns))}", str(manifest))
+        if not rows:
+            raise InputError("has a header and no trial rows", str(manifest))
+        seen: dict[str, int] = {}
         for i, row in enumerate(rows, start=2):
             name = (row.get("trial") or "").strip().strip("/")
-            if name.count("/") != 2:
-                skipped.append((name or f"row {i}", f"{manifest}: row {i}: trial must be DATASET/SUBJECT/TRIAL"))
+            if name.count("/") != 2 or not all(name.split("/")):
+                skipped.append((name or f"row {i}", f"{manifest}: row {i}: trial {name!r} must be DATASET/SUBJECT/TRIAL"))
                 continue
+            if name in seen:
+                raise InputError(f"row {i}: trial {name!r} is given twice (rows {seen[name]} and {i})", str(manifest))
+            seen[name] = i
             folder = root / "/".join(name.split("/")[:2])
 
             def path_of(col: str, required: bool):
@@ -159,11 +196,14 @@ def discover_trials(root: str | Path) -> tuple[list[TrialFiles], list[tuple[str,
                     external_loads=path_of("external_loads", False),
                     reference_id=path_of("reference_id", False),
                     id_setup=_find_id_setup(folder),
-                    mass_kg=_opt_float(row.get("mass_kg")),
-                    height_m=_opt_float(row.get("height_m")),
+                    mass_kg=_opt_float(row.get("mass_kg"), "mass_kg", MANIFEST_MASS_KG),
+                    height_m=_opt_float(row.get("height_m"), "height_m", MANIFEST_HEIGHT_M),
                 )
-            except (InputError, ValueError) as exc:
+            except InputError as exc:
                 skipped.append((name, str(exc)))
+                continue
+            except ValueError as exc:
+                skipped.append((name, f"{manifest}: row {i}: {exc}"))
                 continue
             if tf.grf is None:
                 orphans = [c for c in ("external_loads", "reference_id") if getattr(tf, c) is not None]
@@ -268,6 +308,13 @@ MAX_TRANSLATION_M = 1.0e4
 """A translational coordinate farther than this from the origin is not a body's recording."""
 MAX_TRANSLATION_SPEED_M_S = 50.0
 """A translational coordinate faster than this between two rows is a spike or millimetres."""
+MAX_MEDIAN_ANGULAR_SPEED_RAD_S = 30.0
+"""A rotational coordinate whose median speed exceeds this (1700 deg/s; a sprinter's hip stays
+below 10 rad/s) holds degrees in a file that says radians."""
+MIN_MOVING_TRANSLATION_M = 0.02
+"""A motion whose root moves this far (the 4 cm bounce of a treadmill walk; quiet standing
+sways about 1 cm) while every angle stays within pi degrees holds radians in a file that says
+degrees."""
 MAX_TIME_GAP_STEPS = 2.5
 """A time step this many times the file's median step is a gap (missing rows): refused."""
 
@@ -292,6 +339,41 @@ def _checked_time(path: Path, time: np.ndarray, q: np.ndarray) -> tuple[np.ndarr
     tn = time[0] + np.arange(n) * mean
     tn[-1] = min(tn[-1], time[-1])
     return tn, kinematics.natural_quintic_spline(time, q)(tn), mean
+
+
+def _check_angle_units(path: Path, model: BodyModel, cols: list[str], time: np.ndarray, q: np.ndarray,
+                       in_degrees: bool | None) -> None:
+    """Refuses angles whose unit contradicts the file's ``inDegrees`` flag.
+
+    Degrees read as radians turn at 57 times a body's speed (median speed above
+    :data:`MAX_MEDIAN_ANGULAR_SPEED_RAD_S`); radians read as degrees keep every joint within
+    +-3.2 deg while the root moves (:data:`MIN_MOVING_TRANSLATION_M`), which no moving body
+    does. Both are detected on the file's own rows, before any filter.
+    """
+    rot = [i for i, (n, k) in enumerate(zip(model.coordinate_names, model.coordinate_kinds))
+           if k == "rotational" and n in cols]
+    trans = [i for i, (n, k) in enumerate(zip(model.coordinate_names, model.coordinate_kinds))
+             if k != "rotational" and n in cols]
+    if not rot or time.size < 3:
+        return
+    dt = np.diff(time)
+    speed = np.median(np.abs(np.diff(q[:, rot], axis=0)) / dt[:, None], axis=0)
+    j = int(np.argmax(speed))
+    flag = {True: "inDegrees=yes", False: "inDegrees=no", None: "no inDegrees flag"}[in_degrees]
+    if speed[j] > MAX_MEDIAN_ANGULAR_SPEED_RAD_S:
+        raise InputError(
+            f"column '{model.coordinate_names[rot[j]]}' turns at a median {speed[j]:.0f} rad/s, faster than any body "
+            f"({MAX_MEDIAN_ANGULAR_SPEED_RAD_S:g} rad/s): its angles look like degrees, but the header says {flag}",
+            str(path),
+        )
+    travel = float(np.max(np.ptp(q[:, trans], axis=0))) if trans else 0.0
+    largest = float(np.max(np.abs(q[:, rot])))
+    if travel >= MIN_MOVING_TRANSLATION_M and largest <= np.radians(np.pi) + 1e-9:
+        raise InputError(
+            f"every angle stays within {np.degrees(largest):.2f} deg while the root moves {100 * travel:.1f} cm: "
+            f"the angles look like radians, but the header says {flag}",
+            str(path),
+        )
 
 
 def write_trial_kinematics(path: str | Path, model: BodyModel, time: np.ndarray, q: np.ndarray, name: str | None = None) -> Path:
@@ -344,6 +426,7 @@ def read_trial_kinematics(path: Path, model: BodyModel) -> RawKinematics:
                 + ": not a body's translation in metres (a spike, or millimetres?)",
                 str(path),
             )
+    _check_angle_units(path, model, cols, time, q, table.in_degrees)
     time, q, resampled = _checked_time(path, time, q)
     return RawKinematics(time, q, model.coordinate_names, tuple(filled), dropped, resampled)
 
@@ -406,6 +489,40 @@ def measured_foot_loads(
     seg_g = seg_g.reshape(tg.size, 2, 2, 3)
     assignment = grf_io.assign_plates_to_feet(rec.groups, tg, seg_g, threshold=threshold)
     return grf_io.build_foot_loads(rec, assignment, threshold=threshold)
+
+
+MAX_MEDIAN_COP_TO_FOOT_M = 0.5
+"""The measured COP of a loaded foot lies, over its loaded frames, a median of at most this from
+the foot's heel-MTP segment (real recordings: a few cm; ``test_pipeline``'s bound is 4 cm)."""
+
+
+def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    ab = b - a
+    t = np.clip(np.sum((p - a) * ab, -1) / np.maximum(np.sum(ab * ab, -1), 1e-12), 0.0, 1.0)
+    return np.linalg.norm(p - (a + t[..., None] * ab), axis=-1)
+
+
+def _check_cop_near_feet(path: Path, model: BodyModel, q: np.ndarray, loads: grf_io.FootLoads) -> None:
+    """Refuses forces whose COP is not under the feet of the kinematics: COP in millimetres, a
+    GRF file of another trial, another lab frame (:data:`MAX_MEDIAN_COP_TO_FOOT_M`)."""
+    loaded = loads.loaded & loads.measured[:, None]
+    if loaded.sum() < 3:
+        return
+    segs = foot_segments_sequence(model, q)  # (T, 2, 2, 3): heel, MTP per foot
+    cop = np.nan_to_num(loads.cop)
+    d = _segment_distance(cop, segs[:, :, 0], segs[:, :, 1])[loaded]
+    med = float(np.median(d))
+    if med <= MAX_MEDIAN_COP_TO_FOOT_M:
+        return
+    in_m = float(np.median(_segment_distance(cop / 1000.0, segs[:, :, 0], segs[:, :, 1])[loaded]))
+    hint = ("in millimetres? (divided by 1000 it lies a median "
+            f"{100 * in_m:.1f} cm from the foot)") if in_m <= MAX_MEDIAN_COP_TO_FOOT_M else (
+            "from another trial, or in another lab frame than the kinematics?")
+    raise InputError(
+        f"the centre of pressure lies a median {med:.3g} m from the loaded foot over {int(loaded.sum())} "
+        f"foot-frames (at most {MAX_MEDIAN_COP_TO_FOOT_M:g} m in a real recording): COP {hint}",
+        str(path),
+    )
 
 
 def chi_from_loads(loads: grf_io.FootLoads) -> np.ndarray:
@@ -498,6 +615,7 @@ def import_trial(
     # below the contact threshold), so compare-id sees exactly what OpenSim's ID tool sees.
     exact = measured_foot_loads(files, model, raw, RAW_LOAD_THRESHOLD_N)
     at_raw = grf_io.resample_loads(exact, raw.time)
+    _check_cop_near_feet(files.grf, model, q, at_kin)
     chi = chi_from_loads(at_kin)
     contact = at_kin.loaded.copy()
     measured = np.repeat(at_kin.measured[:, None], 2, axis=1)

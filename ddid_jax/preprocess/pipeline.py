@@ -46,6 +46,7 @@ import jax.monitoring
 import numpy as np
 
 from ddid_jax.config import require_x64
+from ddid_jax.errors import InputError
 from ddid_jax.io.database import MotionDatabase, update_database
 from ddid_jax.io.records import TrialRecord
 from ddid_jax.model.build import BodyModel
@@ -164,6 +165,8 @@ def preprocess_database(
     stage = {"checks": 0.0, "bsp": 0.0, "reconcile": 0.0}
     t_start = time.perf_counter()
     with compile_timer() as compiled, MotionDatabase(path) as db:
+        if not db.trial_names():
+            raise InputError("holds no trial to preprocess; import some first (ddid import)", path)
         for key in db.subject_keys():
             subject = db.subject(key)
             model: BodyModel = subject.body_model()

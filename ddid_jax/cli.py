@@ -47,6 +47,17 @@ def cmd_import(args: argparse.Namespace) -> int:
                         "model and .mot files)")
     cutoff = "auto" if args.cutoff_hz is None else (None if args.cutoff_hz <= 0 else args.cutoff_hz)
     opts = ImportOptions(fps=args.fps, cutoff_hz=cutoff, derivatives=args.derivatives)
+    import dataclasses
+
+    from ddid_jax.io.journal import Journal, file_identity
+
+    journal = Journal(db, "import", {"dir": str(Path(args.dir).resolve()), "options": dataclasses.asdict(opts),
+                                     "overwrite": bool(args.overwrite), "db": file_identity(db)}, resume=args.resume)
+    if journal.stale and not args.resume:
+        con.print("an interrupted import's checkpoints were discarded (pass --resume to continue one)")
+    elif journal.stale:
+        con.print("--resume: the checkpoints beside the database are of other work (other files, options or "
+                  "database); starting over")
     with Progress(console=con, transient=True) as prog:
         task = prog.add_task("importing", total=len(trials))
 
@@ -54,6 +65,8 @@ def cmd_import(args: argparse.Namespace) -> int:
             prog.advance(task)
             if err:
                 con.print(f"skipped {tf.name}: {err}")
+            elif rep.get("resumed"):
+                con.print(f"resumed {tf.name}: imported before the interruption")
             elif not rep["force_plates"]:
                 con.print(
                     f"imported {tf.name}: {tf.category}, {rep['frames']} frames at {rep['fps']:g} fps "
@@ -70,8 +83,9 @@ def cmd_import(args: argparse.Namespace) -> int:
                     f"(file {rep['raw_fps']:.4g} Hz, low-pass {rep['cutoff_hz']} Hz), plates {plates}{flag}"
                 )
 
-        subjects, records, failed = import_trials(trials, opts, on_result=report)
+        subjects, records, failed = import_trials(trials, opts, on_result=report, journal=journal)
     if not records:
+        journal.finish()
         why = [f"{name}: {reason}" for name, reason in [*skipped, *failed]]
         more = f" (and {len(why) - 2} more above)" if len(why) > 2 else ""
         raise DDIDError("no trial could be imported, the database was not written: " + "; ".join(why[:2]) + more)
@@ -79,7 +93,9 @@ def cmd_import(args: argparse.Namespace) -> int:
         update_database(db, subjects=subjects, trials=records, replace=True)
     else:
         write_database(db, subjects, records, overwrite=True)
-    con.print(f"{len(records)} trial(s) imported into {db}; {len(failed) + len(skipped)} skipped")
+    journal.finish()
+    con.print(f"{len(records)} trial(s) imported into {db}; {len(failed) + len(skipped)} skipped"
+              + (f" ({journal.resumed} taken from the interrupted run)" if journal.resumed else ""))
     return 0
 
 
@@ -105,12 +121,18 @@ def cmd_compare_id(args: argparse.Namespace) -> int:
             f"({worst[1].rmse_n_m:.3g} {'N' if worst[0].endswith(('_tx', '_ty', '_tz')) else 'N m'})"
         )
 
+    if args.json:
+        from ddid_jax.estimate import check_output_path
+
+        check_output_path(args.json, "JSON")
     with MotionDatabase(args.db) as db:
         result = compare_database(db, trim_s=args.trim_s, on_trial=show)
     if not result["trials"]:
         raise DDIDError(f"{args.db}: no trial has an OpenSim ID output to compare with")
     if args.json:
-        Path(args.json).write_text(json.dumps(result, indent=1))
+        from ddid_jax.evaluation.protocols import write_json_atomic
+
+        write_json_atomic(args.json, result)  # strict JSON: NaN -> null
         con.print(f"wrote {args.json}")
     return 0
 
@@ -118,10 +140,22 @@ def cmd_compare_id(args: argparse.Namespace) -> int:
 def cmd_preprocess(args: argparse.Namespace) -> int:
     from ddid_jax.preprocess.pipeline import preprocess_database
 
+    from ddid_jax.io.journal import Journal
+
+    from ddid_jax.estimate import check_output_path
+
     con = _console()
-    result = preprocess_database(args.db, on_event=con.print)
     if args.json:
-        Path(args.json).write_text(json.dumps(result, indent=1))
+        check_output_path(args.json, "JSON")  # before the work: a bad place would lose it
+    try:
+        result = preprocess_database(args.db, on_event=con.print, resume=args.resume)
+    except DDIDError:
+        Journal.discard(args.db, "preprocess")
+        raise
+    if args.json:
+        from ddid_jax.evaluation.protocols import write_json_atomic
+
+        write_json_atomic(args.json, result)  # strict JSON: NaN -> null
         con.print(f"wrote {args.json}")
     con.print(f"preprocessed {len(result['trials'])} trial(s) in {result['timing_s']['total']:.1f} s; results stored in {args.db}")
     return 0
@@ -180,7 +214,10 @@ def _solve_result_file(path: Path, out, meta: dict) -> None:
 def cmd_solve(args: argparse.Namespace) -> int:
     from ddid_jax.evaluation.protocols import Evaluation, check_methods
 
+    from ddid_jax.estimate import check_output_path
+
     con = _console()
+    check_output_path(args.out, "result")  # before the work
     method = check_methods([args.method])[0]
     protocol = {"trial": "leave-trial-out", "subject": "leave-subject-out", "category": "leave-category-out"}[args.exclude]
     with Evaluation(args.db, protocol, labels=args.labels, on_event=lambda e: con.print(e.message)) as ev:
@@ -236,7 +273,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         result = evaluate(
             args.db, protocol, methods, test_db=args.test_db, trials=trials, labels=args.labels,
             on_event=show, json_path=args.json, report_dir=args.report,
-            command=getattr(args, "command_line", None),
+            command=getattr(args, "command_line", None), resume=args.resume,
         )
     for m, d in result["methods"].items():
         o = d["overall"]
@@ -498,6 +535,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--cutoff-hz", type=float, default=None, help="low-pass cutoff for coordinates; <=0 for none; default per category")
     s.add_argument("--derivatives", choices=["spline", "paper"], default="spline")
     s.add_argument("--overwrite", action="store_true", help="replace the database instead of adding to it")
+    s.add_argument("--resume", action="store_true",
+                   help="continue an interrupted import: trials it finished are taken from its checkpoints")
     s.set_defaults(func=cmd_import)
 
     s = sub.add_parser("list", help="one line per trial: DATASET/SUBJECT/TRIAL category frames fps")
@@ -513,6 +552,8 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("preprocess", help="time alignment, segment parameters (Eq. 4), contact reconciliation (Eq. 5)")
     s.add_argument("--db", required=True)
     s.add_argument("--json", help="write the per-subject / per-trial summary here")
+    s.add_argument("--resume", action="store_true",
+                   help="continue an interrupted preprocess: subjects it finished are taken from its checkpoints")
     s.set_defaults(func=cmd_preprocess)
 
     s = sub.add_parser("solve", help="data-driven inverse dynamics (or a baseline) of one database trial")
@@ -535,6 +576,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--report", help="folder for the per-trial figures and report.md")
     s.add_argument("--trials", help="comma-separated DATASET/SUBJECT/TRIAL names (default: every test trial)")
     s.add_argument("--labels", choices=["ground-truth", "kinematic"], default="ground-truth")
+    s.add_argument("--resume", action="store_true",
+                   help="continue an interrupted evaluation: the trials its --json holds are not solved again")
     s.set_defaults(func=cmd_evaluate)
 
     s = sub.add_parser("estimate", help="forces and torques of your own recording from a model and its kinematics alone")
@@ -610,7 +653,12 @@ def main(argv: list[str] | None = None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     except KeyboardInterrupt:
-        print("ddid: interrupted; nothing was written", file=sys.stderr)
+        print({"import": "ddid: interrupted; the database was left as it was (run it again with --resume to continue "
+                         "from the trials it finished)",
+               "preprocess": "ddid: interrupted; the database was left as it was (run it again with --resume to "
+                             "continue from the subjects it finished)",
+               "evaluate": "ddid: interrupted; the JSON holds the trials finished so far (run it again with --resume "
+                           "to continue)"}.get(args.command, "ddid: interrupted; nothing was written"), file=sys.stderr)
         return 130
 
 

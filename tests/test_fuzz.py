@@ -128,6 +128,18 @@ def _z_up(h, lab, x):
     return h, lab, x
 
 
+def _negated(h, lab, x):
+    for c in _cols(lab, "ground_force_vx", "ground_force_vy", "ground_force_vz", "1_ground_force_vx",
+                   "1_ground_force_vy", "1_ground_force_vz"):
+        x[:, c] *= -1.0
+    return h, lab, x
+
+
+def _drop_left_point(h, lab, x):
+    keep = [i for i, n in enumerate(lab) if not n.startswith("1_ground_force_p")]
+    return h, [lab[i] for i in keep], x[:, keep]
+
+
 def _grf_nan(h, lab, x):
     x[200:260, lab.index("ground_force_vy")] = np.nan
     return h, lab, x
@@ -176,6 +188,9 @@ IMPORT_CASES = {
     "kinematics_binary": (lambda r: (r / "Fz/s1/walk_ik.mot").write_bytes(bytes(range(256)) * 20), ("walk_ik.mot",)),
     "grf_cop_in_mm": (lambda r: _edit(r / "Fz/s1/walk_grf.mot", _cop_mm), ("walk_grf.mot", "millimetres")),
     "grf_z_up": (lambda r: _edit(r / "Fz/s1/walk_grf.mot", _z_up), ("walk_grf.mot", "z-up")),
+    "grf_plate_reaction_sign": (lambda r: _edit(r / "Fz/s1/walk_grf.mot", _negated), ("walk_grf.mot", "points down")),
+    "grf_missing_named_columns": (lambda r: _edit(r / "Fz/s1/walk_grf.mot", _drop_left_point),
+                                  ("walk_grf.mot", "1_ground_force_p")),
     "grf_nan": (lambda r: _edit(r / "Fz/s1/walk_grf.mot", _grf_nan), ("walk_grf.mot", "nan")),
     "grf_truncated": (lambda r: _truncate(r / "Fz/s1/walk_grf.mot", 0.002), ("walk_grf.mot",)),
     "grf_zero_rows": (lambda r: _edit(r / "Fz/s1/walk_grf.mot", lambda h, lab, x: (h, lab, x[:0])),
@@ -335,6 +350,14 @@ def test_trial_commands_refuse_an_unknown_trial(small_db, tmp_path, capsys, comm
     shutil.copyfile(small_db, db)
     _refused(capsys, _db_argv(command, db, tmp_path, trial="SyntheticValid/s9/nope"), tmp_path,
              ("SyntheticValid/s9/nope", "no trial"))
+
+
+@pytest.mark.parametrize("command", ["preprocess", "evaluate", "solve", "edit", "filter"])
+def test_output_in_a_missing_folder_is_refused_before_any_work(small_db, tmp_path, capsys, command):
+    db = tmp_path / "db.h5"
+    shutil.copyfile(small_db, db)
+    argv = _db_argv(command, db, tmp_path / "nowhere")
+    _refused(capsys, argv, tmp_path, ("nowhere",))
 
 
 def test_evaluate_refuses_unknown_trials_and_methods(small_db, tmp_path, capsys):

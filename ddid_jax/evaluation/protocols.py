@@ -56,7 +56,6 @@ import json
 import math
 import os
 import time
-import uuid
 from pathlib import Path
 from typing import Any, Callable, Literal, NamedTuple, Sequence
 
@@ -787,7 +786,9 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
     p = Path(path)
     if not p.parent.is_dir():
         raise InputError(f"folder {str(p.parent)!r} does not exist", p)
-    tmp = p.with_name(f".{p.name}.{uuid.uuid4().hex[:12]}.tmp")
+    from ddid_jax.io.database import temporary_sibling
+
+    tmp = temporary_sibling(p)
     try:
         with open(tmp, "w") as fh:
             fh.write(text)
@@ -817,6 +818,7 @@ def evaluate(
     json_path: str | os.PathLike | None = None,
     command: str | None = None,
     report_dir: str | os.PathLike | None = None,
+    resume: bool = False,
 ) -> dict[str, Any]:
     """Every method on every test trial under ``protocol``; the DESIGN.md JSON dict.
 
@@ -826,8 +828,15 @@ def evaluate(
     are undefined (no frame to average) are None in the JSON. With ``json_path`` the dict is
     written after every trial (``"complete": false`` until the end); with ``report_dir`` the
     Fig. 7-style figure of each trial and ``report.md`` are written as trials finish.
+
+    With ``resume`` (and ``json_path``), the trials that an interrupted evaluation of the same
+    databases, protocol, labels, methods and trials finished are taken from its JSON instead
+    of being solved again (:func:`resumable_records`); the rest is solved as usual, so the
+    result equals an uninterrupted run's apart from timings.
     """
     names = check_methods(methods)
+    if resume and json_path is None:
+        raise InputError("--resume continues the evaluation in --json; give the JSON file")
     say = on_event or (lambda e: None)
     if report_dir is not None:
         from ddid_jax.evaluation import report as report_mod
@@ -846,9 +855,18 @@ def evaluate(
             "complete": False,
             "methods": {m: {"overall": {}, "per_trial": {}} for m in names},
         }
-        if any(METHODS[m].needs_prior for m in names):
+        done = resumable_records(json_path, result) if resume and json_path is not None else {}
+        if done:
+            say(EvalEvent("prior", f"--resume: {len(done)} of {len(tests)} trial(s) taken from {json_path}"))
+        if any(METHODS[m].needs_prior for m in names) and len(done) < len(tests):
             ev.prior_database()
         for i, name in enumerate(tests):
+            if name in done:
+                for m in names:
+                    result["methods"][m]["per_trial"][name] = done[name][m]
+                    result["methods"][m].update(summarize(result["methods"][m]["per_trial"]))
+                result["complete"] = i == len(tests) - 1
+                continue
             outcomes = []
             for m in names:
                 say(EvalEvent("start", f"{name}: {m}", name, m, i, len(tests)))
@@ -867,6 +885,40 @@ def evaluate(
                 write_json_atomic(json_path, result)
             say(EvalEvent("trial", f"{name} done", name, None, i + 1, len(tests)))
     return _json_safe(result)
+
+
+def resumable_records(json_path: str | os.PathLike, result: dict[str, Any]) -> dict[str, dict[str, dict]]:
+    """``{trial: {method: record}}`` of the trials an interrupted evaluation finished, from its
+    JSON: every method of ``result`` has a record of the trial there.
+
+    The JSON must be of the same evaluation as ``result`` (databases, protocol, labels, test
+    trials and methods); a missing file resumes nothing.
+
+    Raises:
+        InputError: naming the JSON, when it is not an evaluation's JSON or is of another one.
+    """
+    p = Path(json_path)
+    if not p.exists():
+        return {}
+    try:
+        old = json.loads(p.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise InputError(f"--resume: cannot be read as an evaluation's JSON ({exc})", str(p)) from None
+    if not isinstance(old, dict) or not isinstance(old.get("methods"), dict):
+        raise InputError("--resume: is not an evaluation's JSON (no 'methods')", str(p))
+    for k in ("protocol", "labels", "db", "test_db", "trials"):
+        if old.get(k) != result[k]:
+            raise InputError(f"--resume: is of another evaluation ({k} {old.get(k)!r}, this run's {result[k]!r}); "
+                             "give another --json or leave --resume out", str(p))
+    if sorted(old["methods"]) != sorted(result["methods"]):
+        raise InputError(f"--resume: is of another evaluation (methods {sorted(old['methods'])}, this run's "
+                         f"{sorted(result['methods'])})", str(p))
+    done: dict[str, dict[str, dict]] = {}
+    for name in result["trials"]:
+        recs = {m: (old["methods"][m].get("per_trial") or {}).get(name) for m in result["methods"]}
+        if all(isinstance(r, dict) for r in recs.values()):
+            done[name] = recs
+    return done
 
 
 def outcome_line(out: TrialOutcome) -> str:

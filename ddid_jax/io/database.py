@@ -209,12 +209,47 @@ def _fsync_path(path: Path, *, directory: bool = False) -> None:
         os.close(fd)
 
 
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):
+        return True
+    return True
+
+
+def temporary_sibling(path: Path) -> Path:
+    """A new temporary name beside ``path`` (``.NAME.PID-RANDOM.tmp``) for an atomic write.
+
+    A process killed mid-write (``kill -9``, a power cut) leaves its temporary file behind; the
+    ones beside ``path`` whose writing process is gone are removed here, so they do not pile up.
+    """
+    path = Path(path)
+    prefix = f".{path.name}."
+    try:
+        for old in path.parent.glob(f"{glob_escape(prefix)}*.tmp"):
+            pid = old.name[len(prefix):-len(".tmp")].partition("-")[0]
+            if pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
+                old.unlink(missing_ok=True)
+    except OSError:
+        pass
+    return path.with_name(f"{prefix}{os.getpid()}-{uuid.uuid4().hex[:12]}.tmp")
+
+
+def glob_escape(text: str) -> str:
+    """``text`` with glob's special characters escaped."""
+    import glob
+
+    return glob.escape(text)
+
+
 def atomic_write(path: Path, fill: Callable[[h5py.File], None]) -> None:
     """Writes a new HDF5 file with ``fill`` into a temporary sibling, then replaces ``path``.
 
     On any exception the temporary file is removed and ``path`` is left as it was.
     """
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:12]}.tmp")
+    tmp = temporary_sibling(path)
     try:
         with h5py.File(tmp, "x") as f:
             fill(f)

@@ -707,21 +707,43 @@ class ModelCache:
         return self._models[key]
 
 
+def _trial_files_identity(tf: TrialFiles) -> list:
+    from ddid_jax.io.journal import file_identity
+
+    return [file_identity(p) for p in (tf.model, tf.kinematics, tf.grf, tf.external_loads, tf.reference_id, tf.id_setup)]
+
+
 def import_trials(
     trials: Iterable[TrialFiles],
     options: ImportOptions = ImportOptions(),
     on_result: Callable[[TrialFiles, TrialRecord | None, dict | None, str | None], None] | None = None,
+    journal=None,
 ) -> tuple[list[SubjectRecord], list[TrialRecord], list[tuple[str, str]]]:
-    """Import trials; a trial that fails is skipped with its one-line reason (never half-written)."""
+    """Import trials; a trial that fails is skipped with its one-line reason (never half-written).
+
+    With a :class:`ddid_jax.io.journal.Journal`, each imported trial is kept there as it
+    finishes, and a trial the journal already holds (from an interrupted run, made from the same
+    files) is taken from it instead of being imported again (its report says ``resumed``)."""
     cache = ModelCache()
     subjects: dict[str, SubjectRecord] = {}
     records: list[TrialRecord] = []
     failed: list[tuple[str, str]] = []
     for tf in trials:
+        ident = _trial_files_identity(tf)
+        if journal is not None and tf.name in journal and journal.get(tf.name)[0] == ident:
+            _, rec, subject, rep = journal.get(tf.name)
+            subjects.setdefault(tf.subject, subject)
+            records.append(rec)
+            if on_result:
+                on_result(tf, rec, {**rep, "resumed": True}, None)
+            continue
         try:
             model = cache.get(tf.model)
             rec, rep = import_trial(tf, model, options)
-            subjects.setdefault(tf.subject, subject_record(tf, model))
+            subject = subject_record(tf, model)
+            subjects.setdefault(tf.subject, subject)
+            if journal is not None:
+                journal.save(tf.name, (ident, rec, subject, rep))
         except (InputError, ModelError) as exc:
             failed.append((tf.name, str(exc)))
             if on_result:

@@ -155,8 +155,14 @@ def preprocess_database(
     *,
     write: bool = True,
     on_event: Callable[[str], None] | None = None,
+    resume: bool = False,
 ) -> dict:
-    """Run the pipeline on every subject of the database; returns the DESIGN.md summary dict."""
+    """Run the pipeline on every subject of the database; returns the DESIGN.md summary dict.
+
+    With ``write`` each finished subject is kept in a journal beside the database
+    (:class:`ddid_jax.io.journal.Journal`) until the database is rewritten at the end, so an
+    interrupted run leaves the database as it was; ``resume`` takes the subjects an interrupted
+    run of the same database and configuration finished from that journal."""
     require_x64("ddid preprocess")
     say = on_event or (lambda msg: None)
     out: dict = {"subjects": {}, "trials": {}, "skipped": {}, "timing_s": {}}
@@ -164,10 +170,19 @@ def preprocess_database(
     subject_attrs: dict[str, dict] = {}
     stage = {"checks": 0.0, "bsp": 0.0, "reconcile": 0.0}
     t_start = time.perf_counter()
+    journal = None
+    if write:
+        from ddid_jax.io.journal import Journal, file_identity
+
+        journal = Journal(path, "preprocess", {"db": file_identity(path), "config": repr(config)}, resume=resume)
+        if journal.stale:
+            say("an interrupted preprocess's checkpoints were discarded"
+                + (" (they are of another database or configuration)" if resume else " (pass --resume to continue one)"))
     with compile_timer() as compiled, MotionDatabase(path) as db:
         if not db.trial_names():
             raise InputError("holds no trial to preprocess; import some first (ddid import)", path)
-        for key in db.subject_keys():
+
+        def one_subject(key: str) -> None:
             subject = db.subject(key)
             model: BodyModel = subject.body_model()
             trials = []
@@ -189,7 +204,7 @@ def preprocess_database(
                     "skipped": "no trial with force plates: nothing to fit or reconcile",
                 }
                 say(f"{key}: skipped: no trial with force plates: nothing to fit or reconcile")
-                continue
+                return
             # 1. checks and alignment
             t0 = time.perf_counter()
             tc = {t.name: checks.check_trial(model, t, config.checks, mass_kg=subject.mass_kg) for t in trials}
@@ -297,6 +312,27 @@ def preprocess_database(
                     f"force change {entry['force_change_pct_bw']:.2f} % BW"
                 )
             stage["reconcile"] += time.perf_counter() - t0
+
+        for key in db.subject_keys():
+            if journal is not None and key in journal:
+                unit = journal.get(key)
+                out["subjects"][key] = unit["subject"]
+                for part in ("trials", "skipped"):
+                    out[part].update(unit[part])
+                derived.update(unit["derived"])
+                if unit["attrs"] is not None:
+                    subject_attrs[key] = unit["attrs"]
+                say(f"{key}: resumed: preprocessed before the interruption")
+                continue
+            seen = {k: set(v) for k, v in (("trials", out["trials"]), ("skipped", out["skipped"]), ("derived", derived))}
+            one_subject(key)
+            if journal is not None:
+                journal.save(key, {
+                    "subject": out["subjects"].get(key), "attrs": subject_attrs.get(key),
+                    "trials": {n: v for n, v in out["trials"].items() if n not in seen["trials"]},
+                    "skipped": {n: v for n, v in out["skipped"].items() if n not in seen["skipped"]},
+                    "derived": {n: v for n, v in derived.items() if n not in seen["derived"]},
+                })
     total = time.perf_counter() - t_start
     out["timing_s"] = {"total": total, "compile": compiled["s"], "run": total - compiled["s"],
                        **{f"stage_{k}": v for k, v in stage.items()}}
@@ -308,6 +344,7 @@ def preprocess_database(
                     "timing_s": out["timing_s"]}
             subject_attrs.setdefault(key, {})["preprocess_summary_json"] = json.dumps(part)
         update_database(path, derived=derived, subject_attrs=subject_attrs)
+        journal.finish()
     return out
 
 

@@ -66,6 +66,7 @@ __all__ = [
     "contact_point_kinematics",
     "contact_points_world",
     "distance_outside_polygon",
+    "project_onto_polygon",
     "floor_height_from_kinematics",
     "friction_basis",
     "kinematic_contact_detail",
@@ -149,6 +150,39 @@ def distance_outside_polygon(p: Float[np.ndarray, " 2"], pts: Float[np.ndarray, 
     ab = b - a
     u = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-30), 0.0, 1.0)
     return float(np.min(np.linalg.norm(p - (a + u[:, None] * ab), axis=1)))
+
+
+def project_onto_polygon(p: Float[Array, " 2"], pts: Float[Array, "M 2"]) -> Float[Array, " 2"]:
+    """The point of the convex hull of ``pts`` (a foot's support polygon) nearest the 2-D point
+    ``p``: ``p`` itself inside or on it. Pure JAX (differentiable almost everywhere; vmap it).
+
+    Inside: ``p`` lies in one of the triangles of three of the points (they cover the hull).
+    Outside: the nearest point of the hull lies on one of its edges, and every segment between
+    two of the points lies in the hull, so the nearest point over all those segments is it.
+    """
+    import itertools
+
+    m = pts.shape[0]
+    inside = jnp.zeros((), bool)
+    for i, j, k in itertools.combinations(range(m), 3):
+        a, b, c = pts[i], pts[j], pts[k]
+        det = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+        ok = jnp.abs(det) > 1e-12
+        safe = jnp.where(ok, det, 1.0)
+        l1 = ((b[0] - p[0]) * (c[1] - p[1]) - (b[1] - p[1]) * (c[0] - p[0])) / safe
+        l2 = ((c[0] - p[0]) * (a[1] - p[1]) - (c[1] - p[1]) * (a[0] - p[0])) / safe
+        l3 = 1.0 - l1 - l2
+        inside = inside | (ok & (l1 >= 0) & (l2 >= 0) & (l3 >= 0))
+    best = pts[0]
+    best_d = jnp.sum((p - pts[0]) ** 2)
+    for i, j in itertools.combinations(range(m), 2):
+        a, ab = pts[i], pts[j] - pts[i]
+        u = jnp.clip(jnp.dot(p - a, ab) / jnp.maximum(jnp.dot(ab, ab), 1e-30), 0.0, 1.0)
+        x = a + u * ab
+        d = jnp.sum((p - x) ** 2)
+        best = jnp.where(d < best_d, x, best)
+        best_d = jnp.minimum(d, best_d)
+    return jnp.where(inside, p, best)
 
 
 @jax.jit

@@ -40,7 +40,7 @@ import ddid_jax
 
 ddid_jax.configure()  # XLA flags, worker pinning, compilation cache
 
-from ddid_jax.evaluation.metrics import METRIC_KEYS
+from ddid_jax.evaluation.metrics import MEDIAN_KEYS, METRIC_KEYS
 from ddid_jax.evaluation.protocols import CATEGORY_GROUPS
 from ddid_jax.evaluation.report import TITLES
 
@@ -386,13 +386,27 @@ def metric_tables(result: dict, metrics: Sequence[str] = METRIC_KEYS, methods: S
         lines += [f"{heading} {GROUP_NAMES.get(g, g)} ({g}; {n} trial(s))", ""]
         lines += table([(m, method_group(result, m, g)) for m in methods], "method", metrics, extra=("trials", "failed"))
         lines.append("")
+        med = [f"{k}_median" for k in metrics if f"{k}_median" in MEDIAN_KEYS]
+        rows = [(m, method_group(result, m, g)) for m in methods]
+        if med and any(d is not None and d.get(med[0]) is not None for _, d in rows):
+            lines += ["Medians over each trial's frames (mean over trials):", ""]
+            lines += table(rows, "method", med, extra=())
+            lines.append("")
     return lines
 
 
 def headline_table(result: dict | None, groups: Sequence[str] = NEAR_CATEGORIES,
                    methods: Sequence[str] = ("ddid",) + BASELINES, metrics: Sequence[str] = HEADLINE_METRICS) -> list[str]:
-    """Rows (category, method); a method absent from ``result`` is a 'not run' row."""
-    head = ["motion", "method", *[TITLES.get(k, k) for k in metrics], "trials"]
+    """Rows (category, method); a method absent from ``result`` is a 'not run' row. Each cell is
+    the mean over trials, with the mean of the trials' medians over frames in brackets where the
+    results have them (:data:`ddid_jax.evaluation.metrics.MEDIAN_KEYS`)."""
+    head = ["motion", "method", *[TITLES.get(k, k) + (" (median)" if f"{k}_median" in MEDIAN_KEYS else "") for k in metrics],
+            "trials"]
+
+    def cell(d: dict, k: str) -> str:
+        med = d.get(f"{k}_median")
+        return fmt(d.get(k)) + (f" ({fmt(med)})" if med is not None else "")
+
     out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for g in groups:
         for m in methods:
@@ -402,7 +416,7 @@ def headline_table(result: dict | None, groups: Sequence[str] = NEAR_CATEGORIES,
                 why = "not run" if result is None or m not in result.get("methods", {}) else f"no {label} trial"
                 out.append(f"| {label} | {m} | {why} |" + " |" * (len(head) - 3))
                 continue
-            out.append("| " + " | ".join([label, m, *[fmt(d.get(k)) for k in metrics], fmt(d.get("trials"))]) + " |")
+            out.append("| " + " | ".join([label, m, *[cell(d, k) for k in metrics], fmt(d.get("trials"))]) + " |")
     return out
 
 

@@ -98,10 +98,13 @@ def synthetic(setup):
     truth = np.zeros((T, 2, 6))
     for t in range(T):
         d = host.frame(t)
-        heel, toe = host.point(d, model.feet[0].heel), host.point(d, model.feet[0].toe)
-        mid = 0.5 * (heel + toe)
+        pts = np.array([host.point(d, bp) for bp in model.feet[0].contact_points])
+        # a COP well inside the right foot's support polygon (a convex combination of its points)
+        w = np.full(len(pts), 0.5 / len(pts))
+        w[(t // 10) % len(pts)] += 0.5
+        inner = w @ pts
         force = np.array([[0.08 * np.sin(0.1 * t), 1.0 + 0.2 * np.cos(0.05 * t), -0.03], [0, 0, 0]]) * bw
-        cop = np.array([[mid[0] + 0.04, h[0], mid[2] - 0.02], [0.0, h[1], 0.0]])
+        cop = np.array([[inner[0], h[0], inner[2]], [0.0, h[1], 0.0]])
         tz = np.array([2.0 * np.sin(0.07 * t), 0.0])
         qdd[t] = host.consistent_qdd(t, trial.qdd[t], force, cop, tz)
         truth[t] = np.concatenate([force, cop[:, [0]], cop[:, [2]], tz[:, None]], axis=1)
@@ -140,9 +143,10 @@ def test_double_support_split_by_ankle_distance(setup, synthetic):
     model, trial, _ = setup
     qdd, truth, host = synthetic
     T = trial.q.shape[0]
-    res = solve_ko_badler(model, trial.q, trial.qd, qdd, np.ones((T, 2), bool), trial.cop_height)
+    # unbounded (the original): the second foot's COP may leave its polygon, but the total
+    # wrench is reproduced exactly
+    res = solve_ko_badler(model, trial.q, trial.qd, qdd, np.ones((T, 2), bool), trial.cop_height, bound_cop=False)
     chi, share = np.asarray(res.chi), np.asarray(res.share)
-    # the total wrench is still reproduced exactly
     np.testing.assert_allclose(np.asarray(res.root_residual), 0.0, atol=GEN_TOL)
     np.testing.assert_allclose(chi[:, :, :3].sum(axis=1), truth[:, 0, :3], atol=FORCE_TOL_N)
     ankles = ankle_body_ids(model)
@@ -159,6 +163,39 @@ def test_double_support_split_by_ankle_distance(setup, synthetic):
         np.testing.assert_allclose(np.asarray(res.tau[t]), ref[list(model.actuated_index)], atol=GEN_TOL)
 
 
+def test_the_cop_stays_on_the_foot(setup, synthetic):
+    """A contact whose COP lies outside the foot: bounded, the COP is moved onto the support
+    polygon and the moment it cannot carry is left at the root; unbounded (``bound_cop=False``),
+    the original recovers the COP off the foot and leaves no root residual."""
+    model, trial, host = setup
+    T = trial.q.shape[0]
+    bw = model.mass * 9.80665
+    h = trial.cop_height
+    t = T // 3
+    d = host.frame(t)
+    pts = np.array([host.point(d, bp) for bp in model.feet[0].contact_points])
+    far = pts.mean(0) + np.array([0.0, 0.0, 0.25])  # 25 cm beside the foot
+    force = np.array([[0.02, 0.6, 0.0], [0, 0, 0]]) * bw
+    cop = np.array([[far[0], h[0], far[2]], [0.0, h[1], 0.0]])
+    qdd = trial.qdd.copy()
+    qdd[t] = host.consistent_qdd(t, trial.qdd[t], force, cop, np.zeros(2))
+    contact = np.tile([True, False], (T, 1))
+    free = solve_ko_badler(model, trial.q, trial.qd, qdd, contact, h, bound_cop=False)
+    np.testing.assert_allclose(np.asarray(free.chi)[t, 0, 3:5], [far[0], far[2]], atol=1e-9)
+    np.testing.assert_allclose(np.asarray(free.root_residual)[t], 0.0, atol=GEN_TOL)
+    res = solve_ko_badler(model, trial.q, trial.qd, qdd, contact, h)
+    chi = np.asarray(res.chi)[t]
+    assert C.distance_outside_polygon(chi[0, 3:5], pts[:, [0, 2]]) < 1e-12
+    np.testing.assert_allclose(chi[0, :3], force[0], atol=FORCE_TOL_N)  # the force is the motion's
+    rr = np.asarray(res.root_residual)[t]
+    assert np.abs(rr).max() > 10.0  # N m: the moment the foot cannot carry
+    # torques and root residual = inverse dynamics with that contact (MuJoCo C reference)
+    synth = type(host)(model, trial.q, trial.qd, qdd)
+    ref = synth.generalized(t, chi[:, :3], _cop3(chi, h), chi[:, 5])
+    np.testing.assert_allclose(rr, ref[list(model.root_index)], atol=GEN_TOL)
+    np.testing.assert_allclose(np.asarray(res.tau[t]), ref[list(model.actuated_index)], atol=GEN_TOL)
+
+
 def test_real_walk_contact_frames_are_consistent_and_flight_is_free(setup):
     model, trial, host = setup
     T = trial.q.shape[0]
@@ -166,7 +203,21 @@ def test_real_walk_contact_frames_are_consistent_and_flight_is_free(setup):
     res = solve_ko_badler(model, trial.q, trial.qd, trial.qdd, contact, trial.cop_height)
     rr = np.asarray(res.root_residual)
     assert contact.any(axis=1).all()  # treadmill walk: never in flight
-    np.testing.assert_allclose(rr, 0.0, atol=GEN_TOL)
+    # every loaded foot's COP on its support polygon; where the unbounded balance put it there
+    # too, the root rows vanish
+    free = np.asarray(solve_ko_badler(model, trial.q, trial.qd, trial.qdd, contact, trial.cop_height,
+                                      bound_cop=False).chi)
+    chi = np.asarray(res.chi)
+    kept = np.ones(T, bool)
+    for t in range(T):
+        d = host.frame(t)
+        for k, foot in enumerate(model.feet):
+            if contact[t, k]:
+                pts = np.array([host.point(d, bp) for bp in foot.contact_points])[:, [0, 2]]
+                assert C.distance_outside_polygon(chi[t, k, 3:5], pts) < 1e-9, (t, k)
+                kept[t] &= C.distance_outside_polygon(free[t, k, 3:5], pts) < 1e-9
+    assert kept.any()
+    np.testing.assert_allclose(rr[kept], 0.0, atol=GEN_TOL)
     # the estimate is close to the plates where one foot carries the body (single support)
     single = contact.sum(axis=1) == 1
     est, gt = np.asarray(res.chi), trial.chi

@@ -148,6 +148,34 @@ def test_score_trial_combines_the_metrics():
     assert out["root_residual_support_pct_bw"] == pytest.approx(100 * 5.0 / BW)
 
 
+def test_medians_beside_the_means():
+    """Each error metric's median over the same frames: here most scored foot-frames are exact."""
+    T = 3
+    root = np.zeros((T, 6))
+    root[:, 4] = [5.0, 0.0, 50.0]
+    out = M.score_trial(EST, TAU_EST[:T], GT, TAU_GT[:T], MASK, MASS, _model(), root, 0.3)
+    assert set(M.MEDIAN_KEYS) <= set(out)
+    assert "friction_violation_frac_median" not in out and "seconds_per_frame_median" not in out
+    # scored foot-frames' |dF| = (5, 0, 10, 0, 0); loaded COP errors (5, 0, 0) cm
+    assert out["grf_err_n_per_kg_median"] == 0.0
+    assert out["cop_err_cm_median"] == 0.0
+    assert out["vgrf_rmse_pct_bw_median"] == 0.0
+    # per-frame torque RMS of the two scored frames: sqrt(5/3), sqrt(10/3)
+    assert out["tau_rmse_n_m_per_kg_median"] == pytest.approx(0.5 * (math.sqrt(5 / 3) + math.sqrt(10 / 3)) / MASS)
+    assert out["root_residual_pct_bw_median"] == pytest.approx(100 * 2.5 / BW)
+    # a wild frame carries the mean, not the median
+    n = 51
+    gt = np.tile(GT[:1], (n, 1, 1))
+    est = gt.copy()
+    est[:, 0, 3] += 0.01  # 1 cm everywhere ...
+    est[7, 0, 3] += 1.45  # ... and 146 cm once
+    mask = np.ones((n, 2), bool)
+    tau = np.zeros((n, 3))
+    out = M.score_trial(est, tau, gt, tau, mask, MASS, _model(), np.zeros((n, 6)), 0.3)
+    assert out["cop_err_cm"] == pytest.approx((50 * 1.0 + 146.0) / n)
+    assert out["cop_err_cm_median"] == pytest.approx(1.0)
+
+
 def test_score_trial_rejects_bad_shapes():
     root = np.zeros((3, 6))
     with pytest.raises(InputError, match="actuated"):

@@ -33,9 +33,17 @@ Per frame, from the kinematics and the contact labels only:
    is split like the force (``tau_k = s_k * rest``). In single support this is the unique exact
    solution (6 equations, 6 unknowns: ``F = f``, ``cop_x = c_x + (n_z + u_y f_x) / f_y``,
    ``cop_z = c_z + (u_y f_z - n_x) / f_y``, ``tau = n_y - u_z f_x + u_x f_z``), and in double
-   support the total wrench is reproduced exactly too, so the root residual of Eq. 3 vanishes in
-   every contact frame (unless the required vertical force is ~0, where no COP can carry the
-   moment: the COPs then stay at their nominal points).
+   support the total wrench is reproduced exactly too.
+   **The COP stays on the foot** (issue 14, "a fair Ko & Badler"): a COP that this balance puts
+   outside its foot's support polygon (the convex hull of the foot's contact points on the floor,
+   :func:`ddid_jax.contact.project_onto_polygon`) is moved to the polygon's nearest point, as a
+   careful implementer would: a foot cannot press outside itself. The free moment then balances
+   the y row with the moved COPs, and the part of the horizontal moment the moved COPs cannot
+   carry is left in the root residual of Eq. 3. Unbounded, the COP ran up to 145 cm off the foot
+   where the required vertical force is small (Hamner 2010 running), and the root residual
+   vanished in every contact frame; bounded, it vanishes where the balance's COP lies on the
+   foot. ``bound_cop=False`` gives the unbounded original. (A required vertical force of ~0 leaves
+   the COPs at their nominal points.)
 4. **Joint torques** by inverse dynamics with that contact (the actuated rows of Eq. 3).
 
 A foot without load gets zero force and free moment and its nominal point as COP (not the
@@ -54,6 +62,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from ddid_jax import dynamics
+from ddid_jax.contact import contact_points_world, project_onto_polygon
 from ddid_jax.dynamics.wrench import wrench_to_chi
 from ddid_jax.config import require_x64
 from ddid_jax.errors import InputError
@@ -122,8 +131,10 @@ def ko_badler_frame(
     qdd: Float[Array, " nc"],
     contact: Bool[Array, " 2"],
     cop_height: Float[Array, " 2"],
+    bound_cop: bool = True,
 ) -> KoBadlerResult:
-    """The Ko & Badler solution of one frame (pure JAX; vmap over frames)."""
+    """The Ko & Badler solution of one frame (pure JAX; vmap over frames); ``bound_cop=False``
+    leaves the COP where the moment balance puts it (the unbounded original, module doc step 3)."""
     m = model.mjx_model
     # M qdd + C + G without contact, as dynamics.inverse_dynamics computes it; the position
     # stage is kept for the Jacobians below instead of being run twice.
@@ -172,6 +183,11 @@ def ko_badler_frame(
     safe = jnp.where(ok, denom, 1.0)
     ux = u0x + jnp.where(ok, a * (bx - a @ u0x) / safe, 0.0)
     uz = u0z + jnp.where(ok, a * (bz - a @ u0z) / safe, 0.0)
+    if bound_cop:  # each COP onto its foot's support polygon; what it cannot carry stays at the root
+        pts = contact_points_world(model, q)[..., jnp.asarray([0, 2])]  # (2, M, 2)
+        free_cop = jnp.stack([com[0] + ux, com[2] + uz], axis=-1)  # (2, 2)
+        on = jax.vmap(project_onto_polygon)(free_cop, pts)
+        ux, uz = on[:, 0] - com[0], on[:, 1] - com[2]
     rest = n[1] - jnp.sum(uz * force[:, 0] - ux * force[:, 2])
     free_moment = share * rest
     cop = jnp.stack([com[0] + ux, cop_height, com[2] + uz], axis=-1)  # (2, 3)
@@ -196,8 +212,8 @@ def ko_badler_frame(
 
 
 @eqx.filter_jit
-def _solve(model, q, qd, qdd, contact, cop_height):
-    return jax.vmap(lambda a, b, c, k: ko_badler_frame(model, a, b, c, k, cop_height))(q, qd, qdd, contact)
+def _solve(model, q, qd, qdd, contact, cop_height, bound_cop):
+    return jax.vmap(lambda a, b, c, k: ko_badler_frame(model, a, b, c, k, cop_height, bound_cop))(q, qd, qdd, contact)
 
 
 def solve_ko_badler(
@@ -207,6 +223,8 @@ def solve_ko_badler(
     qdd: Float[Array, "T nc"],
     contact: Bool[Array, "T 2"],
     cop_height: Float[Array, " 2"],
+    *,
+    bound_cop: bool = True,
 ) -> KoBadlerResult:
     """Ko & Badler single-frame inverse dynamics of a clip (jitted once, vmapped over frames).
 
@@ -216,6 +234,8 @@ def solve_ko_badler(
         contact: (T, 2) contact labels per foot (r, l), e.g. from
             :func:`ddid_jax.contact.labels_from_kinematics`.
         cop_height: (2,) floor height under each foot (``TrialRecord.cop_height``), m.
+        bound_cop: keep each COP on its foot's support polygon (default; the remainder of the
+            moment is the root residual); False: the unbounded original (module doc, step 3).
 
     Inputs are checked on the host (shapes, finiteness) before tracing.
     """
@@ -238,4 +258,4 @@ def solve_ko_badler(
     for name, a in zip(("q", "qd", "qdd", "cop_height"), (*arrs, h)):
         if not np.isfinite(a).all():
             raise InputError(f"{name} has non-finite values")
-    return _solve(model, *(jnp.asarray(a) for a in arrs), jnp.asarray(c), jnp.asarray(h))
+    return _solve(model, *(jnp.asarray(a) for a in arrs), jnp.asarray(c), jnp.asarray(h), bool(bound_cop))

@@ -59,10 +59,12 @@ __all__ = [
     "FRICTION_MU",
     "FRICTION_TOL_N",
     "CONTACT_EPS_N",
+    "MEDIAN_KEYS",
     "METRIC_KEYS",
     "HKA_KEYWORDS",
     "body_weight",
     "cop_err_cm",
+    "frame_medians",
     "free_moment_rmse_n_m_per_kg",
     "friction_violation_frac",
     "grf_err_n_per_kg",
@@ -103,6 +105,16 @@ METRIC_KEYS = (
     "seconds_per_frame",
 )
 """The metric keys of DESIGN.md, in its order."""
+
+MEDIAN_KEYS = tuple(f"{k}_median" for k in METRIC_KEYS if k not in ("friction_violation_frac", "seconds_per_frame"))
+"""Beside each error metric of :data:`METRIC_KEYS` (a mean or an RMS over scored frames), the
+median over the same frames of the same per-frame error, so that a few wild frames cannot carry
+a comparison unseen (issue 14): ``grf_err_n_per_kg_median`` is the median of
+``||F_est - F_gt|| / m`` over scored foot-frames, ``vgrf_rmse_pct_bw_median`` of the vertical
+force's ``|error|`` (% BW), ``cop_err_cm_median`` of the COP distance (loaded feet),
+``free_moment_rmse_n_m_per_kg_median`` of ``|error| / m``, ``tau_rmse_n_m_per_kg_median`` and
+``tau_hka_rmse_n_m_per_kg_median`` of a frame's RMS over the joints (/ m), and
+``root_residual_pct_bw_median`` of a frame's ``||r_F|| / BW`` (%)."""
 
 _NAN = float("nan")
 
@@ -149,6 +161,47 @@ def _pair(a: Any, b: Any, names: tuple[str, str]) -> tuple[np.ndarray, np.ndarra
 
 def _mean(x: np.ndarray) -> float:
     return float(np.mean(x)) if x.size else _NAN
+
+
+def _median(x: np.ndarray) -> float:
+    return float(np.median(x)) if x.size else _NAN
+
+
+def frame_medians(
+    chi_est: Float[np.ndarray, "T 2 6"],
+    tau_est: Float[np.ndarray, "T na"],
+    chi_gt: Float[np.ndarray, "T 2 6"],
+    tau_gt: Float[np.ndarray, "T na"],
+    mask: Bool[np.ndarray, "T 2"],
+    mass_kg: float,
+    body_weight_n: float,
+    root_residual: Float[np.ndarray, "T nr"],
+    force_rows: Sequence[int],
+    hka: Sequence[int],
+    cop_min_load_bw: float = COP_MIN_LOAD_BW,
+) -> dict[str, float]:
+    """The :data:`MEDIAN_KEYS` of one trial: medians over its scored frames of the per-frame
+    errors whose mean or RMS the :data:`METRIC_KEYS` are."""
+    e, g = _chi(chi_est, "chi_est"), _chi(chi_gt, "chi_gt")
+    _pair(e, g, ("chi_est", "chi_gt"))
+    m = _mask(mask, e.shape[0])
+    fm = m.all(axis=1)
+    mass, bw = _positive(mass_kg, "mass_kg"), _positive(body_weight_n, "body_weight_n")
+    te, tg = _pair(tau_est, tau_gt, ("tau_est", "tau_gt"))
+    loaded = m & (g[..., UP] > cop_min_load_bw * bw)
+    dt = (te - tg)[fm]
+    hka = np.asarray(hka, dtype=int)
+    r = np.asarray(root_residual, dtype=np.float64)[fm][:, np.asarray(force_rows, dtype=int)]
+    return {
+        "grf_err_n_per_kg_median": _median(np.linalg.norm(e[..., FORCE] - g[..., FORCE], axis=-1)[m]) / mass,
+        "vgrf_rmse_pct_bw_median": 100.0 * _median(np.abs(e[..., UP] - g[..., UP])[m]) / bw,
+        "cop_err_cm_median": 100.0 * _median(np.linalg.norm(e[..., COP] - g[..., COP], axis=-1)[loaded]),
+        "free_moment_rmse_n_m_per_kg_median": _median(np.abs(e[..., FREE_MOMENT] - g[..., FREE_MOMENT])[m]) / mass,
+        "tau_rmse_n_m_per_kg_median": _median(np.sqrt(np.mean(dt**2, axis=1))) / mass if dt.shape[1] else _NAN,
+        "tau_hka_rmse_n_m_per_kg_median": (_median(np.sqrt(np.mean(dt[:, hka] ** 2, axis=1))) / mass
+                                           if hka.size else _NAN),
+        "root_residual_pct_bw_median": 100.0 * _median(np.linalg.norm(r, axis=-1)) / bw,
+    }
 
 
 def _rms(x: np.ndarray) -> float:
@@ -351,7 +404,7 @@ def score_trial(
         compile_seconds: reported as ``compile_s`` when given.
 
     Returns:
-        ``{metric: float}`` with :data:`METRIC_KEYS`, plus ``tau_rmse_per_joint`` (a dict
+        ``{metric: float}`` with :data:`METRIC_KEYS` and :data:`MEDIAN_KEYS`, plus ``tau_rmse_per_joint`` (a dict
         ``{coordinate: N m / kg}``), ``frames``, ``scored_frames``, ``scored_foot_frames`` and
         ``compile_s`` (when given).
     """
@@ -386,6 +439,7 @@ def score_trial(
         "root_residual_support_pct_bw": root_residual_pct_bw(r, fm & support, root_force_rows(model), bw),
         "friction_violation_frac": friction_violation_frac(e, m, mu),
         "seconds_per_frame": seconds_per_frame(solve_seconds, T),
+        **frame_medians(e, te, g, tg, m, mass, bw, r, root_force_rows(model), hka_columns(names), cop_min_load_bw),
         "tau_rmse_per_joint": tau_rmse_per_joint(te, tg, fm, mass, names),
         "frames": T,
         "scored_frames": int(fm.sum()),

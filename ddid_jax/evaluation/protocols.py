@@ -64,7 +64,7 @@ import numpy as np
 from ddid_jax.dynamics.mjx_engine import FootWrench
 from ddid_jax.dynamics.wrench import chi_to_wrench
 from ddid_jax.errors import InputError
-from ddid_jax.evaluation.metrics import METRIC_KEYS, root_force_rows, score_trial
+from ddid_jax.evaluation.metrics import MEDIAN_KEYS, METRIC_KEYS, root_force_rows, score_trial
 from ddid_jax.evaluation.plausibility import check_estimate
 from ddid_jax.io.database import MotionDatabase
 from ddid_jax.io.records import FEET, SubjectRecord, TrialRecord
@@ -682,7 +682,7 @@ class Evaluation:
             est = run_method(spec, x)
             compile_s, solve_s, wall = (est.timings[k] for k in ("compile_s", "solve_s", "wall_s"))
             if truth is None:
-                scores = {k: None for k in METRIC_KEYS}
+                scores = {k: None for k in METRIC_KEYS + MEDIAN_KEYS}
                 scores.update(seconds_per_frame=est.timings["seconds_per_frame"], frames=trial.n_frames,
                               scored_frames=0, scored_foot_frames=0, compile_s=compile_s)
             else:
@@ -729,7 +729,7 @@ def _scored(r: dict) -> bool:
 def _means(records: list[dict]) -> dict[str, Any]:
     ok = [r for r in records if _scored(r)]
     out: dict[str, Any] = {}
-    for k in METRIC_KEYS + ("root_residual_support_pct_bw", "compile_s", "solve_s"):
+    for k in METRIC_KEYS + MEDIAN_KEYS + ("root_residual_support_pct_bw", "compile_s", "solve_s"):
         vals = [r[k] for r in ok if _finite(r.get(k))]
         out[k] = float(np.mean(vals)) if vals else None
     out["trials"] = len(ok)

@@ -16,7 +16,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ddid_jax.evaluation.metrics import COP_MIN_LOAD_BW, METRIC_KEYS
+from ddid_jax.evaluation.metrics import COP_MIN_LOAD_BW, MEDIAN_KEYS, METRIC_KEYS
 from ddid_jax.constants import STANDARD_GRAVITY
 from ddid_jax.kinematics import true_runs
 
@@ -35,6 +35,7 @@ TITLES = {
     "friction_violation_frac": "friction viol.",
     "seconds_per_frame": "s/frame",
 }
+TITLES.update({f"{k}_median": f"{TITLES[k]}, median" for k in list(TITLES) if f"{k}_median" in MEDIAN_KEYS})
 
 
 def figure_name(trial: str) -> str:
@@ -155,6 +156,10 @@ def write_markdown(result: dict, folder: str | Path) -> Path:
         "## Overall (mean over trials)",
         "",
         *_table([(m, d.get("overall", {})) for m, d in methods.items()], "method", extra=("root_residual_support_pct_bw", "trials", "failed", "not_scored", "compile_s", "solve_s")),
+        "",
+        "Medians over each trial's scored frames (mean over trials), beside the means above:",
+        "",
+        *_table([(m, d.get("overall", {})) for m, d in methods.items()], "method", MEDIAN_KEYS),
         "",
     ]
     if "ddid" in methods and "ko-badler" in methods:

@@ -220,7 +220,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
     check_output_path(args.out, "result")  # before the work
     method = check_methods([args.method])[0]
     protocol = {"trial": "leave-trial-out", "subject": "leave-subject-out", "category": "leave-category-out"}[args.exclude]
-    with Evaluation(args.db, protocol, labels=args.labels, on_event=lambda e: con.print(e.message)) as ev:
+    with Evaluation(args.db, protocol, labels=args.labels, on_event=lambda e: con.print(e.message),
+                    reference=args.reference_torques) as ev:
         ev.test_trials([args.trial])
         out = ev.run(args.trial, method)
     if "error" in out.record:
@@ -228,7 +229,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
     rec = out.record
     meta = {
         "trial": args.trial, "method": method, "exclude": args.exclude, "protocol": protocol,
-        "labels": args.labels, "db": str(args.db), "category": rec["category"], "subject": rec["subject"],
+        "labels": args.labels, "reference_torques": args.reference_torques, "db": str(args.db),
+        "category": rec["category"], "subject": rec["subject"],
         "mass_kg": rec["mass_kg"], "stage2_result": rec.get("stage2_result"),
         "scored": bool(rec.get("scored", True)), "not_scored_reason": rec.get("not_scored_reason"),
     }
@@ -273,7 +275,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         result = evaluate(
             args.db, protocol, methods, test_db=args.test_db, trials=trials, labels=args.labels,
             on_event=show, json_path=args.json, report_dir=args.report,
-            command=getattr(args, "command_line", None), resume=args.resume,
+            command=getattr(args, "command_line", None), resume=args.resume, reference=args.reference_torques,
         )
     for m, d in result["methods"].items():
         o = d["overall"]
@@ -565,6 +567,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--labels", choices=["ground-truth", "kinematic"], default="ground-truth",
                    help="contact labels from the measured plates (the paper's protocol) or from the kinematics")
     s.add_argument("--out", required=True, help="HDF5 file to write (chi, tau, root residual, contact, metrics)")
+    s.add_argument("--reference-torques", choices=["same-model", "fitted"], default="same-model",
+                   help="ground-truth torques on the model the method solves on (default) or on the Eq. 4 fitted model")
     s.set_defaults(func=cmd_solve)
 
     s = sub.add_parser("evaluate", help="cross-validate methods on database trials, scored against the plates")
@@ -576,6 +580,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--report", help="folder for the per-trial figures and report.md")
     s.add_argument("--trials", help="comma-separated DATASET/SUBJECT/TRIAL names (default: every test trial)")
     s.add_argument("--labels", choices=["ground-truth", "kinematic"], default="ground-truth")
+    s.add_argument("--reference-torques", choices=["same-model", "fitted"], default="same-model",
+                   help="ground-truth torques: inverse dynamics with the reconciled contact on the model the methods "
+                        "solve on (default), or on the subject's Eq. 4 fitted model (the preprocess's torques)")
     s.add_argument("--resume", action="store_true",
                    help="continue an interrupted evaluation: the trials its --json holds are not solved again")
     s.set_defaults(func=cmd_evaluate)

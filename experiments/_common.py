@@ -280,7 +280,8 @@ def database_trials(db: str | os.PathLike) -> dict[str, tuple[str, str]]:
 
 def reusable_records(reuse: dict | None, protocol: str, methods: Sequence[str], trials: Sequence[str],
                      db: str | os.PathLike, labels: str, registry: dict | None = None,
-                     trial_meta: dict[str, tuple[str, str]] | None = None) -> tuple[dict[str, dict], list[str]]:
+                     trial_meta: dict[str, tuple[str, str]] | None = None,
+                     reference: str = "same-model") -> tuple[dict[str, dict], list[str]]:
     """({method: {trial: record}} that can be taken from ``reuse``, [notes on what was not]).
 
     A record is reused when ``reuse`` evaluated the same database file (same size and
@@ -296,6 +297,9 @@ def reusable_records(reuse: dict | None, protocol: str, methods: Sequence[str], 
         return {}, []
     if reuse.get("labels") != labels:
         return {}, [f"not reused: that JSON has contact labels {reuse.get('labels')!r}, this run {labels!r}"]
+    if reuse.get("reference_torques", "fitted") != reference:
+        return {}, [f"not reused: that JSON's torque reference is {reuse.get('reference_torques', 'fitted')!r}, "
+                    f"this run's {reference!r}"]
     if reuse.get("test_db") or reuse.get("protocol") == "test-db":
         return {}, ["not reused: that JSON evaluated a separate --test-db"]
     if Path(str(reuse.get("db", ""))).resolve() != Path(db).resolve():
@@ -664,6 +668,9 @@ def eval_parser(spec: EvalSpec) -> argparse.ArgumentParser:
     p.add_argument("--trials", help="comma-separated DATASET/SUBJECT/TRIAL subset (default: every trial)")
     p.add_argument("--labels", choices=["ground-truth", "kinematic"], default="ground-truth",
                    help="contact labels from the plates (the paper's protocol) or from the kinematics alone")
+    p.add_argument("--reference-torques", choices=["same-model", "fitted"], default="same-model",
+                   help="ground-truth torques on the model the methods solve on (default), or on the subject's "
+                        "Eq. 4 fitted model (ddid_jax.evaluation.protocols.REFERENCE_TORQUES)")
     p.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1),
                    help="solve the trials in this many processes, one per CPU core, and merge their results "
                         "(default: 2 on a machine with 2 or more cores)")
@@ -688,7 +695,7 @@ def split_trials(trials: Sequence[str], frames: dict[str, int], n: int, per_tria
 
 
 def evaluate_in_parallel(spec: "EvalSpec", db: Path, methods: Sequence[str], trials: Sequence[str], labels: str,
-                         out: Path, command: str, jobs: int) -> dict:
+                         out: Path, command: str, jobs: int, reference: str = "same-model") -> dict:
     """:func:`evaluate` of ``trials`` split over ``jobs`` processes (this script with ``--jobs 1``,
     each pinned to its own core by ``DDID_JAX_PIN``), merged into one result; every method's
     records are independent per trial, so the merge is exact. Figures land in ``out``."""
@@ -705,7 +712,8 @@ def evaluate_in_parallel(spec: "EvalSpec", db: Path, methods: Sequence[str], tri
     for k, (group, part) in enumerate(zip(groups, parts)):
         shutil.rmtree(part, ignore_errors=True)
         cmd = [sys.executable, str(REPO / spec.script), "--db", str(db), "--out", str(part), "--methods",
-               ",".join(methods), "--trials", ",".join(group), "--labels", labels, "--jobs", "1"]
+               ",".join(methods), "--trials", ",".join(group), "--labels", labels, "--jobs", "1",
+               "--reference-torques", reference]
         say(f"job {k + 1}/{len(groups)}: {len(group)} trial(s), {sum(frames[t] for t in group)} frames")
         procs.append(subprocess.Popen(cmd, env={**os.environ, "DDID_JAX_PIN": str(k)}))
     codes = [p.wait() for p in procs]
@@ -760,9 +768,10 @@ def merge_reused(result: dict, reused: dict[str, dict], methods: Sequence[str], 
     return merged
 
 
-def _empty_result(spec: EvalSpec, db: Path, trials: list[str], labels: str, command: str) -> dict:
-    return {"protocol": spec.protocol, "command": command, "labels": labels, "db": str(db), "test_db": None,
-            "trials": trials, "complete": True, "methods": {}, "prior_build_s": 0.0}
+def _empty_result(spec: EvalSpec, db: Path, trials: list[str], labels: str, command: str,
+                  reference: str = "same-model") -> dict:
+    return {"protocol": spec.protocol, "command": command, "labels": labels, "reference_torques": reference,
+            "db": str(db), "test_db": None, "trials": trials, "complete": True, "methods": {}, "prior_build_s": 0.0}
 
 
 def _insert_note(report_md: Path, note: str) -> None:
@@ -797,12 +806,22 @@ def reuse_lines(result: dict, registry: dict | None = None) -> list[str]:
     return out
 
 
+def reference_text(reference: str) -> str:
+    """What a JSON's ``reference_torques`` means, in words."""
+    return {"same-model": "same-model (inverse dynamics with the reconciled contact on the imported model that every "
+                          "method solves on)",
+            "fitted": "fitted (the torques of `ddid preprocess`: the reconciled contact on the subject's Eq. 4 fitted, "
+                      "for flagged subjects mass-corrected, model; every method carries that model difference)"
+            }.get(reference, str(reference))
+
+
 def summary_markdown(spec: EvalSpec, result: dict, command: str, commit: str, wall_s: float,
                      dropped: Sequence[str], reuse_notes: Sequence[str]) -> str:
     methods = list(result.get("methods", {}))
     L = [f"# {spec.title}", "", f"Command: `{command}`", "", f"- code: git commit {commit}",
          f"- protocol: {spec.protocol}; database `{result.get('db')}`; contact labels: {result.get('labels')}; "
          f"scored against the measured plates (DESIGN.md)",
+         f"- torque reference: {reference_text(result.get('reference_torques', 'fitted'))}",
          f"- trials: {len(result.get('trials', []))}" + ("" if result.get("complete") else " (partial: the run did not finish)"),
          f"- methods: {', '.join(methods)}"]
     for m in dropped:
@@ -850,7 +869,8 @@ def eval_main(spec: EvalSpec, argv: Sequence[str] | None = None) -> int:
             reuse_doc = load_json(args.reuse_json)
             if reuse_doc is None:
                 warn(f"--reuse-json {args.reuse_json}: missing or not JSON; every method is solved")
-        reused, reuse_notes = reusable_records(reuse_doc, spec.protocol, methods, trials, args.db, args.labels)
+        reused, reuse_notes = reusable_records(reuse_doc, spec.protocol, methods, trials, args.db, args.labels,
+                                               reference=args.reference_torques)
         for n in reuse_notes:
             warn(n)
         need = {m: [t for t in trials if t not in reused.get(m, {})] for m in methods}
@@ -867,13 +887,15 @@ def eval_main(spec: EvalSpec, argv: Sequence[str] | None = None) -> int:
             if t not in solve:
                 (out / figure_name(t)).unlink(missing_ok=True)
         if to_run and args.jobs > 1 and len(solve) > 1:
-            result = evaluate_in_parallel(spec, args.db, to_run, solve, args.labels, out, command, args.jobs)
+            result = evaluate_in_parallel(spec, args.db, to_run, solve, args.labels, out, command, args.jobs,
+                                          args.reference_torques)
         elif to_run:
             with Progress(len(to_run)) as prog:
                 result = evaluate(args.db, spec.protocol, to_run, trials=solve, labels=args.labels, on_event=prog,
-                                  json_path=json_path, report_dir=out, command=command)
+                                  json_path=json_path, report_dir=out, command=command,
+                                  reference=args.reference_torques)
         else:
-            result = _empty_result(spec, args.db, trials, args.labels, command)
+            result = _empty_result(spec, args.db, trials, args.labels, command, args.reference_torques)
         result = merge_reused(result, reused, methods, trials, args.reuse_json)
         if reused:
             result["reused_protocol"] = reuse_doc.get("protocol")

@@ -48,7 +48,7 @@ def fake_eval(protocol: str, scores: dict[str, dict[str, dict[str, float]]], db:
             for t in cats[c]:
                 per[t] = {"category": c, **{k: 1.0 for k in METRIC_KEYS}, **vals, "compile_s": 0.0, "solve_s": 0.1}
         methods[m] = {"per_trial": per, **P.summarize(per)}
-    return {"protocol": protocol, "labels": "ground-truth", "db": db, "test_db": None, "trials": trials,
+    return {"protocol": protocol, "labels": "ground-truth", "reference_torques": "same-model", "db": db, "test_db": None, "trials": trials,
             "complete": True, "methods": methods, "command": f"fake {protocol}"}
 
 
@@ -292,15 +292,16 @@ def test_reuse_rules(tmp_path):
     meta_ = {"A/s1/w1": ("A/s1", "walk"), "A/s2/r1": ("A/s2", "run"), "A/s2/r2": ("A/s2", "run"), "A/s3/w2": ("A/s3", "walk")}
     trials = list(meta_)
     rec = {"category": "walk", "grf_err_n_per_kg": 0.5}
-    doc = {"protocol": "leave-subject-out", "labels": "ground-truth", "db": str(db), "test_db": None,
-           "db_stat": C.db_stat(db), "methods": {m: {"per_trial": {t: rec for t in trials}} for m in REG}}
+    doc = {"protocol": "leave-subject-out", "labels": "ground-truth", "reference_torques": "same-model", "db": str(db),
+           "test_db": None, "db_stat": C.db_stat(db), "methods": {m: {"per_trial": {t: rec for t in trials}} for m in REG}}
     got, notes = C.reusable_records(doc, "leave-trial-out", ["ddid", "ko-badler"], trials, db, "ground-truth", REG, meta_)
     assert set(got["ko-badler"]) == set(trials)  # no prior: every trial
     assert set(got["ddid"]) == {"A/s1/w1", "A/s3/w2"}  # same training trials under both protocols only there
     # leave-category-out: a run's prior is {w1, w2} under both; a walk's is not (w2 / w1 is left out)
     got, _ = C.reusable_records(doc, "leave-category-out", ["ddid"], trials, db, "ground-truth", REG, meta_)
     assert set(got["ddid"]) == {"A/s2/r1", "A/s2/r2"}
-    for bad, why in (({"labels": "kinematic"}, "labels"), ({"db": str(tmp_path / "other.h5")}, "evaluated"),
+    for bad, why in (({"labels": "kinematic"}, "labels"), ({"reference_torques": "fitted"}, "torque reference"),
+                     ({"db": str(tmp_path / "other.h5")}, "evaluated"),
                      ({"db_stat": {"size": 0, "mtime_ns": 0}}, "changed"), ({"git_commit": "f" * 40}, "commit")):
         got, notes = C.reusable_records({**doc, **bad}, "leave-trial-out", ["ko-badler"], trials, db, "ground-truth", REG, meta_)
         if why == "commit" and "unknown" in C.git_commit():

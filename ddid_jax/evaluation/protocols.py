@@ -85,6 +85,7 @@ __all__ = [
     "TrialOutcome",
     "check_methods",
     "evaluate",
+    "REFERENCE_TORQUES",
     "ground_truth",
     "not_scored_reason",
     "outcome_line",
@@ -445,12 +446,28 @@ def not_scored_reason(trial: TrialRecord) -> str | None:
     return "no force plates: imported without GRF (kinematics only), nothing measured to score against"
 
 
-def ground_truth(trial: TrialRecord, model: BodyModel) -> GroundTruth:
-    """The measured contact, scored mask, labels and ground-truth torques of ``trial``.
+REFERENCE_TORQUES = ("same-model", "fitted")
+"""Where the ground-truth torques come from (issue 14, "one body model per comparison"):
+
+* ``same-model`` (default): inverse dynamics of the trial with its reconciled contact (Eq. 5)
+  on the model every method solves on (the imported model), so a method's torque error is its
+  own and not the difference between two bodies;
+* ``fitted``: the torques ``ddid preprocess`` stored, inverse dynamics with the reconciled
+  contact on the subject's Eq. 4 fitted (for flagged subjects mass-corrected) model; every
+  method then carries that model difference as a floor it cannot go below.
+
+A trial that has not been preprocessed has no reconciled contact: both use the measured one on
+the solved model."""
+
+
+def ground_truth(trial: TrialRecord, model: BodyModel, reference: str = "same-model") -> GroundTruth:
+    """The measured contact, scored mask, labels and ground-truth torques of ``trial``
+    (``reference``: :data:`REFERENCE_TORQUES`).
 
     Raises:
         InputError: the trial has no measured contact (:func:`not_scored_reason`).
     """
+    reference = _check_choice(reference, REFERENCE_TORQUES, "torque reference")
     from ddid_jax.prior.database import contact_labels, scored_mask
 
     _check_coordinates(trial, model)
@@ -462,16 +479,19 @@ def ground_truth(trial: TrialRecord, model: BodyModel) -> GroundTruth:
     chi = np.where(finite[..., None], raw, 0.0)
     mask = scored_mask(trial) & finite
     act = list(model.actuated_index)
-    if "tau" in trial.derived:
+    if reference == "fitted" and "tau" in trial.derived:
         tau = np.asarray(trial.derived["tau"], np.float64)[:, act]
         source = "derived"
     else:
         from ddid_jax.dynamics import host
 
-        w = chi_to_wrench(chi, np.asarray(trial.cop_height, float), xp=np)
+        rec = trial.derived.get("chi_reconciled")
+        use = chi if rec is None else np.where(np.isfinite(rec), rec, 0.0)
+        w = chi_to_wrench(use, np.asarray(trial.cop_height, float), xp=np)
         gen = host.generalized_forces(model, trial.q, trial.qd, trial.qdd, w.force, w.cop, w.free_moment)
         tau = np.asarray(gen)[:, act]
-        source = "measured-contact inverse dynamics"
+        source = ("reconciled-contact inverse dynamics on the solved model" if rec is not None
+                  else "measured-contact inverse dynamics")
     if not np.isfinite(tau[mask.all(axis=1)]).all():
         raise InputError(f"trial {trial.name}: the ground-truth torques are not finite on scored frames")
     return GroundTruth(chi=chi, tau=np.nan_to_num(tau), mask=mask, contact=contact_labels(trial), tau_source=source)
@@ -533,9 +553,11 @@ class Evaluation:
         test_db: str | os.PathLike | None = None,
         labels: str = "ground-truth",
         on_event: Callable[[EvalEvent], None] | None = None,
+        reference: str = "same-model",
     ):
         self.protocol = _check_choice(protocol, PROTOCOLS, "protocol")
         self.labels = _check_choice(labels, LABELS, "contact labels")
+        self.reference = _check_choice(reference, REFERENCE_TORQUES, "torque reference")
         if (protocol == "test-db") != (test_db is not None):
             raise InputError(
                 "--test-db goes with --protocol test-db (and that protocol needs a test database)"
@@ -671,7 +693,7 @@ class Evaluation:
                 self.prior_database()
             model = self.model(subject)
             unscored = not_scored_reason(trial)
-            truth = None if unscored else ground_truth(trial, model)
+            truth = None if unscored else ground_truth(trial, model, self.reference)
             labels = self.contact_labels(trial, model, truth)
             prior = self.prior(trial, model, ("test:" if self._test is not self._db else "") + subject.key) if spec.needs_prior else None
             x = SolveInput(
@@ -819,6 +841,7 @@ def evaluate(
     command: str | None = None,
     report_dir: str | os.PathLike | None = None,
     resume: bool = False,
+    reference: str = "same-model",
 ) -> dict[str, Any]:
     """Every method on every test trial under ``protocol``; the DESIGN.md JSON dict.
 
@@ -829,8 +852,9 @@ def evaluate(
     written after every trial (``"complete": false`` until the end); with ``report_dir`` the
     Fig. 7-style figure of each trial and ``report.md`` are written as trials finish.
 
-    With ``resume`` (and ``json_path``), the trials that an interrupted evaluation of the same
-    databases, protocol, labels, methods and trials finished are taken from its JSON instead
+    ``reference`` picks the ground-truth torques (:data:`REFERENCE_TORQUES`). With ``resume``
+    (and ``json_path``), the trials that an interrupted evaluation of the same databases,
+    protocol, labels, torque reference, methods and trials finished are taken from its JSON instead
     of being solved again (:func:`resumable_records`); the rest is solved as usual, so the
     result equals an uninterrupted run's apart from timings.
     """
@@ -843,12 +867,13 @@ def evaluate(
 
         report_dir = Path(report_dir)
         report_dir.mkdir(parents=True, exist_ok=True)
-    with Evaluation(db_path, protocol, test_db=test_db, labels=labels, on_event=say) as ev:
+    with Evaluation(db_path, protocol, test_db=test_db, labels=labels, on_event=say, reference=reference) as ev:
         tests = ev.test_trials(trials)
         result: dict[str, Any] = {
             "protocol": protocol,
             "command": command,
             "labels": labels,
+            "reference_torques": ev.reference,
             "db": str(db_path),
             "test_db": None if test_db is None else str(test_db),
             "trials": tests,
@@ -906,7 +931,7 @@ def resumable_records(json_path: str | os.PathLike, result: dict[str, Any]) -> d
         raise InputError(f"--resume: cannot be read as an evaluation's JSON ({exc})", str(p)) from None
     if not isinstance(old, dict) or not isinstance(old.get("methods"), dict):
         raise InputError("--resume: is not an evaluation's JSON (no 'methods')", str(p))
-    for k in ("protocol", "labels", "db", "test_db", "trials"):
+    for k in ("protocol", "labels", "reference_torques", "db", "test_db", "trials"):
         if old.get(k) != result[k]:
             raise InputError(f"--resume: is of another evaluation ({k} {old.get(k)!r}, this run's {result[k]!r}); "
                              "give another --json or leave --resume out", str(p))

@@ -702,7 +702,7 @@ def evaluate_in_parallel(spec: "EvalSpec", db: Path, methods: Sequence[str], tri
     import shutil
     import subprocess
 
-    from ddid_jax.evaluation.protocols import Evaluation, summarize
+    from ddid_jax.evaluation.protocols import Evaluation, summarize_methods
 
     with Evaluation(db, spec.protocol, labels=labels) as ev:
         frames = {t: int(ev.trial(t)[0].n_frames) for t in trials}
@@ -729,7 +729,8 @@ def evaluate_in_parallel(spec: "EvalSpec", db: Path, methods: Sequence[str], tri
         for d in docs:
             per.update(d.get("methods", {}).get(m, {}).get("per_trial", {}))
         per = {t: per[t] for t in trials if t in per}
-        result["methods"][m] = {"overall": {}, "per_trial": per, **summarize(per)}
+        result["methods"][m] = {"overall": {}, "per_trial": per}
+    result["common_trials"] = summarize_methods(result["methods"])
     for part in parts:
         for png in part.glob("*.png"):
             shutil.move(str(png), str(out / png.name))
@@ -739,8 +740,9 @@ def evaluate_in_parallel(spec: "EvalSpec", db: Path, methods: Sequence[str], tri
 
 def merge_reused(result: dict, reused: dict[str, dict], methods: Sequence[str], trials: Sequence[str],
                  source: str | os.PathLike | None) -> dict:
-    """``result`` (what was solved) with the reused records, re-summarised, in ``methods`` order."""
-    from ddid_jax.evaluation.protocols import summarize
+    """``result`` (what was solved) with the reused records, re-summarised on the trials every
+    method solved, in ``methods`` order."""
+    from ddid_jax.evaluation.protocols import summarize_methods
 
     merged = dict(result)
     merged["trials"] = list(trials)
@@ -759,12 +761,12 @@ def merge_reused(result: dict, reused: dict[str, dict], methods: Sequence[str], 
             continue
         d = dict(ran.get(m, {}))
         d.update(overall={}, per_trial=per)
-        d.update(summarize(per))
         reused_here = [t for t in trials if t in got and t not in solved]
         if reused_here:
             d["reused_trials"] = reused_here
             d["reused_from"] = str(source)
         merged["methods"][m] = d
+    merged["common_trials"] = summarize_methods(merged["methods"])
     return merged
 
 

@@ -78,6 +78,24 @@ def test_summary_means_and_strict_json(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["x.json"]  # no temporary file left
 
 
+def test_methods_are_compared_on_the_trials_all_of_them_solved():
+    def rec(cat, v, **kw):
+        return {"category": cat, **{k: v for k in METRIC_KEYS}, **kw}
+
+    methods = {
+        "a": {"per_trial": {"d/s/1": rec("walk", 1.0), "d/s/2": rec("walk", 5.0), "d/s/3": rec("walk", 2.0)}},
+        "b": {"per_trial": {"d/s/1": rec("walk", 3.0), "d/s/2": rec("walk", None, error="diverged"),
+                            "d/s/3": rec("walk", 4.0)}},
+    }
+    common = P.summarize_methods(methods)
+    assert common == ["d/s/1", "d/s/3"]
+    a, b = methods["a"], methods["b"]
+    assert a["overall"]["grf_err_n_per_kg"] == 1.5 and a["overall"]["trials"] == 2  # d/s/2 left out for a too
+    assert a["left_out_of_means"] == ["d/s/2"] and b["left_out_of_means"] == []
+    assert b["overall"]["grf_err_n_per_kg"] == 3.5 and b["overall"]["failed"] == 1 and b["failed"] == {"d/s/2": "diverged"}
+    assert P.summarize(a["per_trial"])["overall"]["grf_err_n_per_kg"] == 8.0 / 3  # alone: every trial it solved
+
+
 # ------------------------------------------------------------------------------------------------
 # One short real trial
 # ------------------------------------------------------------------------------------------------

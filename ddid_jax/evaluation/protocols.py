@@ -57,7 +57,7 @@ import math
 import os
 import time
 from pathlib import Path
-from typing import Any, Callable, Literal, NamedTuple, Sequence
+from typing import Any, Callable, Collection, Literal, NamedTuple, Sequence
 
 import numpy as np
 
@@ -91,6 +91,7 @@ __all__ = [
     "outcome_line",
     "run_method",
     "summarize",
+    "summarize_methods",
     "write_json_atomic",
 ]
 
@@ -760,22 +761,27 @@ def _means(records: list[dict]) -> dict[str, Any]:
     return out
 
 
-def summarize(per_trial: dict[str, dict]) -> dict[str, Any]:
+def summarize(per_trial: dict[str, dict], common: Collection[str] | None = None) -> dict[str, Any]:
     """``{"overall", "per_category", "<group>", "failed"}`` of one method's per-trial records.
 
     Overall and per category: the mean over trials of each metric (trials whose metric is
     undefined, e.g. no loaded frame for the COP, are left out of that metric's mean). Trials
     solved but not scored (no force plates) are left out of every mean, counted as
-    ``not_scored`` and listed with their reason under ``"not_scored"``.
+    ``not_scored`` and listed with their reason under ``"not_scored"``. With ``common`` (the
+    trials every compared method solved, :func:`summarize_methods`), the means use only those:
+    a trial that another method failed is listed under ``"left_out_of_means"``, so that methods
+    are compared on one set of trials.
     """
     records = list(per_trial.values())
+    mean_recs = records if common is None else [r for t, r in per_trial.items() if t in common or not _scored(r)]
     cats = sorted({r["category"] for r in records})
     out: dict[str, Any] = {
-        "overall": _means(records),
-        "per_category": {c: _means([r for r in records if r["category"] == c]) for c in cats},
+        "overall": _means(mean_recs),
+        "per_category": {c: _means([r for r in mean_recs if r["category"] == c]) for c in cats},
     }
     for group, members in CATEGORY_GROUPS.items():
-        out[group] = _means([r for r in records if r["category"] in members])
+        out[group] = _means([r for r in mean_recs if r["category"] in members])
+    out["left_out_of_means"] = [] if common is None else [t for t, r in per_trial.items() if _scored(r) and t not in common]
     out["failed"] = {t: r["error"] for t, r in per_trial.items() if "error" in r}
     out["not_scored"] = {
         t: r.get("not_scored_reason", "") for t, r in per_trial.items() if "error" not in r and not r.get("scored", True)
@@ -786,6 +792,17 @@ def summarize(per_trial: dict[str, dict]) -> dict[str, Any]:
     out["failed_frames"] = int(sum(r.get("failed_frames") or 0 for r in records))
     out["failure_reasons"] = {t: r["failure_reasons"] for t, r in per_trial.items() if r.get("failure_reasons")}
     return out
+
+
+def summarize_methods(methods: dict[str, dict[str, Any]]) -> list[str]:
+    """Summarises every method of an evaluation on the trials that all of them solved and
+    scored (:func:`summarize` with ``common``), in place; returns those trials."""
+    solved = [{t for t, r in d.get("per_trial", {}).items() if _scored(r)} for d in methods.values()]
+    common = set.intersection(*solved) if solved else set()
+    order = [t for d in methods.values() for t in d.get("per_trial", {})]
+    for d in methods.values():
+        d.update(summarize(d.get("per_trial", {}), common))
+    return list(dict.fromkeys(t for t in order if t in common))
 
 
 def _json_safe(x: Any) -> Any:
@@ -889,7 +906,7 @@ def evaluate(
             if name in done:
                 for m in names:
                     result["methods"][m]["per_trial"][name] = done[name][m]
-                    result["methods"][m].update(summarize(result["methods"][m]["per_trial"]))
+                result["common_trials"] = summarize_methods(result["methods"])
                 result["complete"] = i == len(tests) - 1
                 continue
             outcomes = []
@@ -899,8 +916,7 @@ def evaluate(
                 outcomes.append(out)
                 result["methods"][m]["per_trial"][name] = out.record
                 say(EvalEvent("done", outcome_line(out), name, m, i, len(tests), out.record))
-            for m in names:
-                result["methods"][m].update(summarize(result["methods"][m]["per_trial"]))
+            result["common_trials"] = summarize_methods(result["methods"])
             result["prior_build_s"] = ev.prior_build_s
             result["complete"] = i == len(tests) - 1
             if report_dir is not None:

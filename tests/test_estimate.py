@@ -156,3 +156,26 @@ def test_write_kinematics_round_trips(walk, tmp_path):
     table = read_kinematics(path, rotational)
     assert list(table.columns) == list(model.coordinate_names) and table.header["converted_from_degrees"]
     np.testing.assert_allclose(table.data, v.q, rtol=0, atol=1e-12)
+
+
+def test_a_long_clip_in_segments_is_solved_as_in_one_pass(tmp_path, monkeypatch):
+    """A clip longer than ``SEGMENT_FRAMES`` is solved segment by segment (bounded memory):
+    here a 5 s walk (500 frames) with the segment length made 360 frames (two segments of whole
+    windows) gives the one-pass answer."""
+    from ddid_jax.estimate import estimate_kinematics
+    from ddid_jax.io.importer import write_trial_kinematics
+    from ddid_jax.solver import solve as solve_mod
+    from ddid_jax.synth import synthesize_walk
+
+    model = skeleton44(1.75, 70.0)
+    t, q = synthesize_walk(model, 5.0, 100.0)
+    mot = write_trial_kinematics(tmp_path / "walk5s.mot", model, t, q, name="walk5s")
+    one = estimate_kinematics(model, mot, mass_kg=70.0, height_m=1.75, category="walk")
+    n = one.estimate.chi.shape[0]
+    starts = solve_mod.window_starts(n)
+    monkeypatch.setattr(solve_mod, "SEGMENT_FRAMES", 360)
+    assert len(solve_mod.segments(starts, n)) >= 2
+    seg = estimate_kinematics(model, mot, mass_kg=70.0, height_m=1.75, category="walk")
+    bw = 70.0 * 9.80665
+    np.testing.assert_allclose(seg.estimate.chi[..., :3], one.estimate.chi[..., :3], atol=1e-6 * bw)
+    np.testing.assert_allclose(seg.estimate.tau, one.estimate.tau, atol=1e-6 * bw)

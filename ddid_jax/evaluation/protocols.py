@@ -85,7 +85,10 @@ __all__ = [
     "TrialOutcome",
     "check_methods",
     "evaluate",
+    "ALL_FRAMES_KEYS",
+    "EXCLUSION_REASONS",
     "REFERENCE_TORQUES",
+    "exclusions",
     "ground_truth",
     "not_scored_reason",
     "outcome_line",
@@ -428,6 +431,47 @@ class GroundTruth(NamedTuple):
     mask: np.ndarray  # (T, 2) scored foot-frames
     contact: np.ndarray  # (T, 2) measured labels (vertical force > 20 N)
     tau_source: str  # "derived" (reconciled ID) or "measured-contact inverse dynamics"
+    all_frames_mask: np.ndarray | None = None  # (T, 2) every measured, finite foot-frame (no exclusion)
+    exclusions: dict | None = None  # {reason: {"frames": n, "ranges": "a-b, ..."}} (:func:`exclusions`)
+
+
+EXCLUSION_REASONS = {
+    "no_force_recording": "outside the force recording (no plate data at these frames)",
+    "off_plate_kinematic": "off-plate support: a low, slow foot bears no measured load off the plates' measured area",
+    "off_plate_deficit": "off-plate support: the motion needs 0.3 BW more vertical force than measured, with a slow, "
+                         "unloaded foot off the plates' measured area",
+    "non_finite_force": "the aligned force recording is not finite",
+}
+"""Why frames are left out of scoring, as :func:`exclusions` counts them (issue 14: disclosed)."""
+
+
+def _ranges(mask: np.ndarray) -> str:
+    from ddid_jax.kinematics import true_runs
+
+    return ", ".join(f"{a}" if b - a == 1 else f"{a}-{b - 1}" for a, b in true_runs(np.asarray(mask, bool)))
+
+
+def exclusions(trial: TrialRecord) -> dict[str, dict[str, Any]]:
+    """Frames of ``trial`` left out of the frame-level scores, per reason of
+    :data:`EXCLUSION_REASONS` (a frame counts once, under its first reason):
+    ``{reason: {"frames": n, "ranges": "first-last, ..."}}``; reasons with no frame are absent."""
+    T = trial.n_frames
+    measured = np.asarray(trial.measured, bool).all(axis=1)
+    support = np.asarray(trial.derived.get("unmeasured_support", np.zeros((T, 2), bool)), bool)
+    support = support.any(axis=1) if support.ndim == 2 else support
+    deficit = np.asarray(trial.derived.get("unmeasured_support_by_deficit", np.zeros((T, 2), bool)), bool)
+    deficit = deficit.any(axis=1) if deficit.ndim == 2 else deficit
+    raw = np.asarray(trial.derived.get("chi_aligned", trial.chi), np.float64)
+    finite = np.isfinite(raw).all(axis=(1, 2))
+    left = np.ones(T, bool)
+    out: dict[str, dict[str, Any]] = {}
+    for key, m in (("no_force_recording", ~measured), ("off_plate_deficit", support & deficit),
+                   ("off_plate_kinematic", support & ~deficit), ("non_finite_force", ~finite)):
+        m = m & left
+        left &= ~m
+        if m.any():
+            out[key] = {"frames": int(m.sum()), "ranges": _ranges(m)}
+    return out
 
 
 def _check_coordinates(trial: TrialRecord, model: BodyModel) -> None:
@@ -495,7 +539,9 @@ def ground_truth(trial: TrialRecord, model: BodyModel, reference: str = "same-mo
                   else "measured-contact inverse dynamics")
     if not np.isfinite(tau[mask.all(axis=1)]).all():
         raise InputError(f"trial {trial.name}: the ground-truth torques are not finite on scored frames")
-    return GroundTruth(chi=chi, tau=np.nan_to_num(tau), mask=mask, contact=contact_labels(trial), tau_source=source)
+    every = np.asarray(trial.measured, bool) & finite & np.isfinite(tau).all(axis=1)[:, None]
+    return GroundTruth(chi=chi, tau=np.nan_to_num(tau), mask=mask, contact=contact_labels(trial), tau_source=source,
+                       all_frames_mask=every, exclusions=exclusions(trial))
 
 
 # ------------------------------------------------------------------------------------------------
@@ -713,6 +759,10 @@ class Evaluation:
                     est.chi, est.tau, truth.chi, truth.tau, truth.mask, subject.mass_kg, model,
                     est.root_residual, solve_s, compile_seconds=compile_s,
                 )
+                every = score_trial(est.chi, est.tau, truth.chi, truth.tau, truth.all_frames_mask, subject.mass_kg,
+                                    model, est.root_residual, solve_s)
+                scores.update({f"{k}_all_frames": every[k] for k in ALL_FRAMES_KEYS})
+                scores["excluded_frames"] = truth.exclusions
         except InputError as exc:
             record.update({k: None for k in METRIC_KEYS})
             record["error"] = str(exc)
@@ -749,10 +799,16 @@ def _scored(r: dict) -> bool:
     return "error" not in r and r.get("scored", True)
 
 
+ALL_FRAMES_KEYS = tuple(k for k in METRIC_KEYS if k != "seconds_per_frame")
+"""Metrics also scored on every measured frame (``<key>_all_frames``: nothing left out for
+off-plate support), the sensitivity of the headline to the exclusions."""
+
+
 def _means(records: list[dict]) -> dict[str, Any]:
     ok = [r for r in records if _scored(r)]
     out: dict[str, Any] = {}
-    for k in METRIC_KEYS + MEDIAN_KEYS + ("root_residual_support_pct_bw", "compile_s", "solve_s"):
+    for k in (METRIC_KEYS + MEDIAN_KEYS + tuple(f"{k}_all_frames" for k in ALL_FRAMES_KEYS)
+              + ("root_residual_support_pct_bw", "compile_s", "solve_s")):
         vals = [r[k] for r in ok if _finite(r.get(k))]
         out[k] = float(np.mean(vals)) if vals else None
     out["trials"] = len(ok)

@@ -102,6 +102,10 @@ class CheckOptions:
             lifted off, low and momentarily still in the lab frame, does not).
         deficit_bw: required minus measured vertical force that counts as a deficit, BW.
         min_deficit_frames: shortest deficit run that counts as support.
+        measured_area_margin_m: a foot counts as off the plates only when both its heel and toe
+            lie farther than this (horizontally) from every COP the plates measured in the trial
+            (the plates' outline is not in a GRF file; the measured COPs mark where they are):
+            the kinematic evidence that off-plate support needs beside a force deficit.
         min_mass_window_s: shortest window the mass check accepts, s.
         mass_tolerance: relative mass disagreement that is flagged.
         max_rms_for_mass_pct_bw: kinematics-to-plate RMS disagreement (% BW) above which the
@@ -131,6 +135,7 @@ class CheckOptions:
     support_deficit_bw: float = 0.15
     deficit_bw: float = 0.3
     min_deficit_frames: int = 5
+    measured_area_margin_m: float = 0.15
     min_mass_window_s: float = 0.5
     mass_tolerance: float = 0.03
     max_rms_for_mass_pct_bw: float = 50.0
@@ -528,6 +533,9 @@ class SupportCheck:
     ``deficit_bw`` is required minus measured vertical force per frame, in BW;
     ``unexplained_deficit`` marks sustained deficit frames that no unloaded slow foot explains
     (dynamically inconsistent kinematics, or support by something other than a foot).
+    ``off_measured_area`` marks foot-frames whose heel and toe both lie beyond
+    ``measured_area_margin_m`` of every measured COP: both criteria need it (a foot where the
+    plates measure cannot bear load unmeasured; a deficit there is the kinematics').
     ``foot_height_m`` / ``foot_speed_m_s`` are the lower heel/toe height above the plate
     and the slower point's horizontal speed; ``stance_height_m`` each foot's reference height.
     """
@@ -536,6 +544,7 @@ class SupportCheck:
     by_kinematics: Bool[np.ndarray, "T 2"]
     by_deficit: Bool[np.ndarray, "T 2"]
     unexplained_deficit: Bool[np.ndarray, " T"]
+    off_measured_area: Bool[np.ndarray, "T 2"]
     deficit_bw: Float[np.ndarray, " T"]
     foot_height_m: Float[np.ndarray, "T 2"]
     foot_speed_m_s: Float[np.ndarray, "T 2"]
@@ -547,6 +556,25 @@ class SupportCheck:
         """Unmeasured-support frames per foot (r, l)."""
         c = self.unmeasured_support.sum(axis=0)
         return int(c[0]), int(c[1])
+
+
+def _off_measured_area(chi: np.ndarray, inside: np.ndarray, pts: np.ndarray, up: int, horiz: list[int],
+                       options: CheckOptions) -> Bool[np.ndarray, "T 2"]:
+    """(T, 2): both heel and toe of the foot farther than ``measured_area_margin_m`` from every
+    COP the plates measured (either foot, measured loaded frames) in the floor plane."""
+    loaded = (chi[..., up] > options.load_threshold_n) & inside & np.isfinite(chi).all(axis=-1)
+    cops = chi[..., [3, 4]][loaded]  # (N, 2) measured COPs (x, z)
+    T = chi.shape[0]
+    if cops.shape[0] == 0:
+        return np.ones((T, 2), bool)
+    if cops.shape[0] > 2000:  # the COP path is smooth: a subsample marks the same area
+        cops = cops[np.linspace(0, cops.shape[0] - 1, 2000).astype(int)]
+    feet = pts[..., horiz].reshape(-1, 2)  # (T * 2 * 2, 2)
+    near = np.zeros(feet.shape[0], bool)
+    for a in range(0, feet.shape[0], 4096):
+        d2 = ((feet[a:a + 4096, None, :] - cops[None, :, :]) ** 2).sum(-1)
+        near[a:a + 4096] = d2.min(axis=1) <= options.measured_area_margin_m ** 2
+    return ~near.reshape(T, 2, -1).any(axis=2)
 
 
 def find_unmeasured_support(
@@ -579,6 +607,7 @@ def find_unmeasured_support(
         ref[:] = 0.05
     ref = np.where(np.isnan(ref), np.nanmean(ref), ref)
     low = height < ref[None, :] + options.low_margin_m
+    off_area = _off_measured_area(chi, inside, pts, up, horiz, options)
 
     deficit = (kin.required_force[:, up] - fy.sum(axis=1)) / W
     T = deficit.shape[0]
@@ -589,7 +618,7 @@ def find_unmeasured_support(
     by_kin = np.zeros_like(unloaded)
     for f in range(2):
         near = _dilate(~unloaded[:, f], options.transition_frames)
-        cand = unloaded[:, f] & low[:, f] & slow[:, f] & ~near & inside[:, f]
+        cand = unloaded[:, f] & low[:, f] & slow[:, f] & ~near & inside[:, f] & off_area[:, f]
         for a, b in true_runs(cand):
             core = interior[a:b]  # end frames alone carry filter end effects: never enough
             if core.sum() >= options.min_support_frames and (
@@ -598,13 +627,14 @@ def find_unmeasured_support(
                 by_kin[a:b, f] = True
 
     sustained = _keep_runs((deficit > options.deficit_bw) & inside.all(axis=1), options.min_deficit_frames)
-    by_def = sustained[:, None] & unloaded & slow & inside
+    by_def = sustained[:, None] & unloaded & slow & inside & off_area
     explained = by_def.any(axis=1) | (by_kin.any(axis=1))
     return SupportCheck(
         unmeasured_support=(by_kin | by_def) & inside,
         by_kinematics=by_kin,
         by_deficit=by_def,
         unexplained_deficit=sustained & ~explained,
+        off_measured_area=off_area,
         deficit_bw=deficit,
         foot_height_m=height,
         foot_speed_m_s=speed,

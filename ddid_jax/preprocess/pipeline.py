@@ -304,6 +304,8 @@ def preprocess_database(
                 d = rec.derived_arrays()
                 d["chi_aligned"] = t.chi
                 d["measured_checked"] = t.measured
+                # which off-plate frames only the 0.3 BW deficit test found (the reports say why)
+                d["unmeasured_support_by_deficit"] = c.support.by_deficit & ~c.support.by_kinematics
                 derived[t.name] = d
                 say(
                     f"{t.name}: root residual {entry['root_residual_force_pct_bw_before']:.2f} -> "

@@ -473,27 +473,85 @@ def solve_clip(
     if missing:
         raise InputError(f"model {model.name!r} lacks the prior's coordinates {missing}")
     timings = {"prior_s": 0.0, "setup_s": 0.0, "solve_s": 0.0}
-    t0 = time.perf_counter()
     q, qd, qdd = (np.asarray(x, float) for x in (q, qd, qdd))
     contact = np.asarray(contact, bool)
     n = q.shape[0]
-    block = block_frames(n)
-    cp = priors if priors is not None else clip_priors(
-        model, q, qd, qdd, fps, contact, prior, height_m=height_m, method=method, prior_config=prior_config
+    starts = window_starts(n)
+    kw = dict(height_m=height_m, method=method, prior_config=prior_config)
+    if priors is not None or n <= SEGMENT_FRAMES:
+        t0 = time.perf_counter()
+        cp = priors if priors is not None else clip_priors(model, q, qd, qdd, fps, contact, prior, **kw)
+        timings["prior_s"] += time.perf_counter() - t0
+        parts = _solve_windows(model, q, qd, qdd, contact, cop_height, prior, cp, starts, method, config, timings)
+    else:
+        parts = []
+        for a, b, seg in segments(starts, n):
+            t0 = time.perf_counter()
+            lo, hi = max(0, a - FEATURE_MARGIN), min(n, b + FEATURE_MARGIN)
+            cp = crop_priors(clip_priors(model, q[lo:hi], qd[lo:hi], qdd[lo:hi], fps, contact[lo:hi], prior, **kw),
+                             slice(a - lo, b - lo))
+            timings["prior_s"] += time.perf_counter() - t0
+            parts += _solve_windows(model, q[a:b], qd[a:b], qdd[a:b], contact[a:b], cop_height, prior, cp,
+                                    [s_ - a for s_ in seg], method, config, timings)
+    res = _stitch(parts, starts, n)
+    return dataclasses.replace(res, seconds=timings)
+
+
+SEGMENT_FRAMES = 2000
+"""Clips longer than this are solved segment by segment (:func:`segments`: runs of whole
+windows of about this many frames), so that what is kept per frame (the local priors, the
+dynamics' constants) is held for one segment at a time and memory does not grow with the clip:
+a 10-minute recording at 100 Hz is solved in 31 segments (``experiments/bench_long.py``)."""
+FEATURE_MARGIN = 4
+"""Frames beyond a segment's ends whose kinematics its features see (the features' time
+derivatives reach two frames out): a segment's priors are those of the whole clip."""
+
+
+def segments(starts: list[int], n: int, frames: int | None = None) -> list[tuple[int, int, list[int]]]:
+    """The windows of a clip (``starts``, :func:`window_starts`) in runs of about ``frames``
+    frames: ``[(first frame, end frame, the run's window starts)]``. Each window belongs to one
+    run, so every window is solved exactly as in one pass; only a frame in the overlap of two
+    runs' windows gets its stage-1 prior weight from its own run's window (the same unless one
+    of the two windows is, as a whole, beyond the database's reach). ``frames`` defaults to
+    :data:`SEGMENT_FRAMES`."""
+    frames = SEGMENT_FRAMES if frames is None else frames
+    step = WINDOW_FRAMES - WINDOW_OVERLAP
+    per = max(1, (frames - WINDOW_FRAMES) // step + 1)
+    out = []
+    for i in range(0, len(starts), per):
+        seg = starts[i:i + per]
+        out.append((seg[0], min(n, seg[-1] + WINDOW_FRAMES), seg))
+    return out
+
+
+def crop_priors(cp: ClipPriors, sl: slice) -> ClipPriors:
+    """The frames ``sl`` of a clip's priors."""
+    tf = cp.features
+    return ClipPriors(
+        priors=jax.tree_util.tree_map(lambda x: np.asarray(x)[sl], cp.priors),
+        kin_std=cp.kin_std[sl], distance=cp.distance[sl], frame_weight=cp.frame_weight[sl], scales=cp.scales,
+        features=tf._replace(root=tf.root[sl], geometry=jax.tree_util.tree_map(lambda x: np.asarray(x)[sl], tf.geometry)),
     )
+
+
+def _solve_windows(model, q, qd, qdd, contact, cop_height, prior, cp: ClipPriors, starts: list[int], method, config,
+                   timings: dict) -> list[SolveResult]:
+    """Stage 1 of every frame and stage 2 of every window of a clip (or a segment of one) whose
+    priors are ``cp``; the windows' results, to be stitched (:func:`_stitch`). Adds its times
+    to ``timings``."""
+    n = q.shape[0]
+    block = block_frames(n)
     priors, kin_std, distance, scales, tf = cp.priors, cp.kin_std, cp.distance, cp.scales, cp.features
     n_kin = prior.layout.n_kin
 
     def blocks(fn, *arrays):
         return in_blocks(fn, n, block, *arrays)
 
-    starts = window_starts(n)
     lengths = [min(n, WINDOW_FRAMES)] * len(starts)
     owner, _ = window_owners(lengths, starts, n)
     frame_weight = cp.frame_weight
     clip_weights = [reach_weights(distance[s:s + m])[1] for s, m in zip(starts, lengths)]
     clip_weight = np.asarray(clip_weights)[owner]
-    timings["prior_s"] += time.perf_counter() - t0
 
     # -- the dynamics of the motion, and the solver's per-clip constants
     t1 = time.perf_counter()
@@ -579,8 +637,7 @@ def solve_clip(
             unknowns_u=np.asarray(y2.u)[:m],
         ))
     timings["solve_s"] += time.perf_counter() - t2
-    res = _stitch(parts, starts, n)
-    return dataclasses.replace(res, seconds=timings)
+    return parts
 
 
 def _pad_to(x, n: int) -> np.ndarray:

@@ -424,6 +424,48 @@ def headline_table(result: dict | None, groups: Sequence[str] = NEAR_CATEGORIES,
     return out
 
 
+def all_frames_table(result: dict | None, groups: Sequence[str] = NEAR_CATEGORIES,
+                     methods: Sequence[str] = ("ddid",) + BASELINES, metrics: Sequence[str] = HEADLINE_METRICS) -> list[str]:
+    """The headline on every measured frame (``<key>_all_frames``: no frame left out for off-plate
+    support), a sensitivity table beside the headline; rows as :func:`headline_table`."""
+    head = ["motion", "method", *[TITLES.get(k, k) + ", all frames" for k in metrics], "trials"]
+    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for g in groups:
+        for m in methods:
+            d = None if result is None else method_group(result, m, g)
+            if d is None:
+                continue
+            out.append("| " + " | ".join([GROUP_NAMES.get(g, g), m, *[fmt(d.get(f"{k}_all_frames")) for k in metrics],
+                                          fmt(d.get("trials"))]) + " |")
+    return out
+
+
+def exclusion_lines(result: dict | None) -> list[str]:
+    """Markdown: per trial, the frames left out of scoring and why (the records' ``excluded_frames``,
+    :data:`ddid_jax.evaluation.protocols.EXCLUSION_REASONS`), and the trials left out of the means
+    because a compared method failed them."""
+    from ddid_jax.evaluation.protocols import EXCLUSION_REASONS
+
+    if result is None:
+        return []
+    rows = []
+    for t in result.get("trials", []):
+        rec = next((d["per_trial"][t] for d in result.get("methods", {}).values()
+                    if t in d.get("per_trial", {}) and "excluded_frames" in d["per_trial"][t]), None)
+        if rec is None:
+            continue
+        ex = rec.get("excluded_frames") or {}
+        why = "; ".join(f"{v['frames']} {EXCLUSION_REASONS.get(k, k)} (frames {v['ranges']})" for k, v in ex.items())
+        rows.append(f"| {t} | {rec.get('frames')} | {rec.get('scored_frames')} | {why or 'none'} |")
+    out = ["| trial | frames | scored frames | left out of scoring, and why |", "|---|---|---|---|", *rows] if rows else []
+    left = sorted({t for d in result.get("methods", {}).values() for t in d.get("left_out_of_means") or []})
+    failed = {m: sorted(d.get("failed") or {}) for m, d in result.get("methods", {}).items() if d.get("failed")}
+    if failed:
+        out += ["", "Failed: " + "; ".join(f"{m}: {', '.join(ts)}" for m, ts in failed.items())
+                + (f". Left out of every method's means (not solved by all): {', '.join(left)}." if left else ".")]
+    return out
+
+
 # ------------------------------------------------------------------------------------------------
 # Claims
 # ------------------------------------------------------------------------------------------------
@@ -835,7 +877,16 @@ def summary_markdown(spec: EvalSpec, result: dict, command: str, commit: str, wa
     for n in spec.notes:
         L += [n, ""]
     L += ["## The paper's claim", "", spec.paper_claim, "", "## Measured (mean over trials)", ""]
+    common = result.get("common_trials")
+    if common is not None:
+        L += [f"Every method is averaged over the {len(common)} trial(s) that all of them solved.", ""]
     L += metric_tables(result, heading="###")
+    L += ["## All frames (sensitivity)", "",
+          "The same means scored on every measured frame, nothing left out for off-plate support:", ""]
+    L += all_frames_table(result, groups=[g for g in groups_of(result) if g != "overall"], methods=methods) + [""]
+    ex = exclusion_lines(result)
+    if ex:
+        L += ["## Frames left out of scoring", ""] + ex + [""]
     L += ["## Does the claim hold?", ""]
     L += claims_markdown(spec.claims(result))
     L += ["", "Per-trial numbers and the per-trial figures (Fig. 7 style): [report.md](report.md); "

@@ -436,9 +436,18 @@ def write_report(path: Path, results: Path, runs: dict[str, Run], meta: dict, la
     if lso is None:
         L += ["leave-subject-out not run (no JSON): no headline numbers.", ""]
     else:
-        L += [f"Mean over trials, from `{_rel(BY_NAME['leave_subject_out'].json_path(results, labels), here)}`"
-              f" ({len(lso.get('trials', []))} trial(s)).", ""]
+        common = lso.get("common_trials")
+        L += [f"Mean over trials (in brackets: the mean of each trial's median over its frames), from "
+              f"`{_rel(BY_NAME['leave_subject_out'].json_path(results, labels), here)}`"
+              f" ({len(lso.get('trials', []))} trial(s)"
+              + (f"; every method averaged over the {len(common)} that all of them solved" if common is not None else "")
+              + f"). Torque reference: {C.reference_text(lso.get('reference_torques', 'fitted'))}.", ""]
         L += C.headline_table(lso) + [""]
+        L += ["All frames (sensitivity): the same means on every measured frame, none left out for off-plate support:", ""]
+        L += C.all_frames_table(lso) + [""]
+        ex = C.exclusion_lines(lso)
+        if ex:
+            L += ["Frames left out of the headline's scoring, per trial and reason:", ""] + ex + [""]
 
     # claims
     lso_claims = C.claims_leave_subject_out(lso)

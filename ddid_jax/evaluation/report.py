@@ -36,6 +36,7 @@ TITLES = {
     "seconds_per_frame": "s/frame",
 }
 TITLES.update({f"{k}_median": f"{TITLES[k]}, median" for k in list(TITLES) if f"{k}_median" in MEDIAN_KEYS})
+TITLES.update({f"{k}_all_frames": f"{TITLES[k]}, all frames" for k in list(TITLES) if "_median" not in k})
 
 
 def figure_name(trial: str) -> str:
@@ -155,6 +156,8 @@ def write_markdown(result: dict, folder: str | Path) -> Path:
         "",
         "## Overall (mean over trials)",
         "",
+        *([f"Every method is averaged over the {len(result['common_trials'])} trial(s) that all of them solved.", ""]
+          if result.get("common_trials") is not None and len(methods) > 1 else []),
         *_table([(m, d.get("overall", {})) for m, d in methods.items()], "method", extra=("root_residual_support_pct_bw", "trials", "failed", "not_scored", "compile_s", "solve_s")),
         "",
         "Medians over each trial's scored frames (mean over trials), beside the means above:",
@@ -177,7 +180,21 @@ def write_markdown(result: dict, folder: str | Path) -> Path:
     cats = sorted({c for d in methods.values() for c in d.get("per_category", {})})
     for c in cats:
         lines += [f"## Category {c}", "", *_table([(m, d["per_category"].get(c, {})) for m, d in methods.items()], "method"), ""]
-    lines += ["## Per trial", ""]
+    lines += ["## Frames left out of scoring", ""]
+    from ddid_jax.evaluation.protocols import EXCLUSION_REASONS
+
+    for trial in result["trials"]:
+        rec = next((d["per_trial"][trial] for d in methods.values()
+                    if trial in d.get("per_trial", {}) and "excluded_frames" in d["per_trial"][trial]), None)
+        if rec is not None:
+            ex = rec.get("excluded_frames") or {}
+            why = "; ".join(f"{v['frames']} {EXCLUSION_REASONS.get(k, k)} (frames {v['ranges']})" for k, v in ex.items())
+            lines.append(f"- {trial}: {rec.get('scored_frames')} of {rec.get('frames')} frames scored; "
+                         + (f"left out: {why}" if why else "none left out"))
+    lines += ["", "## All frames (sensitivity: every measured frame scored, none left out for off-plate support)", ""]
+    lines += _table([(m, d.get("overall", {})) for m, d in methods.items()], "method",
+                    [f"{k}_all_frames" for k in METRIC_KEYS if k != "seconds_per_frame"])
+    lines += ["", "## Per trial", ""]
     head = ["trial", "method", *[TITLES[k] for k in METRIC_KEYS], "compile_s", "stage-1 failed"]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for trial in result["trials"]:

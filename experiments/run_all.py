@@ -78,11 +78,13 @@ class Script:
 
     name: str
     path: str  # relative to the repository
-    kind: str  # "evaluation", "heavy", or one of APPLICATIONS
+    kind: str  # "evaluation", "heavy", "sensitivity", or one of APPLICATIONS
     folder: str = ""  # evaluation output folder under the results folder (ground-truth labels)
     reuse_from: str | None = None  # name of the script whose JSON feeds --reuse-json
 
     def out_dir(self, results: Path, labels: str = "ground-truth") -> Path:
+        if self.kind == "sensitivity":
+            return results / "sensitivity"
         if self.kind != "evaluation":
             return results
         return results / (self.folder + ("_kinematic_labels" if labels == "kinematic" else ""))
@@ -92,6 +94,8 @@ class Script:
             return results / "heavy_object.json"
         if self.kind in APPLICATIONS:
             return results / f"{self.kind}.json"
+        if self.kind == "sensitivity":
+            return self.out_dir(results, labels) / "sensitivity.json"
         return self.out_dir(results, labels) / "evaluation.json"
 
 
@@ -111,6 +115,7 @@ SCRIPTS: tuple[Script, ...] = (
     Script("leave_category_out", "experiments/eval_leave_category_out.py", "evaluation",
            "evaluation_leave_category_out", reuse_from="leave_subject_out"),
     Script("heavy_object", "experiments/heavy_object.py", "heavy"),
+    Script("sensitivity", "experiments/eval_sensitivity.py", "sensitivity"),
     Script("editing", "experiments/editing.py", "editing"),
     Script("filtering", "experiments/filtering.py", "filtering"),
 )
@@ -236,6 +241,9 @@ def script_argv(s: Script, o: Options, trials: list[str] | None) -> list[str]:
     argv = [sys.executable, str(C.REPO / s.path), "--db", str(o.db), "--out", str(s.out_dir(o.results, o.labels))]
     if s.kind == "heavy":
         return argv
+    if s.kind == "sensitivity":  # beside the headline of this results folder
+        argv += ["--headline", str(BY_NAME["leave_subject_out"].json_path(o.results, o.labels))]
+        return argv + (["--trials", ",".join(trials), "--variants", "untuned"] if trials else [])
     argv += ["--labels", o.labels]
     if o.methods:
         argv += ["--methods", o.methods]
@@ -448,6 +456,18 @@ def write_report(path: Path, results: Path, runs: dict[str, Run], meta: dict, la
         ex = C.exclusion_lines(lso)
         if ex:
             L += ["Frames left out of the headline's scoring, per trial and reason:", ""] + ex + [""]
+        sens = C.load_json(BY_NAME["sensitivity"].json_path(results, labels))
+        untuned = C.load_json(sens["variants"]["untuned"]) if sens and "untuned" in sens.get("variants", {}) else None
+        L += ["Tuning: `sigma_physics` = 0.002 (the physical term's sigma in units of m g) is the one setting chosen on "
+              "the dev trials (`experiments/sweep_solver.py`, leave-subject-out); every other setting is the paper's. "
+              "The headline's ddid rows with the untuned 0.01 instead "
+              + ("(`experiments/eval_sensitivity.py`):" if untuned else "are not in this folder (run "
+                 "`experiments/eval_sensitivity.py`)."), ""]
+        if untuned:
+            m = sens["methods"]["untuned"]
+            L += C.table([(f"{C.GROUP_NAMES.get(g, g)}, ddid tuned", C.method_group(lso, "ddid", g)) for g in C.NEAR_CATEGORIES]
+                         + [(f"{C.GROUP_NAMES.get(g, g)}, ddid untuned", C.method_group(untuned, m, g)) for g in C.NEAR_CATEGORIES],
+                         "run", C.HEADLINE_METRICS) + [""]
 
     # claims
     lso_claims = C.claims_leave_subject_out(lso)
@@ -506,6 +526,13 @@ def write_report(path: Path, results: Path, runs: dict[str, Run], meta: dict, la
                 L.append(f"- {m} not run (not in METHODS)")
             L.append("")
             L += C.metric_tables(doc, heading="###")
+        elif s.kind == "sensitivity":
+            md = s.out_dir(results, labels) / "summary.md"
+            L += [f"- [summary.md]({_rel(md, here)}), [{jp.name}]({_rel(jp, here)}); variants "
+                  f"{', '.join(doc.get('variants', {})) or 'none'}", ""]
+            if md.is_file():
+                body = md.read_text(encoding="utf-8").splitlines()
+                L += ["#" + line if line.startswith("#") else line for line in body[1:]] + [""]
         elif s.kind in APPLICATIONS:
             md = results / f"{s.kind}.md"
             n = len(doc.get("results", [])) if isinstance(doc, dict) else 0

@@ -178,6 +178,9 @@ def _fake_argv(tmp_path: Path, fail: str):
         src[name].write_text(json.dumps(fake_eval(proto, {"ddid": both(0.3, 2.0), "ko-badler": both(0.9, 7.0)})))
     src["heavy_object"] = tmp_path / "src_heavy.json"
     src["heavy_object"].write_text(json.dumps(fake_heavy(0.06, -0.04, 0.3)))
+    src["sensitivity"] = tmp_path / "src_sensitivity.json"
+    src["sensitivity"].write_text(json.dumps({"command": "python experiments/eval_sensitivity.py", "variants": {},
+                                              "methods": {}, "complete": True}))
     for name in RA.APPLICATIONS:  # a made-up run of each: one result and one failure
         src[name] = tmp_path / f"src_{name}.json"
         src[name].write_text(json.dumps({"command": f"python experiments/{name}.py", "results": [
@@ -205,7 +208,7 @@ def test_failed_script_is_reported_and_the_others_run(tmp_path, monkeypatch, cap
     assert "**failed: leave_trial_out**" in text
     assert "### leave_trial_out: exit status 3" in text and "Traceback: boom in the solver" in text
     assert "| leave_trial_out | failed |" in text
-    for name in ("leave_subject_out", "leave_category_out", "heavy_object", "editing", "filtering"):
+    for name in ("leave_subject_out", "leave_category_out", "heavy_object", "sensitivity", "editing", "filtering"):
         assert f"| {name} | ok |" in text
         assert RA.BY_NAME[name].json_path(res).is_file()
     assert "[editing.json](editing.json); 2 run(s), 1 failed: a/b/d moon: InputError: x" in text
@@ -218,7 +221,7 @@ def test_failed_script_is_reported_and_the_others_run(tmp_path, monkeypatch, cap
     rc = RA.main(["--db", str(db), "--results-dir", str(res), "--resume"])
     assert rc == 0
     out = capsys.readouterr().out
-    assert out.count("not rerun (--resume)") == 5 and "== leave_trial_out: ok" in out
+    assert out.count("not rerun (--resume)") == 6 and "== leave_trial_out: ok" in out
     text = (res / "REPORT.md").read_text()
     assert "| leave_subject_out | resumed |" in text and "| leave_trial_out | ok |" in text and "Failures" not in text
 

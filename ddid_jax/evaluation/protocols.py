@@ -84,6 +84,7 @@ __all__ = [
     "SolveInput",
     "TrialOutcome",
     "check_methods",
+    "configured_method",
     "evaluate",
     "ALL_FRAMES_KEYS",
     "EXCLUSION_REASONS",
@@ -252,13 +253,14 @@ class Method:
     summary: str
 
 
-def _solve_clip_method(name: str) -> Callable[[SolveInput], Estimate]:
+def _solve_clip_method(name: str, config=None) -> Callable[[SolveInput], Estimate]:
     def run(x: SolveInput) -> Estimate:
         from ddid_jax.solver.solve import solve_clip
+        from ddid_jax.solver.terms import SolverConfig
 
         res = solve_clip(
             x.model, x.q, x.qd, x.qdd, x.fps, x.contact, x.cop_height, x.prior,
-            height_m=x.height_m, method=name,
+            height_m=x.height_m, method=name, config=SolverConfig() if config is None else config,
         )
         return Estimate(
             chi=np.asarray(res.chi),
@@ -320,10 +322,11 @@ def _ko_badler(x: SolveInput) -> Estimate:
     )
 
 
-def _spacetime(x: SolveInput) -> Estimate:
-    from ddid_jax.baselines.spacetime import solve_spacetime
+def _spacetime(x: SolveInput, config=None) -> Estimate:
+    from ddid_jax.baselines.spacetime import SpacetimeConfig, solve_spacetime
 
-    res = solve_spacetime(x.model, x.q, x.qd, x.qdd, x.fps, x.contact, x.cop_height, height_m=x.height_m)
+    res = solve_spacetime(x.model, x.q, x.qd, x.qdd, x.fps, x.contact, x.cop_height, height_m=x.height_m,
+                          config=SpacetimeConfig() if config is None else config)
     bw = x.mass_kg * 9.80665
     rot = np.array([k != "translational" for k in x.model.coordinate_kinds])
     dev = res.q - np.asarray(x.q)
@@ -357,6 +360,19 @@ METHODS: dict[str, Method] = {
     )
 }
 """The method registry, in report order."""
+
+
+def configured_method(base: str, name: str, config: Any) -> Method:
+    """A method like ``base`` with other settings, for sensitivity runs: ``config`` is a
+    :class:`~ddid_jax.solver.terms.SolverConfig` for ddid and its ablations, a
+    :class:`~ddid_jax.baselines.spacetime.SpacetimeConfig` for spacetime. Add it to
+    :data:`METHODS` (``METHODS[m.name] = m``) to evaluate it by name."""
+    spec = METHODS[check_methods([base])[0]]
+    if base == "spacetime":
+        return Method(name, False, lambda x: _spacetime(x, config), f"{spec.summary}; {config}")
+    if base == "ko-badler":
+        raise InputError("ko-badler has no settings")
+    return Method(name, True, _solve_clip_method(base, config), f"{spec.summary}; {config}")
 
 
 def check_methods(methods: Sequence[str] | str) -> tuple[str, ...]:

@@ -897,19 +897,9 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
     p = Path(path)
     if not p.parent.is_dir():
         raise InputError(f"folder {str(p.parent)!r} does not exist", p)
-    from ddid_jax.io.database import temporary_sibling
+    from ddid_jax.io.database import write_bytes_atomic
 
-    tmp = temporary_sibling(p)
-    try:
-        with open(tmp, "w") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, p)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return p
+    return write_bytes_atomic(p, text.encode())
 
 
 def write_json_atomic(path: str | os.PathLike, obj: Any) -> None:

@@ -237,6 +237,24 @@ def temporary_sibling(path: Path) -> Path:
     return path.with_name(f"{prefix}{os.getpid()}-{uuid.uuid4().hex[:12]}.tmp")
 
 
+def write_bytes_atomic(path: Path, data: bytes) -> Path:
+    """``data`` into ``path``: a temporary sibling (:func:`temporary_sibling`), fsync, rename;
+    on any exception the temporary file is removed and ``path`` is left as it was."""
+    path = Path(path)
+    tmp = temporary_sibling(path)
+    try:
+        with open(tmp, "xb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    _fsync_path(path.parent, directory=True)
+    return path
+
+
 def glob_escape(text: str) -> str:
     """``text`` with glob's special characters escaped."""
     import glob

@@ -31,35 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from ddid_jax.errors import InputError
-
-
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    from ddid_jax.io.database import temporary_sibling
-
-    tmp = temporary_sibling(path)
-    try:
-        with open(tmp, "xb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    _fsync_dir(path.parent)
+from ddid_jax.io.database import write_bytes_atomic
 
 
 class Journal:
@@ -123,10 +95,10 @@ class Journal:
             except OSError as exc:
                 raise InputError(f"cannot keep checkpoints beside the target ({exc.strerror or exc})",
                                  str(self.folder)) from None
-            _write_atomic(self.folder / "key.json", json.dumps(self.key, default=str).encode())
+            write_bytes_atomic(self.folder / "key.json", json.dumps(self.key, default=str).encode())
         self._units[name] = value
         data = pickle.dumps((name, value), protocol=pickle.HIGHEST_PROTOCOL)
-        _write_atomic(self.folder / f"{hashlib.sha1(name.encode()).hexdigest()[:16]}.pkl", data)
+        write_bytes_atomic(self.folder / f"{hashlib.sha1(name.encode()).hexdigest()[:16]}.pkl", data)
 
     def finish(self) -> None:
         """The target is written (or the work failed for good): the checkpoints go."""

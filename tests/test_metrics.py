@@ -156,10 +156,10 @@ def test_medians_beside_the_means():
     out = M.score_trial(EST, TAU_EST[:T], GT, TAU_GT[:T], MASK, MASS, _model(), root, 0.3)
     assert set(M.MEDIAN_KEYS) <= set(out)
     assert "friction_violation_frac_median" not in out and "seconds_per_frame_median" not in out
-    # scored foot-frames' |dF| = (5, 0, 10, 0, 0); loaded COP errors (5, 0, 0) cm
-    assert out["grf_err_n_per_kg_median"] == 0.0
+    # loaded scored foot-frames' |dF| = (5, 10, 0) (the unloaded ones are left out); COP (5, 0, 0) cm
+    assert out["grf_err_n_per_kg_median"] == pytest.approx(5.0 / MASS)
     assert out["cop_err_cm_median"] == 0.0
-    assert out["vgrf_rmse_pct_bw_median"] == 0.0
+    assert out["vgrf_rmse_pct_bw_median"] == pytest.approx(100 * 4.0 / BW)  # |dFy| = (4, 6, 0)
     # per-frame torque RMS of the two scored frames: sqrt(5/3), sqrt(10/3)
     assert out["tau_rmse_n_m_per_kg_median"] == pytest.approx(0.5 * (math.sqrt(5 / 3) + math.sqrt(10 / 3)) / MASS)
     assert out["root_residual_pct_bw_median"] == pytest.approx(100 * 2.5 / BW)

@@ -60,6 +60,7 @@ __all__ = [
     "FRICTION_TOL_N",
     "CONTACT_EPS_N",
     "MEDIAN_KEYS",
+    "MEDIAN_LOAD_N",
     "METRIC_KEYS",
     "HKA_KEYWORDS",
     "body_weight",
@@ -110,9 +111,12 @@ MEDIAN_KEYS = tuple(f"{k}_median" for k in METRIC_KEYS if k not in ("friction_vi
 """Beside each error metric of :data:`METRIC_KEYS` (a mean or an RMS over scored frames), the
 median over the same frames of the same per-frame error, so that a few wild frames cannot carry
 a comparison unseen (issue 14): ``grf_err_n_per_kg_median`` is the median of
-``||F_est - F_gt|| / m`` over scored foot-frames, ``vgrf_rmse_pct_bw_median`` of the vertical
-force's ``|error|`` (% BW), ``cop_err_cm_median`` of the COP distance (loaded feet),
-``free_moment_rmse_n_m_per_kg_median`` of ``|error| / m``, ``tau_rmse_n_m_per_kg_median`` and
+``||F_est - F_gt|| / m``, ``vgrf_rmse_pct_bw_median`` of the vertical force's ``|error|`` (% BW)
+and ``free_moment_rmse_n_m_per_kg_median`` of ``|error| / m``, each over the scored foot-frames
+that carry load in the plates or in the estimate (vertical force above
+:data:`MEDIAN_LOAD_N`: a foot in the air in both is an exact zero that would make the median of
+a running trial 0), ``cop_err_cm_median`` of the COP distance (loaded feet, as the mean),
+``tau_rmse_n_m_per_kg_median`` and
 ``tau_hka_rmse_n_m_per_kg_median`` of a frame's RMS over the joints (/ m), and
 ``root_residual_pct_bw_median`` of a frame's ``||r_F|| / BW`` (%)."""
 
@@ -163,6 +167,11 @@ def _mean(x: np.ndarray) -> float:
     return float(np.mean(x)) if x.size else _NAN
 
 
+MEDIAN_LOAD_N = 20.0
+"""A foot-frame enters the contact medians when the plates or the estimate load it above this
+(the contact labels' threshold)."""
+
+
 def _median(x: np.ndarray) -> float:
     return float(np.median(x)) if x.size else _NAN
 
@@ -189,14 +198,15 @@ def frame_medians(
     mass, bw = _positive(mass_kg, "mass_kg"), _positive(body_weight_n, "body_weight_n")
     te, tg = _pair(tau_est, tau_gt, ("tau_est", "tau_gt"))
     loaded = m & (g[..., UP] > cop_min_load_bw * bw)
+    active = m & ((g[..., UP] > MEDIAN_LOAD_N) | (e[..., UP] > MEDIAN_LOAD_N))
     dt = (te - tg)[fm]
     hka = np.asarray(hka, dtype=int)
     r = np.asarray(root_residual, dtype=np.float64)[fm][:, np.asarray(force_rows, dtype=int)]
     return {
-        "grf_err_n_per_kg_median": _median(np.linalg.norm(e[..., FORCE] - g[..., FORCE], axis=-1)[m]) / mass,
-        "vgrf_rmse_pct_bw_median": 100.0 * _median(np.abs(e[..., UP] - g[..., UP])[m]) / bw,
+        "grf_err_n_per_kg_median": _median(np.linalg.norm(e[..., FORCE] - g[..., FORCE], axis=-1)[active]) / mass,
+        "vgrf_rmse_pct_bw_median": 100.0 * _median(np.abs(e[..., UP] - g[..., UP])[active]) / bw,
         "cop_err_cm_median": 100.0 * _median(np.linalg.norm(e[..., COP] - g[..., COP], axis=-1)[loaded]),
-        "free_moment_rmse_n_m_per_kg_median": _median(np.abs(e[..., FREE_MOMENT] - g[..., FREE_MOMENT])[m]) / mass,
+        "free_moment_rmse_n_m_per_kg_median": _median(np.abs(e[..., FREE_MOMENT] - g[..., FREE_MOMENT])[active]) / mass,
         "tau_rmse_n_m_per_kg_median": _median(np.sqrt(np.mean(dt**2, axis=1))) / mass if dt.shape[1] else _NAN,
         "tau_hka_rmse_n_m_per_kg_median": (_median(np.sqrt(np.mean(dt[:, hka] ** 2, axis=1))) / mass
                                            if hka.size else _NAN),

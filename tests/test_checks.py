@@ -252,26 +252,36 @@ def test_dj1_starts_after_the_box_and_its_ik_flips_are_found(dev, checked):
 
 
 def test_box_phase_is_found_by_the_force_deficit(dev):
-    """Put a 0.4 m box under a single-stance phase: lift the body there and remove its plate.
+    """Put a 0.4 m box beside the plates under a single-stance phase: move the body there (up
+    0.4 m, 1.5 m to the side of the walkway) and remove its force.
 
-    Only ``q`` is raised (``qd``, ``qdd`` unchanged), so the motion's required force is the
-    real one while the feet are far above the floor.
+    Only ``q`` is changed (``qd``, ``qdd`` unchanged), so the motion's required force is the
+    real one while the feet are far above the floor. The same box where the plates measured
+    (only lifted) is not off-plate support: the kinematics show no foot off the plates' area.
     """
     model, trial, mass = dev["OpenCap2023_Mocap/subject6/walking1"]
     box = slice(20, 50)  # right foot alone on the ground
     assert trial.contact[box, 0].all() and not trial.contact[box, 1].any()
-    q = trial.q.copy()
-    q[box, list(model.coordinate_names).index("pelvis_ty")] += 0.4
+    names = list(model.coordinate_names)
     chi = trial.chi.copy()
     chi[box] = 0.0
     contact = trial.contact.copy()
     contact[box] = False
-    lifted = dataclasses.replace(trial, q=q, chi=chi, contact=contact, derived={})
-    c = C.check_trial(model, lifted, mass_kg=mass)
-    s = c.support
-    assert not s.by_kinematics[box].any()  # the feet are nowhere near the floor
-    assert s.by_deficit[box, 0].sum() >= 25 and not s.by_deficit[box, 1].any()
-    assert c.unmeasured_support[box, 0].sum() >= 25
+    for shift, found in ((1.5, True), (0.0, False)):
+        q = trial.q.copy()
+        q[box, names.index("pelvis_ty")] += 0.4
+        q[box, names.index("pelvis_tz")] += shift
+        lifted = dataclasses.replace(trial, q=q, chi=chi, contact=contact, derived={})
+        c = C.check_trial(model, lifted, mass_kg=mass)
+        s = c.support
+        assert not s.by_kinematics[box].any()  # the feet are nowhere near the floor
+        if found:
+            assert s.off_measured_area[box, 0].all()
+            assert s.by_deficit[box, 0].sum() >= 25 and not s.by_deficit[box, 1].any()
+            assert c.unmeasured_support[box, 0].sum() >= 25
+        else:  # over the plates' measured area: a force deficit alone is no evidence
+            assert not s.off_measured_area[box, 0].any()
+            assert not c.unmeasured_support[box].any() and s.unexplained_deficit[box].sum() >= 25
 
 
 # ------------------------------------------------------------------------------------------------

@@ -453,9 +453,12 @@ class GroundTruth(NamedTuple):
 
 EXCLUSION_REASONS = {
     "no_force_recording": "outside the force recording (no plate data at these frames)",
+    "alignment_edge": "outside the force recording once time-aligned (the kinematics-to-plate offset moves its ends)",
     "off_plate_kinematic": "off-plate support: a low, slow foot bears no measured load off the plates' measured area",
     "off_plate_deficit": "off-plate support: the motion needs 0.3 BW more vertical force than measured, with a slow, "
                          "unloaded foot off the plates' measured area",
+    "residual_test": "the 0.3 BW one-sided residual test: the motion needs more than 0.3 BW more vertical force than "
+                     "the plates measure (no foot off the plates: kinematics and plates disagree, e.g. filter ends)",
     "non_finite_force": "the aligned force recording is not finite",
 }
 """Why frames are left out of scoring, as :func:`exclusions` counts them (issue 14: disclosed)."""
@@ -470,19 +473,31 @@ def _ranges(mask: np.ndarray) -> str:
 def exclusions(trial: TrialRecord) -> dict[str, dict[str, Any]]:
     """Frames of ``trial`` left out of the frame-level scores, per reason of
     :data:`EXCLUSION_REASONS` (a frame counts once, under its first reason):
-    ``{reason: {"frames": n, "ranges": "first-last, ..."}}``; reasons with no frame are absent."""
+    ``{reason: {"frames": n, "ranges": "first-last, ..."}}``; reasons with no frame are absent.
+
+    Off-plate support is what ``ddid preprocess``'s checks found with kinematic evidence
+    (``derived/off_plate_support``; the deficit criterion's share in
+    ``derived/unmeasured_support_by_deficit``); the other measured frames that
+    ``derived/measured_checked`` drops are the ends the time alignment moved out of the recording; the residual test is the reconciliation's
+    (``derived/unmeasured_support``: required vertical force above the measured by 0.3 BW)."""
     T = trial.n_frames
     measured = np.asarray(trial.measured, bool).all(axis=1)
-    support = np.asarray(trial.derived.get("unmeasured_support", np.zeros((T, 2), bool)), bool)
-    support = support.any(axis=1) if support.ndim == 2 else support
+    checked = np.asarray(trial.derived.get("measured_checked", trial.measured), bool)
+    lost = measured & ~checked.all(axis=1)
+    support = trial.derived.get("off_plate_support")
+    off_plate = lost if support is None else lost & np.asarray(support, bool).any(axis=1)
     deficit = np.asarray(trial.derived.get("unmeasured_support_by_deficit", np.zeros((T, 2), bool)), bool)
     deficit = deficit.any(axis=1) if deficit.ndim == 2 else deficit
+    residual = np.asarray(trial.derived.get("unmeasured_support", np.zeros(T, bool)), bool)
+    residual = residual.any(axis=1) if residual.ndim == 2 else residual
     raw = np.asarray(trial.derived.get("chi_aligned", trial.chi), np.float64)
     finite = np.isfinite(raw).all(axis=(1, 2))
     left = np.ones(T, bool)
     out: dict[str, dict[str, Any]] = {}
-    for key, m in (("no_force_recording", ~measured), ("off_plate_deficit", support & deficit),
-                   ("off_plate_kinematic", support & ~deficit), ("non_finite_force", ~finite)):
+    for key, m in (("no_force_recording", ~measured), ("alignment_edge", lost & ~off_plate),
+                   ("off_plate_deficit", off_plate & deficit),
+                   ("off_plate_kinematic", off_plate & ~deficit), ("residual_test", residual),
+                   ("non_finite_force", ~finite)):
         m = m & left
         left &= ~m
         if m.any():

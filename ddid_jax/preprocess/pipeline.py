@@ -306,6 +306,7 @@ def preprocess_database(
                 d["measured_checked"] = t.measured
                 # which off-plate frames only the 0.3 BW deficit test found (the reports say why)
                 d["unmeasured_support_by_deficit"] = c.support.by_deficit & ~c.support.by_kinematics
+                d["off_plate_support"] = c.support.unmeasured_support
                 derived[t.name] = d
                 say(
                     f"{t.name}: root residual {entry['root_residual_force_pct_bw_before']:.2f} -> "

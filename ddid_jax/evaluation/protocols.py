@@ -648,6 +648,7 @@ class Evaluation:
         self._prior_db = None
         self._layouts: dict[str, Any] = {}
         self._selection: tuple[Any, Any] | None = None  # (key, PriorData): the last one
+        self._truths: dict[str, GroundTruth] = {}  # per test trial (the reference is fixed per Evaluation)
         self.prior_build_s = 0.0
 
     # context manager ------------------------------------------------------------------------
@@ -771,7 +772,12 @@ class Evaluation:
                 self.prior_database()
             model = self.model(subject)
             unscored = not_scored_reason(trial)
-            truth = None if unscored else ground_truth(trial, model, self.reference)
+            if unscored:
+                truth = None
+            else:  # one inverse dynamics of the reference per trial, whatever the number of methods
+                if name not in self._truths:
+                    self._truths[name] = ground_truth(trial, model, self.reference)
+                truth = self._truths[name]
             labels = self.contact_labels(trial, model, truth)
             prior = self.prior(trial, model, ("test:" if self._test is not self._db else "") + subject.key) if spec.needs_prior else None
             x = SolveInput(

@@ -469,9 +469,11 @@ def _report_ddid(d: dict) -> list[str]:
         f"  every loaded foot's force has |horizontal| / vertical <= {v['friction_ratio_max']:.2f} (cone: 0.8), and"
         f" every COP lies within {100 * v['cop_outside_max_m']:.2f} cm of its foot's support polygon",
         "  (`physical_validity`, host inverse dynamics). Among valid contacts the generator picks the",
-        "  smallest joint torques, which is also what the spacetime baseline minimises: scoring that",
-        "  baseline against this ground truth favours it (it differs only through the motion it is",
-        "  given and the deviation it is allowed).",
+        "  one closest to the contact patterns measured on real force-plate gait",
+        "  (`ddid_jax.synth.patterns.MEASURED_PATTERNS`, from `experiments/contact_patterns.py`): the",
+        "  heel-to-toe COP progression, the double-support load transfer and the free moment over the",
+        "  stance, not the smallest joint torques (the spacetime baseline's own objective, which would",
+        "  favour that baseline).",
         "",
         "### Protocol",
         f"- test trial `{d['test_trial']}` (its first {sv['frames']} frames), leave-subject-out: the prior learns from the"

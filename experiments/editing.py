@@ -6,8 +6,9 @@
 Edits (names for ``--edits``): ``mu0.8``, ``mu0.2``, ``mu0.1``, ``mu0.05`` (friction), ``moon``
 (gravity 1.62 m/s^2), ``heavy_foot`` (10 kg at ``calcn_r``). Trials: the dev walks (Gait2354 walk1,
 Rajagopal walk, Arnold 2013 walk3; prior: the database's other subjects) and, unless
-``--no-synthetic``, a 2 s synthetic walk of the 44-DOF body (1.75 m, 70 kg; prior: the embedded
-synthetic library; the kinematic generator's walk, not physically valid as it is). A trial named
+``--no-synthetic``, a synthetic walk of two whole strides (2.28 s) of the 44-DOF body (1.75 m,
+70 kg; prior: the embedded synthetic library; the kinematic generator's walk, not physically
+valid as it is; :func:`synthetic_walk`). A trial named
 ``SyntheticValid/SUBJECT/TRIAL`` is a walk of the embedded library of physically valid motions
 (spacetime-corrected), with the library's other subjects as the prior. Every result is checked outside the editor
 (:func:`ddid_jax.edit.validity.motion_validity`: host MuJoCo inverse dynamics under the edited
@@ -41,6 +42,22 @@ EDITS = ("mu0.8", "moon", "heavy_foot", "mu0.2", "mu0.1", "mu0.05")
 REFERENCE = "mu0.8"
 
 
+def synthetic_walk(model, strides: int = 2):
+    """The synthetic trial: the kinematic generator's walk at 1.2 m/s at about 1.2 m/s (adjusted so that ``strides``
+    strides take a whole number of frames) over exactly ``strides`` whole strides (its last frame exactly ``strides`` periods after its first, so the clip
+    starts and ends in the same phase: the clip's change of vertical momentum, which enters the
+    mean vertical GRF, is that of a periodic gait, ~0, and a heavy foot's mean GRF rise is its
+    weight; a 2 s clip ends mid-stride with the shoe moving)."""
+    from ddid_jax.synth.gait import stride_length
+    from ddid_jax.synth.walking import walk
+
+    fps = 100.0
+    period = stride_length(model, 1.2) / 1.2  # 1.14 s for this body; the period goes as speed^-1/2
+    frames = round(strides * period * fps)  # a whole number of frames per `strides` strides
+    speed = 1.2 * (strides * period * fps / frames) ** 2
+    return walk(model, speed=speed, duration_s=(frames + 1) / fps, fps=fps)
+
+
 def make_edit(name: str):
     from ddid_jax.edit.editor import AddedMass, Edit
 
@@ -66,10 +83,9 @@ def run_one(db: str | None, trial: str, edit_name: str, out: Path | None = None)
     t0 = time.perf_counter()
     if trial == SYNTHETIC:
         from ddid_jax.model.skeleton import skeleton44
-        from ddid_jax.synth.walking import walk
 
         model = skeleton44(1.75, 70.0)
-        mot = walk(model, duration_s=2.0)
+        mot = synthetic_walk(model)
         result = edit_motion(model, mot.time, mot.q, mot.contact, ddid_jax.default_prior().data(model), edit, height_m=1.75)
     elif trial.startswith("SyntheticValid/"):  # a physically valid library walk; prior: the library's other subjects
         result = edit_trial(ddid_jax.default_prior().source, trial, edit)

@@ -4,8 +4,12 @@
         [--no-synthetic] [--resume]
 
 Each trial (the dev walks Gait2354 walk1, Rajagopal walk, Arnold 2013 walk3, prior: the database's
-other subjects; and, unless ``--no-synthetic``, a 2 s synthetic walk of the 44-DOF body with the
-embedded library's prior) is corrupted by :func:`ddid_jax.edit.foot_lock.add_foot_skate` (each
+other subjects; unless ``--no-synthetic``, the synthetic walk of ``editing.py`` (two whole strides
+of the 44-DOF body's kinematic generator, with the embedded library's prior); and any
+``SyntheticValid/SUBJECT/TRIAL`` walk of the embedded library of physically valid motions, with
+the library's other subjects as the prior: the one kind of clean motion that is itself valid, so
+that the filter's distance to it measures the filter and not the validity a motion-capture
+walk lacks) is corrupted by :func:`ddid_jax.edit.foot_lock.add_foot_skate` (each
 planted foot drifting 2-5 cm over its stance plus 0.5 deg of smooth pose noise, seeded), then
 filtered by the editor with no physical change (:func:`ddid_jax.edit.run.filter_trial`) and by the
 kinematic foot-lock baseline. Everything is judged outside the editor
@@ -27,7 +31,7 @@ import ddid_jax
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from editing import DEV_WALKS, SYNTHETIC, _f  # noqa: E402
+from editing import DEV_WALKS, SYNTHETIC, _f, synthetic_walk  # noqa: E402
 
 
 def run_one(db: str | None, trial: str, seed: int) -> dict:
@@ -40,10 +44,9 @@ def run_one(db: str | None, trial: str, seed: int) -> dict:
         from ddid_jax.edit.foot_lock import add_foot_skate, foot_lock
         from ddid_jax.kinematics import finite_differences
         from ddid_jax.model.skeleton import skeleton44
-        from ddid_jax.synth.walking import walk
 
         model = skeleton44(1.75, 70.0)
-        mot = walk(model, duration_s=2.0)
+        mot = synthetic_walk(model)
         qd, _ = finite_differences(mot.q, 1.0 / mot.fps)
         contact = labels_from_kinematics(model, mot.q, qd, mot.fps)
         noisy = add_foot_skate(model, mot.q, contact, seed=seed, fps=mot.fps)
@@ -51,6 +54,8 @@ def run_one(db: str | None, trial: str, seed: int) -> dict:
         result = edit_motion(model, mot.time, noisy, contact, ddid_jax.default_prior().data(model), Edit(),
                              constraints=Constraints(root_path="path", keep_ends=2), height_m=1.75)
         extras = {"clean_q": mot.q, "foot_lock_q": locked}
+    elif trial.startswith("SyntheticValid/"):  # a physically valid library walk; prior: the library's other subjects
+        result, extras = filter_trial(ddid_jax.default_prior().source, trial, skate_seed=seed)
     else:
         result, extras = filter_trial(db, trial, skate_seed=seed)
     s = edit_summary(result, trial, extras)

@@ -125,3 +125,41 @@ def test_valid_database_reads_back_as_prior(tmp_path):
         S.write_valid_database(tmp_path / "x.h5", ["swim"])
     with pytest.raises(InputError, match="no synthetic motion library"):
         S.load_library(tmp_path / "missing.h5")
+
+
+def test_embedded_contact_follows_the_measured_patterns(tmp_path):
+    """The library's ground-truth contact follows the patterns measured on real force plates
+    (COP heel to toe, the double-support load transfer, free moments of measured size), not the
+    torque-minimal contact (spacetime's own objective). Measured on the library as generated
+    (ddid synthesize), walk / run: COP gap to the pattern 0.10 / 0.05 foot lengths (mean over
+    20-80 % of stance), free-moment RMS 1.7 / 0.8 x the measured, load share within 0.04; the
+    torque-minimal library it replaces: 0.17 / 0.28, 15 / 5 x, 0.41."""
+    path = tmp_path / "valid.h5"
+    S.write_valid_database(path, ["walk", "run"])
+    got = S.measure_patterns(path)
+    rms = lambda x: float(np.sqrt(np.mean(np.square(x))))  # noqa: E731
+    for cat in ("walk", "run"):
+        ref, g = S.MEASURED_PATTERNS[cat], got[cat]
+        gap = np.abs(np.subtract(g.progression, ref.progression))[2:9]  # 20-80 % of stance: loaded
+        assert gap.mean() < 0.12, (cat, g.progression, ref.progression)
+        assert g.progression[8] - g.progression[1] > 0.4, cat  # heel to toe
+        assert 0.5 < rms(g.free_moment) / rms(ref.free_moment) < 2.5, (cat, g.free_moment, ref.free_moment)
+    share = np.asarray(got["walk"].share)
+    assert np.abs(share - np.asarray(S.MEASURED_PATTERNS["walk"].share))[1:-1].max() < 0.1, share
+
+
+def test_pattern_targets_follow_the_schedule():
+    model = skeleton44(1.70, 65.0)
+    spec = next(s for s in S.LIBRARY if s.name == "SyntheticValid/s2/walk_slow")
+    m = S.kinematic_motion(spec, model)
+    tg = S.pattern_targets(model, m.q, m.contact, S.MEASURED_PATTERNS["walk"], 65.0)
+    on = np.asarray(m.contact, bool)
+    assert (tg.weight[..., 0] == on).all() and (tg.weight[..., 2] == on).all()
+    ds = on.all(1)
+    hand = tg.weight[:, 0, 1] > 0
+    assert (tg.weight[..., 1] == hand[:, None]).all() and not (hand & ~ds).any()
+    assert hand.sum() >= 0.8 * ds.sum()  # all but a double support cut by the clip's ends
+    np.testing.assert_allclose(tg.share[hand].sum(1), 1.0)
+    assert np.abs(tg.free_moment[~on]).max() == 0.0
+    with pytest.raises(InputError, match="no 'share'"):
+        S.MEASURED_PATTERNS["run"].curve("share", np.zeros(1))

@@ -85,7 +85,7 @@ from ddid_jax.solver import terms
 from ddid_jax.solver.banded import BandedLeastSquares
 from ddid_jax.solver.terms import Clip, Frame, FrameUnknowns
 
-__all__ = ["SpacetimeConfig", "SpacetimeResult", "knot_differences", "solve_spacetime"]
+__all__ = ["ContactTargets", "SpacetimeConfig", "SpacetimeResult", "knot_differences", "solve_spacetime"]
 
 GHOSTS = 1
 """Ghost knots beyond each end of a clip (the differences at the first and last frame)."""
@@ -107,6 +107,9 @@ class SpacetimeConfig(eqx.Module):
     sigma_root: float = 1e-4
     sigma_foot_m: float = 0.005
     mu: float = 0.8
+    sigma_target_cop_m: float = 0.01
+    sigma_target_share: float = 0.02
+    sigma_target_free_n_m_per_kg: float = 0.01
     outer_iterations: int = eqx.field(static=True, default=3)
     inner_steps: int = eqx.field(static=True, default=8)
     rtol: float = eqx.field(static=True, default=1e-6)
@@ -114,6 +117,27 @@ class SpacetimeConfig(eqx.Module):
 
     def as_arrays(self) -> "SpacetimeConfig":
         return jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), self)
+
+
+class ContactTargets(NamedTuple):
+    """Optional per-frame targets for the contact (the synthetic library's measured patterns,
+    :func:`ddid_jax.synth.patterns.pattern_targets`), each a least-squares term beside the
+    torques:
+
+    * ``cop`` (T, 2, 2): each foot's COP target on the floor (x, z) [m]; the term is the
+      vertical-force-weighted moment ``sum_i f_y,i (p_i - cop) / (m g sigma_target_cop_m)``, so a
+      nearly unloaded foot's COP costs nothing;
+    * ``share`` (T, 2): each foot's target share of the two feet's vertical force, the term
+      ``(f_y,foot - share (f_y,r + f_y,l)) / (m g sigma_target_share)``;
+    * ``free_moment`` (T, 2): the free moment target [N m], ``(tau_y - target) / (m
+      sigma_target_free_n_m_per_kg)``;
+    * ``weight`` (T, 2, 3): per foot and frame, 0/1 for the three terms (COP, share, free moment).
+    """
+
+    cop: np.ndarray
+    share: np.ndarray
+    free_moment: np.ndarray
+    weight: np.ndarray
 
 
 @dataclasses.dataclass(frozen=True)
@@ -215,6 +239,7 @@ class _Args(eqx.Module):
     points_in: Array  # (T, 2, M, 3) the input's contact points
     sigma_q: Array  # (nc,)
     sigma_a: Array  # (nc,)
+    targets: ContactTargets | None  # jnp arrays, padded to the window
     h: float = eqx.field(static=True)
     nv: int = eqx.field(static=True)
 
@@ -249,7 +274,27 @@ def _residuals(x, args: _Args):
     zero = jnp.zeros((GHOSTS, foot.shape[1]), foot.dtype)
     foot = jnp.concatenate([zero, foot, zero], 0)  # window 1, on the knot's own row
     deviation = dq_all / args.sigma_q
-    return deviation, foot, physics
+    if args.targets is None:
+        return deviation, foot, physics
+    return deviation, foot, physics, _target_rows(v, pts, lin.frame.contact * args.valid[:, None], args)
+
+
+def _target_rows(v, pts, on, args: _Args):
+    """The :class:`ContactTargets` terms per frame (window 1, zero ghost rows)."""
+    cfg, clip, tg = args.cfg, args.clip, args.targets
+    f_pts, _, _, tz = jax.vmap(lambda vv, pp, cc: terms.point_contact(vv, pp, cc, clip))(v, pts, on)
+    fy = f_pts[..., terms.UP]  # (T, 2, M)
+    weight = clip.scales.gravity * clip.scales.mass
+    xz = pts[..., jnp.asarray([0, 2])]
+    cop = jnp.einsum("tfm,tfmx->tfx", fy, xz - tg.cop[:, :, None, :]) / (weight * cfg.sigma_target_cop_m)
+    fy_foot = fy.sum(-1)
+    share = (fy_foot - tg.share * fy_foot.sum(-1, keepdims=True)) / (weight * cfg.sigma_target_share)
+    free = (tz - tg.free_moment) / (clip.scales.mass * cfg.sigma_target_free_n_m_per_kg)
+    w = tg.weight * on[..., None]
+    rows = jnp.concatenate([cop * w[..., :1], (share * w[..., 1])[..., None], (free * w[..., 2])[..., None]], -1)
+    rows = rows.reshape(rows.shape[0], -1)
+    zero = jnp.zeros((GHOSTS, rows.shape[1]), rows.dtype)
+    return jnp.concatenate([zero, rows, zero], 0)
 
 
 @eqx.filter_jit
@@ -322,6 +367,7 @@ def solve_spacetime(
     config: SpacetimeConfig = SpacetimeConfig(),
     window: int | None = None,
     progress: Callable[[str], None] | None = None,
+    targets: ContactTargets | None = None,
 ) -> SpacetimeResult:
     """Spacetime optimisation of a clip (module docstring): contact, torques and the modified motion.
 
@@ -329,12 +375,22 @@ def solve_spacetime(
     while labelled in contact); ``cop_height`` (2,) the floor height under each foot. ``window``
     (default :data:`ddid_jax.solver.solve.WINDOW_FRAMES`) splits long clips into overlapping
     windows; ``window=0`` solves the clip whole. ``progress`` receives a line per outer iteration.
+    ``targets`` (:class:`ContactTargets`, frame by frame like ``q``) adds terms that pull the
+    contact towards given COPs, vertical-force shares and free moments (the synthetic library's
+    measured patterns); the baseline itself never uses them.
     """
     require_x64("solve_spacetime")
     from ddid_jax.solver.solve import FRAME_BUCKET, WINDOW_FRAMES, check_kinematics, pad_frames, result_name
     from ddid_jax.solver.solve import window_owners, window_starts
 
     check_kinematics(model, q, qd, qdd, contact)
+    if targets is not None:
+        want = dict(cop=(2, 2), share=(2,), free_moment=(2,), weight=(2, 3))
+        for name, tail in want.items():
+            a = np.asarray(getattr(targets, name), float)
+            if a.shape != (np.shape(q)[0],) + tail or not np.isfinite(a).all():
+                raise InputError(f"spacetime: targets.{name} must be finite with shape {(np.shape(q)[0],) + tail}, "
+                                 f"got {a.shape}")
     if not (np.isfinite(fps) and fps > 0):
         raise InputError(f"spacetime: fps must be a positive number, got {fps}")
     q, qd, qdd = (np.asarray(x, float) for x in (q, qd, qdd))
@@ -365,6 +421,10 @@ def solve_spacetime(
         valid = jnp.asarray(valid_np, float)
         qw, qdw, qddw = (pad_frames(a[sl], n_pad) for a in (q, qd, qdd))
         cw = pad_frames(contact[sl].astype(float), n_pad) * valid_np[:, None]
+        tw = None
+        if targets is not None:
+            tw = ContactTargets(*(jnp.asarray(pad_frames(np.asarray(a, float)[sl], n_pad)) for a in targets))
+            tw = tw._replace(weight=tw.weight * jnp.asarray(valid_np, float)[:, None, None])
         x = np.zeros((n_pad + 2 * GHOSTS, nv + model.nc))
         x[GHOSTS:-GHOSTS, :nv] = _initial_v(cw > 0.5, m_pts, float(config.mu)).reshape(n_pad, nv)
         x = jnp.asarray(x)
@@ -383,7 +443,7 @@ def solve_spacetime(
                 history.append(_rms_force(lin, v, clip, valid_np, model))
             t1 = time.perf_counter()
             args = _Args(lin=lin, clip=clip, cfg=cfg, valid=valid, points_in=points_in, sigma_q=sigma_q,
-                         sigma_a=sigma_a, h=h, nv=nv)
+                         sigma_a=sigma_a, targets=tw, h=h, nv=nv)
             x, res, steps = jax.block_until_ready(_subproblem(x, args))
             results.append(result_name(res))
             seconds["linearize_s"] += t1 - t0

@@ -25,6 +25,8 @@ Modules, lowest first:
   (``hop``): one module per kind of motion;
 * :mod:`~ddid_jax.synth.standard`: the generator of each category, the standard set of clips;
 * :mod:`~ddid_jax.synth.validity`: ``physical_validity`` from the host dynamics alone;
+* :mod:`~ddid_jax.synth.patterns`: the contact patterns measured on real gait (COP
+  progression, load transfer, free moment) that the library's contact follows;
 * :mod:`~ddid_jax.synth.correction`: ``make_valid``, the spacetime correction;
 * :mod:`~ddid_jax.synth.library`: the embedded library (``ddid synthesize``,
   ``load_library``, ``write_valid_database``).
@@ -55,6 +57,7 @@ from ddid_jax.synth.library import (
     valid_trial,
     write_valid_database,
 )
+from ddid_jax.synth.patterns import MEASURED_PATTERNS, ContactPattern, measure_patterns, pattern_targets
 from ddid_jax.synth.running import run, run_cadence
 from ddid_jax.synth.standard import CATEGORIES, GENERATORS, MOTION_LIBRARY, standard_motions
 from ddid_jax.synth.validity import RequiredWrench, Validity, is_valid, physical_validity, required_wrench
@@ -68,9 +71,11 @@ __all__ = [
     "EMBEDDED_PATH",
     "GENERATORS",
     "LIBRARY",
+    "MEASURED_PATTERNS",
     "MOTION_LIBRARY",
     "STRIDE_LENGTH_PER_HEIGHT",
     "VALID_DATASET",
+    "ContactPattern",
     "Motion",
     "MotionSpec",
     "RequiredWrench",
@@ -87,7 +92,9 @@ __all__ = [
     "kinematic_motion",
     "load_library",
     "make_valid",
+    "measure_patterns",
     "model_height",
+    "pattern_targets",
     "physical_validity",
     "required_wrench",
     "run",

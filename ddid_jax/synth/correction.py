@@ -27,9 +27,17 @@ VALID_ROUNDS = 3
 spacetime solve started from it."""
 
 
-def _valid_config():
+PATTERN_LAMBDA_TORQUE = 0.01
+"""The torque term's weight when the contact follows measured patterns (:func:`make_valid` with
+``pattern``): small, so that the patterns decide the contact among the valid ones and the torques
+only regularise what they leave free."""
+
+
+def _valid_config(pattern: bool = False):
     from ddid_jax.baselines.spacetime import SpacetimeConfig
 
+    if pattern:
+        return SpacetimeConfig(outer_iterations=4, inner_steps=10, lambda_torque=PATTERN_LAMBDA_TORQUE)
     return SpacetimeConfig(outer_iterations=4, inner_steps=10)
 
 
@@ -62,7 +70,7 @@ class ValidMotion(NamedTuple):
         return qd, qdd
 
 
-def make_valid(model: BodyModel, motion, config=None) -> ValidMotion:
+def make_valid(model: BodyModel, motion, config=None, *, pattern=None, mass_kg: float | None = None) -> ValidMotion:
     """Corrects a kinematic ``motion`` (:class:`ddid_jax.synth.body.Motion`) until it is physically
     valid, with the spacetime optimiser (:func:`ddid_jax.baselines.spacetime.solve_spacetime`).
 
@@ -72,6 +80,13 @@ def make_valid(model: BodyModel, motion, config=None) -> ValidMotion:
     pressure on the feet's support polygons; among such contacts it picks the one with the
     smallest joint torques. The whole clip is one window. The first and last frame become the
     margins of :attr:`ValidMotion.q_ext`.
+
+    With ``pattern`` (a :class:`ddid_jax.synth.patterns.ContactPattern`, e.g. a measured one of
+    :data:`~ddid_jax.synth.patterns.MEASURED_PATTERNS`) the contact is instead the valid one
+    closest to the pattern's targets for this motion's schedule
+    (:func:`~ddid_jax.synth.patterns.pattern_targets`: heel-to-toe COP progression, the
+    double-support load transfer and the free moment of real gait, for a body of ``mass_kg``,
+    default the model's mass), with the torques weighted :data:`PATTERN_LAMBDA_TORQUE`.
     """
     from ddid_jax.baselines.spacetime import solve_spacetime
 
@@ -79,11 +94,17 @@ def make_valid(model: BodyModel, motion, config=None) -> ValidMotion:
     contact = np.asarray(motion.contact, bool)
     if q.shape[0] < 5:
         raise InputError(f"make_valid: {motion.name}: need at least 5 frames, got {q.shape[0]}")
+    targets = None
+    if pattern is not None:
+        from ddid_jax.synth.patterns import pattern_targets
+
+        targets = pattern_targets(model, q, contact, pattern, float(mass_kg if mass_kg is not None else model.mass))
     check = None
     for _ in range(VALID_ROUNDS):
         qd, qdd = finite_differences(q, 1.0 / motion.fps)
         res = solve_spacetime(
-            model, q, qd, qdd, motion.fps, contact, np.zeros(2), config=config or _valid_config(), window=0
+            model, q, qd, qdd, motion.fps, contact, np.zeros(2), config=config or _valid_config(pattern is not None),
+            window=0, targets=targets,
         )
         q = np.asarray(res.q)
         chi = np.asarray(res.chi)[1:-1].copy()
@@ -97,4 +118,4 @@ def make_valid(model: BodyModel, motion, config=None) -> ValidMotion:
     raise InputError(f"make_valid: {motion.name} is not physically valid after {VALID_ROUNDS} rounds: {check}")
 
 
-__all__ = ["VALID_ROUNDS", "ValidMotion", "make_valid"]
+__all__ = ["PATTERN_LAMBDA_TORQUE", "VALID_ROUNDS", "ValidMotion", "make_valid"]

@@ -108,6 +108,14 @@ def kinematic_motion(spec: MotionSpec, model: BodyModel, fps: float = DEMO_FPS) 
     return fn(model, fps=fps, name=spec.name, **params)
 
 
+def contact_pattern_of(spec: MotionSpec):
+    """The measured contact pattern (:data:`ddid_jax.synth.patterns.MEASURED_PATTERNS`) that
+    ``spec``'s contact follows (:data:`~ddid_jax.synth.patterns.CATEGORY_PATTERN`)."""
+    from ddid_jax.synth.patterns import CATEGORY_PATTERN, MEASURED_PATTERNS
+
+    return MEASURED_PATTERNS[CATEGORY_PATTERN[spec.category]]
+
+
 def generate_library(
     path: str | Path = EMBEDDED_PATH,
     specs: tuple[MotionSpec, ...] = LIBRARY,
@@ -133,9 +141,12 @@ def generate_library(
                 g = f["trials"][name.replace("/", "__")]
                 done[name] = {k: g[k][()] for k in ("q_ext", "chi", "schedule")} | {"attrs": dict(g.attrs)}
     wanted = {sp.name: json.dumps(dict(sp.params)) for sp in specs}
-    # a stored motion is kept only if it was made from the same spec and is valid
+    patterns = {sp.name: contact_pattern_of(sp) for sp in specs}
+    # a stored motion is kept only if it was made from the same spec and contact pattern, and is valid
     done = {n: r for n, r in done.items() if n not in wanted or (
-        r["attrs"].get("params") == wanted[n] and is_valid(Validity(**{
+        r["attrs"].get("params") == wanted[n]
+        and r["attrs"].get("contact_pattern") == json.dumps(dataclasses.asdict(patterns[n]))
+        and is_valid(Validity(**{
             k: float(r["attrs"][f"validity_{k}"]) for k in Validity._fields})))}
     models: dict[str, BodyModel] = {}
     for i, spec in enumerate(specs):
@@ -146,14 +157,15 @@ def generate_library(
         if spec.subject_key not in models:
             models[spec.subject_key] = skeleton44(spec.height_m, spec.mass_kg)
         model = models[spec.subject_key]
-        v = make_valid(model, kinematic_motion(spec, model))
+        v = make_valid(model, kinematic_motion(spec, model), pattern=patterns[spec.name], mass_kg=spec.mass_kg)
         qd, qdd = v.derivatives()
         check = physical_validity(model, v.q, qd, qdd, v.chi, v.schedule)
         done[spec.name] = {
             "q_ext": v.q_ext, "chi": v.chi, "schedule": v.schedule,
             "attrs": {"subject": spec.subject_key, "category": spec.category, "fps": v.fps,
                       "height_m": spec.height_m, "mass_kg": spec.mass_kg, "generator": spec.generator,
-                      "params": json.dumps(dict(spec.params)), **{f"validity_{k}": float(x) for k, x in check._asdict().items()}},
+                      "params": json.dumps(dict(spec.params)),
+                      "contact_pattern": json.dumps(dataclasses.asdict(patterns[spec.name])), **{f"validity_{k}": float(x) for k, x in check._asdict().items()}},
         }
 
         def fill(f, done=done):

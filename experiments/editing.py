@@ -136,7 +136,29 @@ def write_markdown(path: Path, results: list[dict]) -> None:
                 f"{_f(o['froude'], '.3f')} | {_f(r['wall_s'], '.0f')} |"
             )
         lines.append("")
+        if edit == "heavy_foot":
+            lines += _heavy_rise_lines(rows, results)
     path.write_text("\n".join(lines) + "\n")
+
+
+HEAVY_KG = 10.0
+
+
+def _heavy_rise_lines(rows: list[dict], results: list[dict]) -> list[str]:
+    """The heavy foot's mean vertical GRF rise over the same trial's ``mu0.8`` edit (both valid
+    motions, both keeping the input's ends), against the added weight ``10 kg x g``."""
+    ref = {r["trial"]: r for r in results if r.get("edit_name") == REFERENCE and "error" not in r}
+    out = []
+    for r in rows:
+        base = ref.get(r["trial"])
+        if base is None:
+            continue
+        g = abs(float(np.linalg.norm(r.get("gravity", (0.0, -9.81, 0.0)))))
+        rise = r["output"]["mean_vertical_grf_n"] - base["output"]["mean_vertical_grf_n"]
+        want = HEAVY_KG * g
+        out.append(f"- {r['trial']}: mean vertical GRF rises by {rise:.1f} N over its `{REFERENCE}` edit, against"
+                   f" {want:.1f} N for 10 kg ({100 * (rise - want) / want:+.1f} %)")
+    return out + [""] if out else out
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -163,3 +163,37 @@ def test_pattern_targets_follow_the_schedule():
     assert np.abs(tg.free_moment[~on]).max() == 0.0
     with pytest.raises(InputError, match="no 'share'"):
         S.MEASURED_PATTERNS["run"].curve("share", np.zeros(1))
+
+
+def test_contact_targets_steer_the_valid_contact():
+    """Spacetime's ContactTargets terms (the library generator's measured patterns) move the valid
+    contact of a double support towards a target load share the library's own contact is far
+    from, with the motion staying valid."""
+    from ddid_jax.baselines.spacetime import ContactTargets, SpacetimeConfig, solve_spacetime
+
+    v, a = S.load_library()["SyntheticValid/s2/walk_slow"]
+    model = skeleton44(float(a["height_m"]), float(a["mass_kg"]))
+    both = v.schedule.all(1)
+    start = int(np.argmax(both))  # the first double support, from 4 frames before it
+    sl = slice(max(start - 4, 0), max(start - 4, 0) + 30)
+    q_ext = v.q_ext[sl.start : sl.stop + 2]
+    q = q_ext[1:-1]
+    qd, qdd = finite_differences(q, 1.0 / v.fps)
+    sched = v.schedule[sl]
+    n = q.shape[0]
+    weight = np.zeros((n, 2, 3))
+    weight[sched.all(1), :, 1] = 1.0
+    share = np.where(sched.all(1)[:, None], [0.5, 0.5], 0.0)
+    tg = ContactTargets(cop=np.zeros((n, 2, 2)), share=share, free_moment=np.zeros((n, 2)), weight=weight)
+    cfg = SpacetimeConfig(outer_iterations=2, inner_steps=10, lambda_torque=0.01)
+    res = solve_spacetime(model, q, qd, qdd, v.fps, sched, np.zeros(2), config=cfg, window=0, targets=tg)
+    ds = sched.all(1)
+    got = res.chi[ds, 0, 1] / res.chi[ds, :, 1].sum(1)
+    lib = v.chi[sl][ds, 0, 1] / v.chi[sl][ds, :, 1].sum(1)
+    assert np.abs(lib - 0.5).mean() > 0.15  # the library's own transfer is far from an even split
+    assert np.abs(got - 0.5).mean() < 0.05, got
+    rows = res.own_root_residual[:, :3]
+    assert np.abs(rows).max() < 0.01 * model.body_weight  # still valid: root rows ~0
+    with pytest.raises(InputError, match="targets.share"):
+        solve_spacetime(model, q, qd, qdd, v.fps, sched, np.zeros(2), config=cfg, window=0,
+                        targets=tg._replace(share=share[:-1]))

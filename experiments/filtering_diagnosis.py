@@ -24,6 +24,7 @@ clavicle elevation 1.40, pelvis rotation 0.90 at closeness 1).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import json
 import sys
@@ -56,16 +57,13 @@ def oracle_bounds(trial: str, seed: int) -> dict[str, float]:
 
 def filter_skate_only(trial: str, seed: int, closeness: float) -> dict:
     """The filter of ``trial`` corrupted by the skate alone, with ``closeness``."""
-    from ddid_jax.edit import foot_lock as FL
     from ddid_jax.edit import run as R
+    from ddid_jax.edit.editor import DEFAULT_CONSTRAINTS
 
-    orig_skate, orig_constraints = FL.add_foot_skate, R.Constraints
-    FL.add_foot_skate = lambda m, q, c, **kw: orig_skate(m, q, c, **{**kw, "pose_noise_deg": 0.0})
-    R.Constraints = functools.partial(orig_constraints, closeness=closeness)
-    try:
-        res, extras = R.filter_trial(ddid_jax.default_prior().source, trial, skate_seed=seed)
-    finally:
-        FL.add_foot_skate, R.Constraints = orig_skate, orig_constraints
+    res, extras = R.filter_trial(
+        ddid_jax.default_prior().source, trial, skate_seed=seed, skate_options={"pose_noise_deg": 0.0},
+        constraints=dataclasses.replace(DEFAULT_CONSTRAINTS["none"], closeness=closeness),
+    )
     s = R.edit_summary(res, trial, extras)
     o = s["output"]
     err = np.degrees(np.sqrt(np.mean((np.asarray(res.q) - extras["clean_q"]) ** 2, axis=0)))

@@ -22,7 +22,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ddid_jax.edit.editor import Constraints, Edit, EditConfig, EditResult, edit_motion
+from ddid_jax.edit.editor import DEFAULT_CONSTRAINTS, Constraints, Edit, EditConfig, EditResult, edit_motion
 from ddid_jax.contact import support_surface_velocity
 from ddid_jax.kinematics import finite_differences
 from ddid_jax.edit.validity import motion_validity
@@ -96,21 +96,27 @@ def filter_trial(
     trial: str,
     *,
     skate_seed: int | None = None,
+    skate_options: dict[str, Any] | None = None,
     config: EditConfig = EditConfig(),
+    constraints: Constraints | None = None,
     exclude: str = "subject",
     surface_velocity: Any = None,
     on_stage: Callable[[str], None] | None = None,
 ) -> tuple[EditResult, dict[str, Any]]:
     """The foot-skate filter (Section 6.2) of database trial ``trial``: the editor with no
-    physical change and the ``"none"`` constraints (planted feet stay and sit on the floor, the
-    root keeps its path), on the trial itself or, with ``skate_seed``, on the trial corrupted by
-    :func:`~ddid_jax.edit.foot_lock.add_foot_skate` (that seed). Returns the result and the
-    extras of the summary: the clean motion (when corrupted) and the foot-lock baseline."""
+    physical change and (default) the ``"none"`` constraints of
+    :data:`~ddid_jax.edit.editor.DEFAULT_CONSTRAINTS` (planted feet stay and sit on the floor,
+    the root keeps its path, the ends are kept), on the trial itself or, with ``skate_seed``, on
+    the trial corrupted by :func:`~ddid_jax.edit.foot_lock.add_foot_skate` (that seed; its other
+    keyword arguments from ``skate_options``, e.g. ``{"pose_noise_deg": 0.0}``). Returns the
+    result and the extras of the summary: the clean motion (when corrupted) and the foot-lock
+    baseline."""
     from ddid_jax.edit.foot_lock import add_foot_skate, foot_lock
 
     tr, prior, contact = _load(db, trial, exclude)
     clean = tr.q
-    noisy = clean if skate_seed is None else add_foot_skate(tr.model, clean, contact, seed=int(skate_seed), fps=tr.fps)
+    noisy = clean if skate_seed is None else add_foot_skate(
+        tr.model, clean, contact, seed=int(skate_seed), fps=tr.fps, **(skate_options or {}))
     # the belt (if any) as the input shows it: a user filtering a recording has only that
     belt = (support_surface_velocity(tr.model, noisy, finite_differences(noisy, 1.0 / tr.fps)[0], tr.fps)
             if surface_velocity is None else surface_velocity)
@@ -118,7 +124,8 @@ def filter_trial(
         on_stage("foot-lock baseline")
     locked = foot_lock(tr.model, noisy, contact, fps=tr.fps, surface_velocity=belt)
     res = edit_motion(
-        tr.model, tr.time, noisy, contact, prior.data(tr.model), Edit(), constraints=Constraints(root_path="path", keep_ends=2),
+        tr.model, tr.time, noisy, contact, prior.data(tr.model), Edit(),
+        constraints=DEFAULT_CONSTRAINTS["none"] if constraints is None else constraints,
         config=config, floor_height=resting_floor(tr, contact), surface_velocity=belt, height_m=tr.height_m,
         on_stage=on_stage,
     )

@@ -16,8 +16,8 @@ motion whose contact is closest to them (:class:`ddid_jax.baselines.spacetime.Co
 
 Definitions (per foot and stance, a run of frames with the foot loaded and measured):
 
-* **COP progression** ``p``: the COP's position along the heel-to-toe segment of the foot's
-  contact points on the floor (0 at the heel point, 1 at the toe point), and ``lateral``: its
+* **COP progression** ``p``: the COP's position along the floor projection of the segment from
+  the model's heel point to its toe point (0 at the heel, 1 at the toe), and ``lateral``: its
   signed distance from that line, in foot lengths, positive towards the foot's lateral side.
 * **Load transfer** ``share``: over a double support (both feet loaded and measured), the
   trailing foot's share of the two feet's vertical force, on the double support's normalised
@@ -40,6 +40,7 @@ from typing import Mapping
 import numpy as np
 
 from ddid_jax.errors import InputError
+from ddid_jax.kinematics import true_runs
 
 KNOTS = 11
 """Samples of each pattern on normalised time, 0, 0.1, ..., 1."""
@@ -87,17 +88,6 @@ CATEGORY_PATTERN = {"walk": "walk", "turn": "walk", "run": "run", "jump": "run",
 the forefoot, as runs do here)."""
 
 
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    out, start = [], None
-    for i, m in enumerate(np.append(mask, False)):
-        if m and start is None:
-            start = i
-        elif not m and start is not None:
-            out.append((start, i))
-            start = None
-    return out
-
-
 def _resample(s: np.ndarray, y: np.ndarray) -> np.ndarray | None:
     """``y`` at the :data:`KNOTS` normalised times from its finite samples (held constant beyond
     the first and last: the ends of a stance, below :data:`MIN_LOAD_BW`, take the nearest loaded
@@ -108,12 +98,20 @@ def _resample(s: np.ndarray, y: np.ndarray) -> np.ndarray | None:
     return np.interp(np.linspace(0.0, 1.0, KNOTS), s[ok], y[ok])
 
 
-def foot_geometry(points: np.ndarray, side: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-    """Heel point, unit heel-to-toe axis, unit lateral axis (all on the floor, x-z) and foot length
-    per frame from the contact points ``points`` (T, M, 3): the first is the heel, the last the toe."""
-    heel = points[:, 0, [0, 2]]
-    toe = points[:, -1, [0, 2]]
-    axis = toe - heel
+def heel_toe(model, q: np.ndarray) -> np.ndarray:
+    """World heel and toe points of both feet per frame, (T, 2, 2, 3): the model's own
+    ``FootIndex.heel`` / ``toe`` (host kinematics, :func:`ddid_jax.dynamics.host.frame_dynamics`)."""
+    from ddid_jax.dynamics import host
+
+    q = np.asarray(q, float)
+    return host.frame_dynamics(model, q, np.zeros_like(q), np.zeros_like(q)).feet
+
+
+def foot_geometry(heel_toe_pts: np.ndarray, side: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """Heel point, unit heel-to-toe axis, unit lateral axis (all on the floor, x-z) per frame and
+    the median foot length, from one foot's heel and toe points ``heel_toe_pts`` (T, 2, 3)."""
+    heel = heel_toe_pts[:, 0, [0, 2]]
+    axis = heel_toe_pts[:, 1, [0, 2]] - heel
     length = np.linalg.norm(axis, axis=1, keepdims=True)
     axis = axis / np.maximum(length, 1e-9)
     # y up: the right foot's lateral side is to the right of its forward axis (x forward, z right)
@@ -142,7 +140,6 @@ def measure_patterns(db_path: str | Path, categories: tuple[str, ...] = ("walk",
     The contact is the database's aligned measured contact (``chi_aligned``), the frames those
     ``measured_checked`` keeps, on each subject's own model."""
     from ddid_jax.api import Database
-    from ddid_jax.dynamics import host
 
     acc: dict[str, dict[str, list]] = {}
     with Database(db_path) as db:
@@ -156,12 +153,12 @@ def measure_patterns(db_path: str | Path, categories: tuple[str, ...] = ("walk",
             measured = np.asarray(t.derived.get("measured_checked", t.measured), bool)
             contact = np.asarray(t.contact, bool)
             q = np.asarray(t.q, float)
-            pts = host.foot_frames(model, q, np.zeros_like(q), np.zeros_like(q)).points
+            pts = heel_toe(model, q)
             mass = float(subject.mass_kg)
             a = acc.setdefault(t.category, {k: [] for k in ("p", "lat", "fm", "share")})
             loaded = contact & measured
             for side in (0, 1):
-                for s0, s1 in _runs(contact[:, side]):
+                for s0, s1 in true_runs(contact[:, side]):
                     if s1 - s0 < MIN_STANCE_FRAMES or s0 == 0 or s1 == len(q) or not measured[s0:s1, side].all():
                         continue
                     s = (np.arange(s0, s1) - s0) / (s1 - 1 - s0)
@@ -171,12 +168,12 @@ def measure_patterns(db_path: str | Path, categories: tuple[str, ...] = ("walk",
                         if r is not None:
                             a[key].append(r)
             both = loaded[:, 0] & loaded[:, 1]
-            for s0, s1 in _runs(both):
+            for s0, s1 in true_runs(both):
                 if s1 - s0 < 3 or s0 == 0 or s1 == len(q):
                     continue
                 # the trailing foot is the one whose stance ends at the double support's end
-                trailing = [f for f in (0, 1) if s1 >= len(q) or not contact[s1, f]]
-                leading = [f for f in (0, 1) if s0 > 0 and not contact[s0 - 1, f]]
+                trailing = [f for f in (0, 1) if not contact[s1, f]]
+                leading = [f for f in (0, 1) if not contact[s0 - 1, f]]
                 if len(trailing) != 1 or len(leading) != 1 or trailing == leading:
                     continue
                 fy = chi[s0 - 1 : s1 + 1, :, 1]
@@ -201,21 +198,9 @@ def patterns_to_json(patterns: Mapping[str, ContactPattern]) -> dict:
     return {k: dataclasses.asdict(v) for k, v in patterns.items()}
 
 
-def patterns_from_json(obj: Mapping) -> dict[str, ContactPattern]:
-    def tup(x):
-        return None if x is None else tuple(float(v) for v in x)
-
-    return {
-        k: ContactPattern(progression=tup(v["progression"]), lateral=tup(v["lateral"]),
-                          free_moment=tup(v["free_moment"]), share=tup(v["share"]),
-                          stances=int(v["stances"]), transfers=int(v["transfers"]))
-        for k, v in obj.items()
-    }
-
-
 __all__ = [
     "CATEGORY_PATTERN", "ContactPattern", "KNOTS", "MEASURED_PATTERNS", "foot_geometry", "measure_patterns",
-    "patterns_from_json", "patterns_to_json",
+    "heel_toe", "patterns_to_json",
 ]
 
 
@@ -232,19 +217,18 @@ def pattern_targets(model, q: np.ndarray, schedule: np.ndarray, pattern: Contact
     hand-over (both feet down through a jump's take-off and landing) and patterns without a
     transfer curve leave the share free (weight 0)."""
     from ddid_jax.baselines.spacetime import ContactTargets
-    from ddid_jax.dynamics import host
 
     q = np.asarray(q, float)
     schedule = np.asarray(schedule, bool)
     n = q.shape[0]
-    pts = host.foot_frames(model, q, np.zeros_like(q), np.zeros_like(q)).points
+    pts = heel_toe(model, q)
     cop = np.zeros((n, 2, 2))
     free = np.zeros((n, 2))
     share = np.zeros((n, 2))
     weight = np.zeros((n, 2, 3))
     for side in (0, 1):
         heel, axis, lat, length = foot_geometry(pts[:, side], side)
-        for s0, s1 in _runs(schedule[:, side]):
+        for s0, s1 in true_runs(schedule[:, side]):
             s = (np.arange(s0, s1) - s0) / max(s1 - 1 - s0, 1)
             sl = slice(s0, s1)
             p = pattern.curve("progression", s)[:, None]
@@ -255,7 +239,7 @@ def pattern_targets(model, q: np.ndarray, schedule: np.ndarray, pattern: Contact
             weight[sl, side, 2] = 1.0
     if pattern.share is not None:
         both = schedule[:, 0] & schedule[:, 1]
-        for s0, s1 in _runs(both):
+        for s0, s1 in true_runs(both):
             trailing = [f for f in (0, 1) if s1 < n and not schedule[s1, f]]
             leading = [f for f in (0, 1) if s0 > 0 and not schedule[s0 - 1, f]]
             if len(trailing) != 1 or len(leading) != 1 or trailing == leading:

@@ -24,6 +24,7 @@ from scipy import interpolate
 from ddid_jax.errors import InputError
 
 __all__ = [
+    "spline_matched_samples",
     "lowpass_filtfilt",
     "opensim_lowpass_iir",
     "opensim_pad",
@@ -526,6 +527,104 @@ def spline_derivatives(t: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.nda
     if squeeze:
         return qd[:, 0].copy(), qdd[:, 0].copy()
     return qd, qdd
+
+
+SPLINE_MATCH_CHUNK = 1500
+"""Frames per dense solve of :func:`spline_matched_samples` (longer motions go in overlapping
+windows of this many frames)."""
+
+SPLINE_MATCH_MARGIN = 100
+"""Half the overlap of consecutive windows of :func:`spline_matched_samples`; they are blended
+over the middle ``SPLINE_MATCH_MARGIN`` frames of it, at least half of this from either window's
+end: a natural quintic spline's response to one sample decays by a factor of about 0.43 a sample
+(the larger root of its recurrence), so a window's own ends move its accelerations there by
+~1e-18 of the motion's."""
+
+
+def _spline_second_derivative_matrix(t: np.ndarray) -> np.ndarray:
+    """``D`` (T, T) with ``D @ q`` the second derivative at the samples of the natural quintic
+    spline through ``q`` (:func:`natural_quintic_spline` is linear in ``q``)."""
+    return natural_quintic_spline(t, np.eye(t.shape[0]))(t, 2)
+
+
+def _min_norm_match(d2: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """The least-norm ``delta`` with ``d2 @ delta = r`` (``d2`` (R, F) of full row rank)."""
+    g = d2 @ d2.T
+    g[np.diag_indices_from(g)] += 1e-12 * np.trace(g) / g.shape[0]
+    lam = np.linalg.solve(g, r)
+    return d2.T @ lam
+
+
+def _smootherstep(x: np.ndarray) -> np.ndarray:
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * x * (x * (6.0 * x - 15.0) + 10.0)
+
+
+def _min_norm_match_rows(t: np.ndarray, q: np.ndarray, qdd: np.ndarray, lo: int, n: int, ends: int) -> np.ndarray:
+    """:func:`_min_norm_match` on one window ``[lo, lo + len(t))`` of an ``n``-frame motion: the
+    rows ``ends .. n - 1 - ends`` of the motion that fall in it."""
+    d2 = _spline_second_derivative_matrix(t)
+    rows = np.arange(t.shape[0])
+    rows = rows[(rows + lo >= ends) & (rows + lo <= n - 1 - ends)]
+    return _min_norm_match(d2[rows], qdd[rows] - d2[rows] @ q)
+
+
+def spline_matched_samples(
+    t: np.ndarray, q: np.ndarray, qdd: np.ndarray, ends: int = 1,
+) -> np.ndarray:
+    """Samples ``q~`` near ``q`` whose natural quintic spline (OpenSim's ID tool's
+    ``GCVSplineSet(5, ...)``, :func:`natural_quintic_spline`) has the accelerations ``qdd`` at
+    the samples ``ends .. T - 1 - ends``.
+
+    What it is for: a motion whose torques were computed with other accelerations than the
+    spline's (the editor's central differences of its unknown motion, the paper's scheme), written
+    for OpenSim. OpenSim differentiates the spline of whatever samples it reads; where the motion's
+    accelerations change within a few frames (heel strikes) the two schemes differ by several
+    per cent of a torque's peak. The least change of the samples (in the 2-norm; typically
+    micro-radians on measured motion) that gives the spline those accelerations lets OpenSim's
+    inverse dynamics reproduce the torques. Velocities then are the spline's (within
+    ``dt qdd / 2`` of backward differences; they enter the torques through the velocity-product
+    terms only).
+
+    Motions longer than :data:`SPLINE_MATCH_CHUNK` frames are solved in windows of that many
+    frames overlapping by twice :data:`SPLINE_MATCH_MARGIN`, blended by C2 ramps.
+    """
+    tt = np.asarray(t, np.float64).reshape(-1)
+    a, squeeze = _as_2d(q, "q")
+    acc, _ = _as_2d(qdd, "qdd")
+    n = tt.shape[0]
+    if a.shape[0] != n or acc.shape != a.shape:
+        raise InputError(f"t, q and qdd must have matching frames, got {tt.shape}, {a.shape}, {acc.shape}")
+    if n < 6 + 2 * ends:
+        raise InputError(f"need at least {6 + 2 * ends} frames to match a quintic spline, got {n}")
+    if not (np.isfinite(a).all() and np.isfinite(acc).all()):
+        raise InputError("q and qdd must be finite")
+    if n <= SPLINE_MATCH_CHUNK:
+        out = a + _min_norm_match_rows(tt, a, acc, 0, n, ends)
+        return out[:, 0].copy() if squeeze else out
+    # overlapping windows, blended with C2 ramps over the middle of each overlap, where both
+    # windows' rows are SPLINE_MATCH_MARGIN / 2 or more from their own ends (so their splines
+    # agree with the whole motion's there); the blend of two solutions that both meet the
+    # accelerations meets them up to the ramp's derivatives times their (smooth) difference
+    margin, size = SPLINE_MATCH_MARGIN, SPLINE_MATCH_CHUNK
+    stride = size - 2 * margin
+    starts = list(range(0, n - size, stride)) + [n - size]
+    num = np.zeros_like(a)
+    den = np.zeros((n, 1))
+    idx = np.arange(n)
+    for k, lo in enumerate(starts):
+        hi = lo + size
+        w = np.zeros(n)
+        w[lo:hi] = 1.0
+        if k > 0:
+            w *= _smootherstep((idx - (lo + margin / 2)) / margin)
+        if k < len(starts) - 1:
+            w *= 1.0 - _smootherstep((idx - (hi - 1.5 * margin)) / margin)
+        sol = a[lo:hi] + _min_norm_match_rows(tt[lo:hi], a[lo:hi], acc[lo:hi], lo, n, ends)
+        num[lo:hi] += w[lo:hi, None] * sol
+        den[lo:hi, 0] += w[lo:hi]
+    out = num / den
+    return out[:, 0].copy() if squeeze else out
 
 
 def derivatives(

@@ -322,3 +322,64 @@ def test_opensim_inverse_dynamics_of_an_edited_export_is_torques_sto(tmp_path):
     worst = max(np.sqrt(np.mean((theirs[c][keep] - ours[c][keep]) ** 2)) / max(np.abs(ours[c][keep]).max(), 1e-6)
                 for c in ours if c != "time" and np.abs(ours[c]).max() > 1.0)
     assert worst <= 0.02, worst
+
+
+def test_opensim_reproduces_torques_of_central_differences_from_spline_matched_samples(tmp_path):
+    """Torques computed with the paper's central differences (the editor's scheme) and exported
+    with ``accelerations=``: motion.mot then holds samples moved by micro-radians so that
+    OpenSim's quintic spline has those accelerations, and OpenSim's InverseDynamicsTool
+    reproduces the joint torques within 2 % of each coordinate's peak (the root rows, as
+    ``../shared/tools/osim_check.py`` does, as a root residual in body weights: the same), where
+    the plain samples leave OpenSim the spline's own accelerations (26 % off at the hip). What
+    remains is the velocities (OpenSim's spline's, the torques' backward differences): 1.4 %."""
+    opensim = pytest.importorskip("opensim", reason="opensim python package not installed")
+    opensim.Logger.removeFileSink()
+    opensim.Logger.setLevelString("error")
+    from ddid_jax.evaluation.protocols import Estimate
+    from ddid_jax.kinematics import finite_differences
+
+    trial, truth = _trial()
+    model = trial.model
+    dt = float(trial.time[1] - trial.time[0])
+    # an edit-like motion: the trial with a 1 mm frame-to-frame wobble of the knee over 10 frames
+    # (accelerations that change within a frame, as at a heel strike)
+    q = trial.q.copy()
+    k = model.coordinate_names.index("knee_angle_r")
+    q[50:60, k] += 1e-3 * (-1.0) ** np.arange(10)
+    qd, qdd = finite_differences(q, dt)
+    gen = host.generalized_forces(model, q, qd, qdd, truth.force, truth.cop, truth.free_moment)
+    est = Estimate(chi=truth.chi, tau=gen[:, list(model.actuated_index)], root_residual=gen[:, list(model.root_index)],
+                   coordinate_names=tuple(model.coordinate_names[i] for i in model.actuated_index), cop_height=truth.cop_height)
+
+    def opensim_worst(folder: Path, accelerations) -> tuple[float, float]:
+        paths = write_opensim(folder, GAIT / "subject01_simbody.osim", model, trial.time, q, est, accelerations=accelerations)
+        osim = opensim.Model(str(paths["model"]))  # held: the tool keeps a bare pointer to it
+        osim.initSystem()
+        tool = opensim.InverseDynamicsTool()
+        tool.setModel(osim)
+        tool.setCoordinatesFileName(str(paths["motion"]))
+        tool.setExternalLoadsFileName(str(paths["external_loads"]))
+        tool.setStartTime(float(trial.time[0]))
+        tool.setEndTime(float(trial.time[-1]))
+        tool.setLowpassCutoffFrequency(-1)
+        excluded = opensim.ArrayStr()
+        excluded.append("Muscles")
+        tool.setExcludedForces(excluded)
+        tool.setResultsDir(str(folder / "id"))
+        tool.setOutputGenForceFileName("id.sto")
+        tool.run()
+        ours, theirs = _columns(paths["torques"]), _columns(folder / "id" / "id.sto")
+        keep = slice(2, -2)
+        worst = max(np.sqrt(np.mean((theirs[c][keep] - ours[c][keep]) ** 2)) / max(np.abs(ours[c][keep]).max(), 1e-6)
+                    for c in ours if c != "time" and not c.startswith("pelvis") and np.abs(ours[c]).max() > 1.0)
+        root = [f"pelvis_t{a}_force" for a in "xyz"]
+        residual = [np.sqrt(sum(d[c][keep] ** 2 for c in root)) / model.body_weight * 100 for d in (ours, theirs)]
+        moved = np.abs(np.deg2rad(_columns(paths["motion"])["knee_angle_r"]) - q[:, k]).max()
+        return worst, residual, moved
+
+    plain, _, _ = opensim_worst(tmp_path / "plain", None)
+    matched, (res_ours, res_opensim), moved = opensim_worst(tmp_path / "matched", qdd)
+    assert matched <= 0.02, matched
+    assert plain > 5 * matched, (plain, matched)
+    assert abs(res_opensim.mean() - res_ours.mean()) <= 0.2 and abs(res_opensim.max() - res_ours.max()) <= 0.5
+    assert moved < 1e-3  # the samples move by less than the wobble itself

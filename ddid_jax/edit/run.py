@@ -299,7 +299,16 @@ def write_edit_opensim(folder: PathLike, result: EditResult) -> dict[str, Path]:
     ``model.osim`` is the model's file with the edit's gravity and segment masses written in,
     the edited motion, its per-foot GRF, COP and free moment with their ExternalLoads, and its
     torques and root residual under OpenSim's ID column names, so that OpenSim's own
-    InverseDynamicsTool checks the edit (``../shared/tools/osim_check.py DIR``)."""
-    from ddid_jax.io.opensim_export import write_opensim
+    InverseDynamicsTool checks the edit (``../shared/tools/osim_check.py DIR``).
 
-    return write_opensim(folder, None, result.model, result.time, result.q, edit_estimate(result))
+    The editor's torques come from the paper's central differences of the edited motion, OpenSim
+    differentiates a quintic spline of the samples it reads: ``motion.mot`` holds the samples
+    moved by the least amount that gives the spline the editor's accelerations
+    (``write_opensim(..., accelerations=)``), so OpenSim's inverse dynamics reproduces the edit's
+    torques and root residual instead of those of another differentiation scheme."""
+    from ddid_jax.io.opensim_export import write_opensim
+    from ddid_jax.kinematics import finite_differences
+
+    dt = float(np.mean(np.diff(result.time)))
+    _, qdd = finite_differences(np.asarray(result.q, float), dt)
+    return write_opensim(folder, None, result.model, result.time, result.q, edit_estimate(result), accelerations=qdd)

@@ -433,6 +433,7 @@ def write_opensim(
     time: Float[np.ndarray, " T"],
     q: Float[np.ndarray, "T nc"],
     estimate: "Estimate",
+    accelerations: Float[np.ndarray, "T nc"] | None = None,
 ) -> dict[str, Path]:
     """Write ``estimate`` of the motion ``q`` as OpenSim files (module docstring) in ``folder``.
 
@@ -446,6 +447,12 @@ def write_opensim(
         q: (T, nc) the model's coordinates in ``model.coordinate_names`` order, rad / m.
         estimate: a :class:`~ddid_jax.evaluation.protocols.Estimate` of the same T frames
             (contact per foot, ``tau`` on its ``coordinate_names``, the root residual).
+        accelerations: (T, nc) the accelerations ``estimate``'s torques were computed with, when
+            they are not the quintic spline's of ``q`` (OpenSim's ID tool's; the importer's
+            derivatives are): ``motion.mot`` then holds the least change of ``q`` whose spline
+            has them at frames 1 .. T-2 (:func:`ddid_jax.kinematics.spline_matched_samples`;
+            micro-radians), so that OpenSim's inverse dynamics reproduces the torques. The
+            editor's central differences are such accelerations.
 
     Returns:
         ``{role: path}`` for the roles of :data:`OPENSIM_FILES`.
@@ -471,6 +478,14 @@ def write_opensim(
     if (np.diff(t) <= 0).any():
         raise InputError(f"time is not increasing at frame {int(np.argmax(np.diff(t) <= 0)) + 1}")
     _finite("q", qq, t)
+    if accelerations is not None:
+        from ddid_jax.kinematics import spline_matched_samples
+
+        acc = np.asarray(accelerations, np.float64)
+        if acc.shape != qq.shape:
+            raise InputError(f"accelerations must have the motion's shape {qq.shape}, got {acc.shape}")
+        _finite("accelerations", acc, t)
+        qq = spline_matched_samples(t, qq, acc)
     if estimate.n_frames != n:
         raise InputError(f"the estimate has {estimate.n_frames} frames and the motion {n}")
     names = tuple(estimate.coordinate_names)

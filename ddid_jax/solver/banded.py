@@ -314,4 +314,77 @@ class BandedLeastSquares(lx.AbstractLinearSolver):
         return True
 
 
-__all__ = ["BandedLeastSquares", "banded_cholesky_solve", "normal_blocks", "schur_banded_solve"]
+def hessian_blocks(
+    matvec, n_frames: int, n: int, bandwidth: int, batch_size: int | None = None, dtype=jnp.float64
+) -> Float[Array, "T b1 n n"]:
+    """Upper band ``blocks[t, d] = H[t, t + d]`` (``d = 0..bandwidth``) of a symmetric operator
+    on ``(T, n)`` arrays that couples frames at most ``bandwidth`` apart (the Hessian of an
+    objective whose residuals span ``bandwidth / 2 + 1`` frames: 2 for three-frame stencils).
+
+    Curtis-Powell-Reid colouring: frames of one colour ``t mod (2 bandwidth + 1)`` are further
+    apart than the band, so ``(2 bandwidth + 1) n`` products ``matvec(probe)`` recover every
+    block; they run ``batch_size`` at a time (``jax.lax.map``; all at once by default).
+    """
+    period = 2 * bandwidth + 1
+    frames = jnp.arange(n_frames)
+    colours = jnp.repeat(jnp.arange(period), n)
+    cols = jnp.tile(jnp.arange(n), period)
+
+    def probe(ci):
+        c, i = ci
+        v = jnp.where((frames % period == c)[:, None] & (jnp.arange(n) == i)[None, :], 1.0, 0.0).astype(dtype)
+        return matvec(v)  # (T, n): row s holds H[s, t(s)][:, i] for the colour-c frame t(s) near s
+
+    out = jax.lax.map(probe, (colours, cols), batch_size=batch_size).reshape(period, n, n_frames, n)  # [c, i, s, j]
+    d = jnp.arange(bandwidth + 1)
+    c_of = (frames[:, None] + d[None, :]) % period  # (T, b1): colour of frame t + d
+    # blocks[t, d, j, i] = H[t, t + d][j, i] = out[c(t + d), i, t, j]
+    blk = out[c_of, :, frames[:, None], :]  # (T, b1, n_i, n_j)
+    blk = jnp.swapaxes(blk, -1, -2)
+    return jnp.where((frames[:, None] + d[None, :] < n_frames)[..., None, None], blk, 0.0)
+
+
+class BandedHessian(lx.AbstractLinearSolver):
+    """Solve with a symmetric positive-definite operator that is block-banded in time.
+
+    For ``optimistix.ImplicitAdjoint(linear_solver=BandedHessian(T, 2))``: the implicit function
+    theorem's solve with the Hessian of a least-squares objective over ``(T, n)`` unknowns whose
+    residuals span at most three frames (bandwidth 2). The blocks are read by coloured products
+    (:func:`hessian_blocks`, ``(2 bandwidth + 1) n`` Hessian-vector products) and factored by
+    :func:`banded_cholesky_solve`; never a dense ``(T n) x (T n)`` matrix. The operator is its own
+    transpose, so reverse mode (``jax.grad`` through the solve) uses the same factors' solve.
+    A singular or indefinite operator (not at a strict minimum) gives ``RESULTS.singular``.
+    """
+
+    n_frames: int = eqx.field(static=True)
+    bandwidth: int = eqx.field(static=True, default=2)
+    batch_size: int | None = eqx.field(static=True, default=None)
+
+    def init(self, operator: lx.AbstractLinearOperator, options: dict[str, Any]):
+        del options
+        struct = operator.in_structure()
+        if not hasattr(struct, "shape") or len(struct.shape) != 2 or struct.shape[0] != self.n_frames:
+            raise ValueError(f"BandedHessian needs a ({self.n_frames}, n) unknown, got {struct}")
+        if operator.out_structure() != struct:
+            raise ValueError("BandedHessian needs a square operator (a Hessian)")
+        n = struct.shape[1]
+        return hessian_blocks(operator.mv, self.n_frames, n, self.bandwidth, self.batch_size, struct.dtype)
+
+    def compute(self, state, vector, options):
+        del options
+        x = banded_cholesky_solve(state, vector)
+        ok = jnp.all(jnp.isfinite(x))
+        result = lx.RESULTS.where(ok, lx.RESULTS.successful, lx.RESULTS.singular)
+        return jnp.where(ok, x, 0.0), result, {}
+
+    def transpose(self, state, options):
+        return state, options
+
+    def conj(self, state, options):
+        return state, options
+
+    def assume_full_rank(self):
+        return True
+
+
+__all__ = ["BandedHessian", "BandedLeastSquares", "banded_cholesky_solve", "hessian_blocks", "normal_blocks", "schur_banded_solve"]

@@ -141,3 +141,23 @@ def test_first_order_model_is_exact_at_its_point(problem):
         for k in a:
             scale = 1.0 + float(jnp.abs(a[k]).max(initial=0.0))
             np.testing.assert_allclose(np.asarray(b[k]), np.asarray(a[k]), rtol=0, atol=1e-8 * scale, err_msg=f"{k} {'value' if part == 0 else 'jvp'}")
+
+
+def test_with_physics_rebuilds_the_windows_objective(problem):
+    """``sensitivity.with_physics`` (the traceable path the implicit sensitivities differentiate)
+    at the edit's own values gives the window's objective, term by term, and a heavier foot
+    changes it."""
+    from ddid_jax.edit import sensitivity as se
+    from ddid_jax.model.skeleton import skeleton44
+
+    y0, data = problem
+    y0 = jnp.asarray(y0)
+    base = skeleton44(1.75, 70.0)
+    same = se.with_physics(data, base, mu=0.5)
+    a, b = ed.energies(y0, data), ed.energies(y0, same)
+    for k in a:
+        assert float(b[k]) == pytest.approx(float(a[k]), rel=1e-12, abs=1e-12), k
+    heavy = se.with_physics(data, base, mu=0.5, added_mass=(ed.AddedMass("calcn_r", 10.0),))
+    assert float(heavy.model.total_mass) == pytest.approx(base.mass + 10.0)
+    assert float(heavy.clip.weight_scale) == pytest.approx(float(data.clip.weight_scale) * (base.mass + 10.0) / base.mass)
+    assert float(ed.energies(y0, heavy)["physical"]) != pytest.approx(float(a["physical"]))

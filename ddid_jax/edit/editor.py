@@ -118,6 +118,7 @@ __all__ = [
     "PLANTED_BAND_M",
     "Pin",
     "ROOT_PATH_MODES",
+    "WindowProblem",
     "edit_motion",
     "edit_residuals",
     "planted_frames",
@@ -815,6 +816,16 @@ def solve_window(y0: np.ndarray, data: EditData, *, outer: int, prox_scale: np.n
     return np.asarray(pinned_unknowns(y, data)), out, stats
 
 
+class WindowProblem(NamedTuple):
+    """One window of an edit as the solver saw it: its objective's constants ``data``, the
+    unknowns ``y`` (T, n) it ended at (padded frames included) and ``frames`` (the clip's frame
+    indices of its first ``len(frames)`` rows)."""
+
+    data: EditData
+    y: np.ndarray
+    frames: np.ndarray
+
+
 # ------------------------------------------------------------------------------------------------
 # The editor on a clip (host side)
 # ------------------------------------------------------------------------------------------------
@@ -850,6 +861,7 @@ class EditResult:
     input_tau: np.ndarray
     stats: tuple[dict[str, Any], ...]
     seconds: dict[str, float]
+    problems: tuple["WindowProblem", ...] = ()
 
     @property
     def result(self) -> str:
@@ -958,6 +970,7 @@ def edit_motion(
     height_m: float | None = None,
     prior_config: PriorConfig = PriorConfig(),
     on_stage: Callable[[str], None] | None = None,
+    keep_problems: bool = False,
 ) -> EditResult:
     """The motion closest to ``q`` that is physically valid under ``edit`` (Eq. 23).
 
@@ -979,6 +992,8 @@ def edit_motion(
             points move with it; the physics are those of overground walking in its frame.
         height_m: standing height for the prior's scales (None: from the model).
         on_stage: called with a short text as each step starts (progress).
+        keep_problems: keep each window's :class:`WindowProblem` in the result (for
+            :mod:`ddid_jax.edit.sensitivity`; off by default: the windows' constants are large).
 
     Raises:
         InputError: a malformed input or edit, or a contact schedule with no support in a frame
@@ -1098,6 +1113,7 @@ def edit_motion(
     y_cur = y_start.copy()
     done = np.zeros(n, bool)
     stats = []
+    problems = []
     q_out, chi_out, pf_out, gen_out = (np.zeros((n,) + s) for s in ((model.nc,), (2, 6), (2, m_pts, 3), (model.nc,)))
     for k, (s0, m) in enumerate(zip(starts, lengths)):
         say(f"editing window {k + 1}/{len(starts)} (frames {s0}-{s0 + m - 1})")
@@ -1125,6 +1141,8 @@ def edit_motion(
         )
         y_win, out, st = solve_window(pad_frames(y_cur[sl], block), data, outer=config.outer_steps,
                                       prox_scale=prox_scale, say=lambda t: say(f"window {k + 1}/{len(starts)}: {t}"))
+        if keep_problems:
+            problems.append(WindowProblem(data=data, y=y_win, frames=np.arange(s0, s0 + m)))
         y_cur[sl] = y_win[:m]
         if s0 + m < n:
             # the frames no window has reached yet start with the root's horizontal position
@@ -1161,6 +1179,7 @@ def edit_motion(
         surface_velocity=belt,
         model=edited, edit=edit, constraints=constraints, input_q=q, input_chi=np.asarray(w_in.chi),
         input_point_forces=pf_in, input_tau=np.asarray(w_in.tau), stats=tuple(stats), seconds=timings,
+        problems=tuple(problems),
     )
 
 

@@ -70,6 +70,27 @@ def _columns(path: Path) -> dict[str, np.ndarray]:
     return {c: values[:, i] for i, c in enumerate(labels)}
 
 
+def _opensim_id(opensim, paths: dict, time: np.ndarray, folder: Path) -> dict[str, np.ndarray]:
+    """OpenSim's InverseDynamicsTool on an export (no filtering, muscles excluded, as
+    ``../shared/tools/osim_check.py``): its generalized forces by column."""
+    osim = opensim.Model(str(paths["model"]))  # held: the tool keeps a bare pointer to it
+    osim.initSystem()
+    tool = opensim.InverseDynamicsTool()
+    tool.setModel(osim)
+    tool.setCoordinatesFileName(str(paths["motion"]))
+    tool.setExternalLoadsFileName(str(paths["external_loads"]))
+    tool.setStartTime(float(time[0]))
+    tool.setEndTime(float(time[-1]))
+    tool.setLowpassCutoffFrequency(-1)
+    excluded = opensim.ArrayStr()
+    excluded.append("Muscles")
+    tool.setExcludedForces(excluded)
+    tool.setResultsDir(str(folder))
+    tool.setOutputGenForceFileName("id.sto")
+    tool.run()
+    return _columns(folder / "id.sto")
+
+
 def test_folder_holds_the_five_files(exported):
     trial, _, paths = exported
     assert set(paths) == set(OPENSIM_FILES)
@@ -303,20 +324,7 @@ def test_opensim_inverse_dynamics_of_an_edited_export_is_torques_sto(tmp_path):
     expected_com = (spec.mass * np.asarray(spec.com) + 10.0 * np.array([0.05, 0.01, 0.0])) / (spec.mass + 10.0)
     np.testing.assert_allclose([c.get(i) for i in range(3)], expected_com, rtol=0, atol=1e-12)
 
-    tool = opensim.InverseDynamicsTool()
-    tool.setModel(osim)
-    tool.setCoordinatesFileName(str(paths["motion"]))
-    tool.setExternalLoadsFileName(str(paths["external_loads"]))
-    tool.setStartTime(float(trial.time[0]))
-    tool.setEndTime(float(trial.time[-1]))
-    tool.setLowpassCutoffFrequency(-1)
-    excluded = opensim.ArrayStr()
-    excluded.append("Muscles")
-    tool.setExcludedForces(excluded)
-    tool.setResultsDir(str(tmp_path / "id"))
-    tool.setOutputGenForceFileName("id.sto")
-    tool.run()
-    ours, theirs = _columns(paths["torques"]), _columns(tmp_path / "id" / "id.sto")
+    ours, theirs = _columns(paths["torques"]), _opensim_id(opensim, paths, trial.time, tmp_path / "id")
     assert set(ours) == set(theirs)
     keep = slice(2, -2)  # OpenSim's spline derivatives are poor at the ends
     worst = max(np.sqrt(np.mean((theirs[c][keep] - ours[c][keep]) ** 2)) / max(np.abs(ours[c][keep]).max(), 1e-6)
@@ -353,22 +361,7 @@ def test_opensim_reproduces_torques_of_central_differences_from_spline_matched_s
 
     def opensim_worst(folder: Path, accelerations) -> tuple[float, float]:
         paths = write_opensim(folder, GAIT / "subject01_simbody.osim", model, trial.time, q, est, accelerations=accelerations)
-        osim = opensim.Model(str(paths["model"]))  # held: the tool keeps a bare pointer to it
-        osim.initSystem()
-        tool = opensim.InverseDynamicsTool()
-        tool.setModel(osim)
-        tool.setCoordinatesFileName(str(paths["motion"]))
-        tool.setExternalLoadsFileName(str(paths["external_loads"]))
-        tool.setStartTime(float(trial.time[0]))
-        tool.setEndTime(float(trial.time[-1]))
-        tool.setLowpassCutoffFrequency(-1)
-        excluded = opensim.ArrayStr()
-        excluded.append("Muscles")
-        tool.setExcludedForces(excluded)
-        tool.setResultsDir(str(folder / "id"))
-        tool.setOutputGenForceFileName("id.sto")
-        tool.run()
-        ours, theirs = _columns(paths["torques"]), _columns(folder / "id" / "id.sto")
+        ours, theirs = _columns(paths["torques"]), _opensim_id(opensim, paths, trial.time, folder / "id")
         keep = slice(2, -2)
         worst = max(np.sqrt(np.mean((theirs[c][keep] - ours[c][keep]) ** 2)) / max(np.abs(ours[c][keep]).max(), 1e-6)
                     for c in ours if c != "time" and not c.startswith("pelvis") and np.abs(ours[c]).max() > 1.0)

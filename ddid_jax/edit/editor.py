@@ -749,15 +749,15 @@ class WindowOutput(NamedTuple):
     energy: dict  # term -> () energy 0.5 |r|^2
 
 
-@cached_jit
-def window_outputs(y: Float[Array, "T n"], data: EditData, lin: Linearization) -> WindowOutput:
-    """``q``, point forces, ``chi``, generalized forces and the energies of a window's unknowns
-    (``lin`` taken at ``y``'s motion: then every number is the exact dynamics')."""
+def window_quantities(y: Float[Array, "T n"], data: EditData, lin: Linearization | None = None) -> tuple[Array, Array, Array, Array]:
+    """``(q (T, nc), point forces (T, 2, M, 3), chi (T, 2, 6), generalized forces (T, nc))`` of a
+    window's unknowns: the MJX quantities from the first-order model ``lin`` (exact at its own
+    point) or, with ``lin=None``, MJX evaluated at ``y``'s motion (differentiable)."""
     model, clip = data.model, data.clip
     y = pinned_unknowns(y, data)
     q, v, u = split_unknowns(y, model.nc, data.n_points)
     qd, qdd = differences(q, data.dt)
-    fd = _dynamics_model(q, qd, qdd, lin, data.dt)
+    fd = exact_dynamics(q, qd, qdd, data) if lin is None else _dynamics_model(q, qd, qdd, lin, data.dt)
     frames = terms.Frame(
         bias=fd.generalized, origin=fd.origin, jac=fd.jac, points=fd.points, contact=data.contact * data.valid[:, None],
         heading=jnp.zeros((q.shape[0], 2)), hip=fd.hip, kin=data.kin, pca=data.pca, gmm=data.gmm,
@@ -765,8 +765,15 @@ def window_outputs(y: Float[Array, "T n"], data: EditData, lin: Linearization) -
     ys = terms.FrameUnknowns(v=v, u=u)
     f_pts, force, cop3, tz = jax.vmap(lambda a, f: terms.contact_state(a, f, clip))(ys, frames)
     gen = jax.vmap(lambda a, f: terms.contact_generalized_force(a, f, clip))(ys, frames)
-    return WindowOutput(q=q, point_forces=f_pts, chi=wrench_to_chi(FootWrench(force, cop3, tz)), generalized=gen,
-                        energy=energies(y, data, lin))
+    return q, f_pts, wrench_to_chi(FootWrench(force, cop3, tz)), gen
+
+
+@cached_jit
+def window_outputs(y: Float[Array, "T n"], data: EditData, lin: Linearization) -> WindowOutput:
+    """``q``, point forces, ``chi``, generalized forces and the energies of a window's unknowns
+    (``lin`` taken at ``y``'s motion: then every number is the exact dynamics')."""
+    q, f_pts, chi, gen = window_quantities(y, data, lin)
+    return WindowOutput(q=q, point_forces=f_pts, chi=chi, generalized=gen, energy=energies(y, data, lin))
 
 
 def solve_window(y0: np.ndarray, data: EditData, *, outer: int, prox_scale: np.ndarray,

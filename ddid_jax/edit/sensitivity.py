@@ -67,12 +67,9 @@ import optimistix as optx
 from jaxtyping import Array, Float
 
 from ddid_jax.contact import friction_basis
-from ddid_jax.dynamics.mjx_engine import FootWrench
-from ddid_jax.dynamics.wrench import wrench_to_chi
 from ddid_jax.edit import editor as ed
 from ddid_jax.model.build import BodyModel
 from ddid_jax.prior import features as ft
-from ddid_jax.solver import terms
 from ddid_jax.solver.banded import BandedHessian, banded_cholesky_solve, hessian_blocks
 
 __all__ = ["SHIFT_MARGIN", "ExactOutputs", "Polished", "editing_energy", "exact_outputs", "implicit_solution", "newton_polish",
@@ -333,16 +330,5 @@ def exact_outputs(y: Float[Array, "T n"], data: ed.EditData) -> ExactOutputs:
     """Motion, point forces, per-foot wrench and generalized forces of the unknowns ``y`` under
     ``data``'s physics (MJX at ``y``'s motion; differentiable). The end frames' velocities and
     accelerations are the editor's one-sided copies: read the interior frames."""
-    model, clip = data.model, data.clip
-    y = ed.pinned_unknowns(y, data)
-    q, v, u = ed.split_unknowns(y, model.nc, data.n_points)
-    qd, qdd = ed.differences(q, data.dt)
-    fd = ed.exact_dynamics(q, qd, qdd, data)
-    frames = terms.Frame(
-        bias=fd.generalized, origin=fd.origin, jac=fd.jac, points=fd.points, contact=data.contact * data.valid[:, None],
-        heading=jnp.zeros((q.shape[0], 2)), hip=fd.hip, kin=data.kin, pca=data.pca, gmm=data.gmm,
-    )
-    ys = terms.FrameUnknowns(v=v, u=u)
-    f_pts, force, cop3, tz = jax.vmap(lambda a, f: terms.contact_state(a, f, clip))(ys, frames)
-    gen = jax.vmap(lambda a, f: terms.contact_generalized_force(a, f, clip))(ys, frames)
-    return ExactOutputs(q=q, point_forces=f_pts, chi=wrench_to_chi(FootWrench(force, cop3, tz)), generalized=gen)
+    q, f_pts, chi, gen = ed.window_quantities(y, data)
+    return ExactOutputs(q=q, point_forces=f_pts, chi=chi, generalized=gen)

@@ -71,6 +71,7 @@ from ddid_jax.edit import editor as ed
 from ddid_jax.model.build import BodyModel
 from ddid_jax.prior import features as ft
 from ddid_jax.solver.banded import BandedHessian, banded_cholesky_solve, hessian_blocks
+from ddid_jax.solver.solve import row_scales
 
 __all__ = ["SHIFT_MARGIN", "ExactOutputs", "Polished", "editing_energy", "exact_outputs", "implicit_solution", "newton_polish",
            "contact_shift", "physics_linearization", "with_physics"]
@@ -100,11 +101,8 @@ def with_physics(
     clip = data.clip
     old = clip.scales
     scales = ft.BodyScales(mass=mass, height=old.height, leg_length=old.leg_length, gravity=g)
-    fs = g * mass
-    kinds = np.asarray(model.coordinate_kinds)
-    row_scale = jnp.where(jnp.asarray(kinds == "translational"), fs, fs * old.height)
     clip = clip._replace(
-        scales=scales, row_scale=row_scale, weight_scale=fs / (4.0 * data.n_points),
+        scales=scales, row_scale=row_scales(model, scales), weight_scale=g * mass / (4.0 * data.n_points),
         basis=clip.basis if mu is None else friction_basis(mu),
     )
     return eqx.tree_at(lambda d: (d.model, d.clip), data, (edited, clip))

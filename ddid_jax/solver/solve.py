@@ -130,11 +130,13 @@ def clip_dynamics(model: BodyModel, q, qd, qdd):
     return jax.vmap(one)(q, qd, qdd)
 
 
-def row_scales(model: BodyModel, scales: ft.BodyScales) -> np.ndarray:
+def row_scales(model: BodyModel, scales: ft.BodyScales) -> Array:
+    """(nc,) the physics rows' units: body weight ``m g`` (N) for the translational coordinates,
+    ``m g h`` (N m) for the others. Traceable in ``scales`` (the editor's sensitivities
+    differentiate it)."""
     fs = scales.gravity * scales.mass
-    return np.array(
-        [fs if k == "translational" else fs * scales.height for k in model.coordinate_kinds], float
-    )
+    rotational = np.asarray([k != "translational" for k in model.coordinate_kinds])
+    return jnp.where(jnp.asarray(rotational), fs * scales.height, fs)
 
 
 @cached_jit

@@ -398,6 +398,10 @@ def _edit_outputs(args, con, result, summary) -> None:
 
     if args.opensim is not None:  # first: it refuses what OpenSim could not take (e.g. non-finite torques)
         write_edit_opensim(args.opensim, result)
+        if result.velocity == "backward":
+            con.print("  note: OpenSim's ID tool differentiates a spline (central velocities); the paper's backward "
+                      "velocities are half a frame late for it, so its velocity-dependent torques differ by a few "
+                      "% of their peak: solve with --velocity central for an edit that OpenSim reproduces")
     write_edit_result(args.out, result, summary)
     write_json_atomic(args.json, summary)
     i, o = summary["input"], summary["output"]
@@ -418,7 +422,10 @@ def _edit_outputs(args, con, result, summary) -> None:
 
 
 _OPENSIM_EDIT_HELP = ("folder for OpenSim files of the result: model.osim (with the edit's gravity and masses), motion.mot, "
-                      "grf.mot, external_loads.xml, torques.sto")
+                      "grf.mot, external_loads.xml, torques.sto (with --velocity central OpenSim's ID tool reproduces "
+                      "the torques; the paper's backward velocities are half a frame late for it)")
+_VELOCITY_HELP = ("velocities of the edited motion: backward differences (the paper's, default) or central differences "
+                  "(physically valid for the motion as a smooth curve, what OpenSim checks)")
 
 
 def _check_edit_outputs(args):
@@ -456,7 +463,7 @@ def _check_trial_osim(db, trial) -> None:
 def cmd_edit(args: argparse.Namespace) -> int:
     import math
 
-    from ddid_jax.edit.editor import Edit
+    from ddid_jax.edit.editor import Edit, EditConfig
     from ddid_jax.edit.run import edit_summary, edit_trial
 
     con = _console()
@@ -465,20 +472,24 @@ def cmd_edit(args: argparse.Namespace) -> int:
     if not (math.isfinite(mu) and mu > 0):
         raise DDIDError(f"--friction must be a positive number, got {args.friction}")
     edit = Edit(mu=mu, gravity=None if args.gravity is None else tuple(args.gravity), added_mass=_parse_added_mass(args.add_mass))
+    config = EditConfig(velocity=args.velocity)
     result = _edit_progress(con, lambda say: edit_trial(args.db, args.trial, edit, surface_velocity=args.surface_velocity,
-                                                       on_stage=say))
+                                                       config=config, on_stage=say))
     summary = edit_summary(result, args.trial)
     _edit_outputs(args, con, result, summary)
     return 0
 
 
 def cmd_filter(args: argparse.Namespace) -> int:
+    from ddid_jax.edit.editor import EditConfig
     from ddid_jax.edit.run import edit_summary, filter_trial
 
     con = _console()
     _check_edit_outputs(args)
+    config = EditConfig(velocity=args.velocity)
     result, extras = _edit_progress(con, lambda say: filter_trial(args.db, args.trial, skate_seed=args.skate_noise,
-                                                                  surface_velocity=args.surface_velocity, on_stage=say))
+                                                                  surface_velocity=args.surface_velocity, config=config,
+                                                                  on_stage=say))
     summary = edit_summary(result, args.trial, extras)
     _edit_outputs(args, con, result, summary)
     if "foot_lock" in summary:
@@ -618,6 +629,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="HDF5 result file (edited motion, contact, torques)")
     s.add_argument("--json", required=True, help="summary JSON (validity of the input and the output)")
     s.add_argument("--opensim", help=_OPENSIM_EDIT_HELP)
+    s.add_argument("--velocity", choices=["backward", "central"], default="backward", help=_VELOCITY_HELP)
     s.set_defaults(func=cmd_edit)
 
     s = sub.add_parser("filter", help="foot-skate filtering of a database trial (physics-based, with the foot-lock baseline)")
@@ -629,6 +641,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="HDF5 result file (filtered motion, contact, torques)")
     s.add_argument("--json", required=True, help="summary JSON (validity of the input, the output and the foot-lock baseline)")
     s.add_argument("--opensim", help=_OPENSIM_EDIT_HELP)
+    s.add_argument("--velocity", choices=["backward", "central"], default="backward", help=_VELOCITY_HELP)
     s.set_defaults(func=cmd_filter)
 
     s = sub.add_parser("synthesize", help="generate the physically valid synthetic motion library (spacetime-corrected)")

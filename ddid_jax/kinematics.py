@@ -32,6 +32,8 @@ __all__ = [
     "butterworth_sos",
     "sosfiltfilt",
     "finite_differences",
+    "VELOCITY_SCHEMES",
+    "check_velocity_scheme",
     "natural_quintic_spline",
     "spline_derivatives",
     "derivatives",
@@ -451,16 +453,36 @@ the same numbers (tests/test_kinematics.py)."""
 # ----------------------------------------------------------------------------------------
 
 
-def finite_differences(q: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+VELOCITY_SCHEMES: tuple[str, ...] = ("backward", "central")
+"""The velocity differences :func:`finite_differences` and the editor know (the paper's first)."""
+
+
+def check_velocity_scheme(velocity: str) -> str:
+    """``velocity`` if it is one of :data:`VELOCITY_SCHEMES`, else an :class:`InputError`."""
+    if velocity not in VELOCITY_SCHEMES:
+        raise InputError(f"unknown velocity scheme {velocity!r}; use 'backward' (the paper's) or 'central'")
+    return velocity
+
+
+def finite_differences(
+    q: np.ndarray, dt: float, velocity: Literal["backward", "central"] = "backward"
+) -> tuple[np.ndarray, np.ndarray]:
     """The paper's finite differences: backward-difference velocity, central acceleration.
 
     ``qd[t] = (q[t] - q[t-1]) / dt`` and ``qdd[t] = (q[t+1] - 2 q[t] + q[t-1]) / dt**2``.
     At the ends, where a neighbour is missing: ``qd[0] = qd[1]`` (the forward difference
     ``(q[1] - q[0]) / dt``), ``qdd[0] = qdd[1]`` and ``qdd[T-1] = qdd[T-2]``.
 
+    ``velocity="central"``: ``qd[t] = (q[t+1] - q[t-1]) / (2 dt)`` instead (second order, and
+    what a spline of the samples has: OpenSim's ID tool differentiates one), with the one-sided
+    differences ``qd[0] = (q[1] - q[0]) / dt`` and ``qd[T-1] = (q[T-1] - q[T-2]) / dt`` at the
+    ends. The backward velocity is the central one less ``dt / 2`` times the acceleration: half
+    a frame late, which moves the velocity-dependent (Coriolis, centrifugal) torques.
+
     Args:
         q: (T,) or (T, C) coordinates on a uniform grid, T >= 3.
         dt: time step in s.
+        velocity: ``"backward"`` (the paper's, default) or ``"central"``.
 
     Returns:
         ``(qd, qdd)`` with the shape of ``q``.
@@ -470,9 +492,12 @@ def finite_differences(q: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray
         raise InputError(f"need at least 3 frames for finite differences, got {a.shape[0]}")
     if not dt > 0:
         raise InputError(f"time step must be positive, got {dt}")
+    check_velocity_scheme(velocity)
     qd = np.empty_like(a)
     qd[1:] = np.diff(a, axis=0) / dt
     qd[0] = qd[1]
+    if velocity == "central":
+        qd[1:-1] = (a[2:] - a[:-2]) / (2.0 * dt)
     qdd = np.empty_like(a)
     qdd[1:-1] = (a[2:] - 2.0 * a[1:-1] + a[:-2]) / dt**2
     qdd[0] = qdd[1]
@@ -628,15 +653,18 @@ def spline_matched_samples(
 
 
 def derivatives(
-    t: np.ndarray, q: np.ndarray, method: Literal["paper", "spline"] = "paper"
+    t: np.ndarray, q: np.ndarray, method: Literal["paper", "central", "spline"] = "paper"
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``(qd, qdd)`` by :func:`finite_differences` (``"paper"``, needs uniform ``t``) or
-    :func:`spline_derivatives` (``"spline"``, OpenSim's choice)."""
+    """``(qd, qdd)`` by :func:`finite_differences` (``"paper"``: backward velocity; ``"central"``:
+    central velocity; both need uniform ``t``) or :func:`spline_derivatives` (``"spline"``,
+    OpenSim's choice)."""
     if method == "paper":
         return finite_differences(q, check_uniform(t))
+    if method == "central":
+        return finite_differences(q, check_uniform(t), velocity="central")
     if method == "spline":
         return spline_derivatives(t, q)
-    raise InputError(f"unknown derivative method {method!r}; use 'paper' or 'spline'")
+    raise InputError(f"unknown derivative method {method!r}; use 'paper', 'central' or 'spline'")
 
 
 def resample_uniform(

@@ -235,6 +235,34 @@ def test_finite_differences_on_sine() -> None:
     assert errs[0] / errs[1] == pytest.approx(4.0, rel=0.05)  # second order
 
 
+def test_central_velocity_differences_on_sine() -> None:
+    """``velocity="central"``: the exact derivative at t itself to O(dt^2) (the backward one is
+    half a frame late), the same accelerations, one-sided differences at the ends; and the
+    editor's JAX differences are the same numbers for both schemes."""
+    from ddid_jax.edit.editor import differences
+
+    w = 2 * np.pi * 1.2
+    fs = 100.0
+    t = np.arange(100) / fs
+    q = np.stack([np.sin(w * t), np.cos(w * t)], axis=1)
+    qd_b, qdd_b = finite_differences(q, 1 / fs)
+    qd_c, qdd_c = finite_differences(q, 1 / fs, velocity="central")
+    assert np.abs(qd_c[1:-1, 0] - w * np.cos(w * t[1:-1])).max() < w**3 / fs**2 / 6
+    assert np.abs(qd_b[1:-1, 0] - w * np.cos(w * t[1:-1])).max() > 10 * w**3 / fs**2 / 6
+    np.testing.assert_array_equal(qdd_c, qdd_b)
+    np.testing.assert_allclose(qd_c[0], (q[1] - q[0]) * fs, rtol=1e-13)
+    np.testing.assert_allclose(qd_c[-1], (q[-1] - q[-2]) * fs, rtol=1e-13)
+    # the central velocity is the backward one plus dt / 2 times the acceleration
+    np.testing.assert_allclose(qd_c[1:-1], qd_b[1:-1] + 0.5 / fs * qdd_b[1:-1], rtol=0, atol=1e-12)
+    for scheme, (qd, qdd) in (("backward", (qd_b, qdd_b)), ("central", (qd_c, qdd_c))):
+        jd, jdd = differences(q, 1 / fs, scheme)
+        np.testing.assert_allclose(np.asarray(jd), qd, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(jdd), qdd, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(derivatives(t, q, "central")[0], qd_c)
+    with pytest.raises(InputError, match="velocity scheme"):
+        finite_differences(q, 1 / fs, velocity="forward")
+
+
 def test_spline_derivatives_on_sine() -> None:
     w = 2 * np.pi * 1.2
     t = np.arange(120) / 100.0

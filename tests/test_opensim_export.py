@@ -339,7 +339,9 @@ def test_opensim_reproduces_torques_of_central_differences_from_spline_matched_s
     reproduces the joint torques within 2 % of each coordinate's peak (the root rows, as
     ``../shared/tools/osim_check.py`` does, as a root residual in body weights: the same), where
     the plain samples leave OpenSim the spline's own accelerations (26 % off at the hip). What
-    remains is the velocities (OpenSim's spline's, the torques' backward differences): 1.4 %."""
+    remains is the velocities (OpenSim's spline's, the torques' backward differences): 1.4 %;
+    with central velocities (``finite_differences(velocity="central")``, the spline's to second
+    order) it is several times less."""
     opensim = pytest.importorskip("opensim", reason="opensim python package not installed")
     opensim.Logger.removeFileSink()
     opensim.Logger.setLevelString("error")
@@ -354,12 +356,16 @@ def test_opensim_reproduces_torques_of_central_differences_from_spline_matched_s
     q = trial.q.copy()
     k = model.coordinate_names.index("knee_angle_r")
     q[50:60, k] += 1e-3 * (-1.0) ** np.arange(10)
-    qd, qdd = finite_differences(q, dt)
-    gen = host.generalized_forces(model, q, qd, qdd, truth.force, truth.cop, truth.free_moment)
-    est = Estimate(chi=truth.chi, tau=gen[:, list(model.actuated_index)], root_residual=gen[:, list(model.root_index)],
-                   coordinate_names=tuple(model.coordinate_names[i] for i in model.actuated_index), cop_height=truth.cop_height)
+    def estimate(velocity: str):
+        qd, qdd = finite_differences(q, dt, velocity=velocity)
+        gen = host.generalized_forces(model, q, qd, qdd, truth.force, truth.cop, truth.free_moment)
+        return qdd, Estimate(chi=truth.chi, tau=gen[:, list(model.actuated_index)], root_residual=gen[:, list(model.root_index)],
+                             coordinate_names=tuple(model.coordinate_names[i] for i in model.actuated_index),
+                             cop_height=truth.cop_height)
 
-    def opensim_worst(folder: Path, accelerations) -> tuple[float, float]:
+    qdd, est = estimate("backward")
+
+    def opensim_worst(folder: Path, accelerations, est=est) -> tuple[float, float]:
         paths = write_opensim(folder, GAIT / "subject01_simbody.osim", model, trial.time, q, est, accelerations=accelerations)
         ours, theirs = _columns(paths["torques"]), _opensim_id(opensim, paths, trial.time, folder / "id")
         keep = slice(2, -2)
@@ -376,3 +382,6 @@ def test_opensim_reproduces_torques_of_central_differences_from_spline_matched_s
     assert plain > 5 * matched, (plain, matched)
     assert abs(res_opensim.mean() - res_ours.mean()) <= 0.2 and abs(res_opensim.max() - res_ours.max()) <= 0.5
     assert moved < 1e-3  # the samples move by less than the wobble itself
+    _, central = estimate("central")
+    matched_central, _, _ = opensim_worst(tmp_path / "central", qdd, central)
+    assert matched_central <= 0.5 * matched, (matched_central, matched)

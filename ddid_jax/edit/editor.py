@@ -13,7 +13,8 @@ Per frame ``t`` the unknowns are
 * ``u_t``: the coefficients of the frame's local PCA subspace (Eq. 18).
 
 The velocities and accelerations are the paper's differences of the unknown ``q``
-(:func:`ddid_jax.kinematics.finite_differences`: backward velocity, central acceleration), so the
+(:func:`ddid_jax.kinematics.finite_differences`: backward velocity, central acceleration; or,
+``EditConfig.velocity="central"``, central velocities, which a spline of the samples has), so the
 physics of frame ``t`` couples ``q_{t-1}, q_t, q_{t+1}``. The joint torques are the inverse
 dynamics of the unknown motion with its contact (the actuated rows of Eq. 3 under the edited
 model and gravity; not unknowns), so the physical term (Eq. 9-11) acts on the root rows, where
@@ -339,6 +340,15 @@ class EditConfig(eqx.Module):
     on the 2 s library walk under mu 0.2, 5 x 10 reached a lower exact energy, 16.5k, than 3 x 15,
     17.0k, in 50 steps against 150 for the earlier 15 x 10, each step ~1.6 s). The
     weights are array leaves (no recompilation when they change).
+
+    ``velocity``: the difference of the unknown motion its velocities are (:func:`differences`).
+    ``"backward"`` is the paper's (Section 5: backward velocities, central accelerations).
+    ``"central"`` makes the edit physically valid for the motion as a smooth curve through its
+    samples, which is what OpenSim's ID tool (and any tool that splines the samples) checks:
+    the backward velocity is half a frame late, and on the Gait2354 walk with a 10 kg shoe
+    that alone moves the host inverse dynamics' hip rotation torque by 7.2 % of its peak and
+    the hip adduction torque by 4.0 %, the whole of OpenSim's disagreement with the edit
+    (``ddid edit --velocity central`` for edits that go on to OpenSim).
     """
 
     lambda_physical: float = 2.0
@@ -362,6 +372,7 @@ class EditConfig(eqx.Module):
     outer_steps: int = eqx.field(static=True, default=10)
     rtol: float = eqx.field(static=True, default=1e-5)
     atol: float = eqx.field(static=True, default=1e-7)
+    velocity: str = eqx.field(static=True, default="backward")
 
     def solver_config(self) -> terms.SolverConfig:
         """The solver terms' config with these weights (the editor's physical, prior and
@@ -440,9 +451,14 @@ def pinned_unknowns(y: Float[Array, "T n"], data: "EditData") -> Float[Array, "T
     return jnp.concatenate([q, y[:, nc:]], axis=1)
 
 
-def differences(q: Float[Array, "T nc"], dt) -> tuple[Array, Array]:
-    """The paper's differences of ``q`` (:func:`ddid_jax.kinematics.finite_differences`) in JAX."""
-    qd = jnp.concatenate([(q[1:2] - q[0:1]), q[1:] - q[:-1]], 0) / dt
+def differences(q: Float[Array, "T nc"], dt, velocity: str = "backward") -> tuple[Array, Array]:
+    """The paper's differences of ``q`` (:func:`ddid_jax.kinematics.finite_differences`, with its
+    ``velocity`` scheme: ``"backward"``, the paper's, or ``"central"``) in JAX."""
+    back = q[1:] - q[:-1]
+    if velocity == "central":
+        qd = jnp.concatenate([back[:1], 0.5 * (q[2:] - q[:-2]), back[-1:]], 0) / dt
+    else:
+        qd = jnp.concatenate([back[:1], back], 0) / dt
     acc = (q[2:] - 2.0 * q[1:-1] + q[:-2]) / dt**2
     qdd = jnp.concatenate([acc[:1], acc, acc[-1:]], 0)
     return qd, qdd
@@ -522,7 +538,7 @@ def linearize_window(y: Float[Array, "T n"], data: "EditData") -> Linearization:
     model = data.model
     y = pinned_unknowns(y, data)
     q, v, _ = split_unknowns(y, model.nc, data.n_points)
-    qd, qdd = differences(q, data.dt)
+    qd, qdd = differences(q, data.dt, data.ecfg.velocity)
     (origin, origin_q, jac, points, points_q, hip, hip_q, fwd, fwd_q, pins, pins_q) = jax.vmap(
         lambda a: _position_model(model, a, data))(q)
     w0 = jax.vmap(lambda vv, p, o, c: terms.point_wrench(vv, p, o, c, data.clip))(v, points, origin, data.contact)
@@ -554,11 +570,11 @@ class _Dyn(NamedTuple):
     pins: Array
 
 
-def _dynamics_model(q, qd, qdd, lin: Linearization, dt) -> _Dyn:
+def _dynamics_model(q, qd, qdd, lin: Linearization, dt, velocity: str = "backward") -> _Dyn:
     """The first-order model of the MJX quantities about ``lin`` at the motion ``q`` (frames
     first); the wrench maps are held at ``lin.jac`` (their change is in ``lin.gen_q``)."""
     dq = q - lin.q
-    qd0, qdd0 = differences(lin.q, dt)
+    qd0, qdd0 = differences(lin.q, dt, velocity)
     mv = lambda m, x: jnp.einsum("t...c,tc->t...", m, x)  # noqa: E731
     return _Dyn(
         generalized=lin.gen + mv(lin.gen_q, dq) + mv(lin.gen_qd, qd - qd0) + mv(lin.gen_qdd, qdd - qdd0),
@@ -586,8 +602,8 @@ def edit_residuals(y: Float[Array, "T n"], data: EditData, lin: Linearization | 
     nc = model.nc
     y = pinned_unknowns(y, data)
     q, v, u = split_unknowns(y, nc, data.n_points)
-    qd, qdd = differences(q, data.dt)
-    fd = exact_dynamics(q, qd, qdd, data) if lin is None else _dynamics_model(q, qd, qdd, lin, data.dt)
+    qd, qdd = differences(q, data.dt, data.ecfg.velocity)
+    fd = exact_dynamics(q, qd, qdd, data) if lin is None else _dynamics_model(q, qd, qdd, lin, data.dt, data.ecfg.velocity)
     psi = jnp.arctan2(-fd.fwd[:, 2], fd.fwd[:, 0])
     heading = jnp.stack([jnp.cos(psi), jnp.sin(psi)], -1)
     frames = terms.Frame(
@@ -643,7 +659,7 @@ def joint_prior_residual(y: Float[Array, "T n"], data: EditData) -> Float[Array,
     coefficients fixed for the whole edit (the input frames' local models), so its banded
     ``J^T J`` is formed once per window (:func:`fixed_blocks`)."""
     q, _, u = split_unknowns(pinned_unknowns(y, data), data.model.nc, data.n_points)
-    qd, qdd = differences(q, data.dt)
+    qd, qdd = differences(q, data.dt, data.ecfg.velocity)
     pca = jax.tree_util.tree_map(lambda x: x[1:-1], data.pca)
     kin_joint = jnp.stack([q[1:-1], qd[1:-1], qdd[1:-1]], 1)[:, :, data.joint_cols]  # (T-2, 3, nj)
     z_kin = (kin_joint - data.kin_mean) / data.kin_std
@@ -756,8 +772,8 @@ def window_quantities(y: Float[Array, "T n"], data: EditData, lin: Linearization
     model, clip = data.model, data.clip
     y = pinned_unknowns(y, data)
     q, v, u = split_unknowns(y, model.nc, data.n_points)
-    qd, qdd = differences(q, data.dt)
-    fd = exact_dynamics(q, qd, qdd, data) if lin is None else _dynamics_model(q, qd, qdd, lin, data.dt)
+    qd, qdd = differences(q, data.dt, data.ecfg.velocity)
+    fd = exact_dynamics(q, qd, qdd, data) if lin is None else _dynamics_model(q, qd, qdd, lin, data.dt, data.ecfg.velocity)
     frames = terms.Frame(
         bias=fd.generalized, origin=fd.origin, jac=fd.jac, points=fd.points, contact=data.contact * data.valid[:, None],
         heading=jnp.zeros((q.shape[0], 2)), hip=fd.hip, kin=data.kin, pca=data.pca, gmm=data.gmm,
@@ -846,7 +862,8 @@ class EditResult:
     ``model`` the edited model (gravity and masses); ``edit`` and ``constraints`` as used;
     ``input_q`` the motion before the edit and ``input_chi`` / ``input_point_forces`` its
     data-driven solution under the edited physics (the start); ``stats`` per window (result,
-    steps, energies per term); ``seconds`` per step.
+    steps, energies per term); ``seconds`` per step; ``velocity`` the difference scheme of the
+    velocities the physics was solved with (:class:`EditConfig`).
     """
 
     time: np.ndarray
@@ -869,6 +886,7 @@ class EditResult:
     stats: tuple[dict[str, Any], ...]
     seconds: dict[str, float]
     problems: tuple["WindowProblem", ...] = ()
+    velocity: str = "backward"
 
     @property
     def result(self) -> str:
@@ -1007,7 +1025,7 @@ def edit_motion(
             that is not ballistic.
     """
     from ddid_jax.dynamics import host
-    from ddid_jax.kinematics import finite_differences
+    from ddid_jax.kinematics import check_velocity_scheme, finite_differences
     from ddid_jax.solver.terms import SolverConfig
 
     require_x64("edit_motion")
@@ -1022,7 +1040,8 @@ def edit_motion(
     constraints.check(model, q.shape[0])
     edited = edit.apply(model)
     fps = 1.0 / dt
-    qd, qdd = finite_differences(q, dt)
+    check_velocity_scheme(config.velocity)
+    qd, qdd = finite_differences(q, dt, velocity=config.velocity)
     check_support(edited, q, qd, qdd, contact, floor)
     n = q.shape[0]
 
@@ -1186,7 +1205,7 @@ def edit_motion(
         surface_velocity=belt,
         model=edited, edit=edit, constraints=constraints, input_q=q, input_chi=np.asarray(w_in.chi),
         input_point_forces=pf_in, input_tau=np.asarray(w_in.tau), stats=tuple(stats), seconds=timings,
-        problems=tuple(problems),
+        problems=tuple(problems), velocity=config.velocity,
     )
 
 

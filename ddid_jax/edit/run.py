@@ -192,7 +192,7 @@ def _validity(result: EditResult, q, chi, pf) -> dict[str, Any]:
     return motion_validity(
         result.model, result.time, q, chi[..., :3], chi[..., 3:5], chi[..., 5], result.contact,
         mu=float(result.edit.mu), floor_height=result.floor_height, input_q=result.input_q, point_forces=pf,
-        planted=result.planted, surface_velocity=result.surface_velocity,
+        planted=result.planted, surface_velocity=result.surface_velocity, velocity=result.velocity,
     )
 
 
@@ -204,7 +204,8 @@ def edit_summary(result: EditResult, trial: str, extras: dict[str, Any] | None =
     model = result.model
     out: dict[str, Any] = {"trial": trial, **result.edit.as_dict(model),
                            "body_weight_n": float(model.body_weight), "mass_kg": float(model.mass),
-                           "surface_velocity": [float(x) for x in result.surface_velocity]}
+                           "surface_velocity": [float(x) for x in result.surface_velocity],
+                           "velocity_differences": result.velocity}
     vin = _validity(result, result.input_q, result.input_chi, result.input_point_forces)
     vout = _validity(result, result.q, result.chi, result.point_forces)
     vin.update(gait_numbers(result, result.input_q, result.input_chi))
@@ -232,7 +233,7 @@ def edit_summary(result: EditResult, trial: str, extras: dict[str, Any] | None =
                                 result.input_chi[..., 5], result.contact, mu=float(result.edit.mu),
                                 floor_height=result.floor_height, input_q=result.input_q,
                                 point_forces=result.input_point_forces, planted=result.planted,
-                                surface_velocity=result.surface_velocity)
+                                surface_velocity=result.surface_velocity, velocity=result.velocity)
             if clean is not None:
                 v["joint_error_to_clean_deg_rms"] = _joint_rms(model, locked, clean)
             out["foot_lock"] = v
@@ -263,7 +264,8 @@ def write_edit_result(path: PathLike, result: EditResult, summary: dict[str, Any
 
     def fill(f: h5py.File) -> None:
         f.attrs.update({"format": "ddid_jax.edit", "version": 1, "chi_fields": list(CHI_FIELDS), "feet": ["r", "l"],
-                        "summary": json.dumps(summary, default=float), "floor_height_m": result.floor_height})
+                        "summary": json.dumps(summary, default=float), "floor_height_m": result.floor_height,
+                        "velocity_differences": result.velocity})
         f["time"] = result.time
         f["q"] = result.q
         f["input_q"] = result.input_q
@@ -301,11 +303,14 @@ def write_edit_opensim(folder: PathLike, result: EditResult) -> dict[str, Path]:
     torques and root residual under OpenSim's ID column names, so that OpenSim's own
     InverseDynamicsTool checks the edit (``../shared/tools/osim_check.py DIR``).
 
-    The editor's torques come from the paper's central differences of the edited motion, OpenSim
-    differentiates a quintic spline of the samples it reads: ``motion.mot`` holds the samples
-    moved by the least amount that gives the spline the editor's accelerations
+    The editor's torques come from differences of the edited motion (central accelerations),
+    OpenSim differentiates a quintic spline of the samples it reads: ``motion.mot`` holds the
+    samples moved by the least amount that gives the spline the editor's accelerations
     (``write_opensim(..., accelerations=)``), so OpenSim's inverse dynamics reproduces the edit's
-    torques and root residual instead of those of another differentiation scheme."""
+    torques and root residual instead of those of another differentiation scheme. The spline's
+    velocities are the central differences': an edit solved with the paper's backward
+    velocities (``EditConfig.velocity``, default) keeps their half-frame lag in its
+    velocity-dependent torques, which OpenSim does not see."""
     from ddid_jax.io.opensim_export import write_opensim
     from ddid_jax.kinematics import finite_differences
 

@@ -30,7 +30,7 @@ from ddid_jax.dynamics import host
 from ddid_jax.dynamics.wrench import chi_to_wrench
 from ddid_jax.errors import InputError
 from ddid_jax.evaluation.metrics import root_force_rows
-from ddid_jax.kinematics import derivatives, true_runs
+from ddid_jax.kinematics import check_velocity_scheme, derivatives, true_runs
 from ddid_jax.model.build import BodyModel
 from ddid_jax.synth.body import model_height
 
@@ -204,6 +204,7 @@ def motion_validity(
     planted: Bool[np.ndarray, "T 2"] | None = None,
     load_threshold_n: float = LOAD_THRESHOLD_N,
     surface_velocity: Float[np.ndarray, " 3"] | None = None,
+    velocity: str = "backward",
 ) -> dict[str, Any]:
     """Physical validity of motion ``q`` with its contact, under ``model``'s physics.
 
@@ -228,6 +229,9 @@ def motion_validity(
         surface_velocity: (3,) m/s of the support surface (a treadmill belt,
             :func:`ddid_jax.contact.support_surface_velocity`; default 0, overground): slip is
             the planted points' motion relative to it.
+        velocity: the velocity differences of the host inverse dynamics: ``"backward"`` (the
+            paper's) or ``"central"`` (:func:`ddid_jax.kinematics.finite_differences`); the
+            editor's own (``EditResult.velocity``) for an edit.
 
     Returns:
         A dict with :data:`VALIDITY_KEYS` (floats unless said; NaN where undefined):
@@ -302,7 +306,8 @@ def motion_validity(
     if cop2 is not None:  # chi's convention: the COP's height is the floor
         chi = np.concatenate([force, cop2, free_moment[..., None]], axis=-1)
         cop = chi_to_wrench(chi, np.full(2, floor_height), xp=np).cop
-    qd, qdd = derivatives(time, q, "paper")
+    check_velocity_scheme(velocity)
+    qd, qdd = derivatives(time, q, "paper" if velocity == "backward" else "central")
 
     # -- root residual of the host inverse dynamics, under the model's gravity and masses ------
     lifted = host.lift(model, q, qd, qdd)

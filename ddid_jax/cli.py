@@ -161,8 +161,10 @@ def cmd_preprocess(args: argparse.Namespace) -> int:
     return 0
 
 
-def _solve_result_file(path: Path, out, meta: dict) -> None:
-    """Writes one solve (``TrialOutcome``) to HDF5, atomically (temporary sibling + rename).
+def _solve_result_file(path: Path, out, meta: dict, trial) -> None:
+    """Writes one solve (``TrialOutcome``) of the database trial ``trial`` (an
+    :class:`ddid_jax.api.Trial`: its motion and body go in too, :mod:`ddid_jax.io.results`) to
+    HDF5, atomically (temporary sibling + rename).
 
     A trial without force plates (``out.truth`` None) has no ``chi_measured``,
     ``tau_ground_truth`` or ``scored_mask``; its attributes say ``scored`` False and why."""
@@ -171,6 +173,7 @@ def _solve_result_file(path: Path, out, meta: dict) -> None:
 
     from ddid_jax.io.database import atomic_write
     from ddid_jax.io.records import CHI_FIELDS, FEET
+    from ddid_jax.io.results import write_body
 
     if path.is_dir() or not path.parent.is_dir():
         raise DDIDError(f"{path}: cannot write here (a folder, or its folder does not exist)")
@@ -180,9 +183,14 @@ def _solve_result_file(path: Path, out, meta: dict) -> None:
         return np.nan if v is None else v
 
     def fill(f: h5py.File) -> None:
-        f.attrs.update({"format": "ddid_jax.solve", "version": 1, "chi_fields": list(CHI_FIELDS), "feet": list(FEET)})
+        f.attrs.update({"format": "ddid_jax.solve", "version": 2, "chi_fields": list(CHI_FIELDS), "feet": list(FEET)})
         f.attrs.update({k: v for k, v in meta.items() if v is not None})
         f["time"] = out.time
+        f["q"] = trial.q
+        f["qdd"] = trial.qdd
+        f["coordinate_names"] = np.array(list(trial.model.coordinate_names), dtype=h5py.string_dtype())
+        f["cop_height"] = np.asarray(est.cop_height, np.float64)
+        write_body(f, trial.model)
         f["chi"] = est.chi
         f["tau"] = est.tau
         f["root_residual"] = est.root_residual
@@ -224,6 +232,10 @@ def cmd_solve(args: argparse.Namespace) -> int:
                     reference=args.reference_torques) as ev:
         ev.test_trials([args.trial])
         out = ev.run(args.trial, method)
+    from ddid_jax.api import Database
+
+    with Database(args.db) as d:
+        trial = d.load_trial(args.trial)  # its motion and body go into the result (ddid export reads them)
     if "error" in out.record:
         raise DDIDError(f"{args.trial}: {method} failed: {out.record['error']}")
     rec = out.record
@@ -236,7 +248,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
     }
     if not meta["scored"]:
         meta["labels"] = rec["labels"]  # the kinematics' labels: there are no plates to take them from
-    _solve_result_file(Path(args.out), out, meta)
+    _solve_result_file(Path(args.out), out, meta, trial)
     from ddid_jax.evaluation.protocols import outcome_line
 
     con.print(outcome_line(out))
@@ -422,10 +434,9 @@ def _edit_outputs(args, con, result, summary) -> None:
 
 
 _OPENSIM_EDIT_HELP = ("folder for OpenSim files of the result: model.osim (with the edit's gravity and masses), motion.mot, "
-                      "grf.mot, external_loads.xml, torques.sto (with --velocity central OpenSim's ID tool reproduces "
-                      "the torques; the paper's backward velocities are half a frame late for it)")
-_VELOCITY_HELP = ("velocities of the edited motion: backward differences (the paper's, default) or central differences "
-                  "(physically valid for the motion as a smooth curve, what OpenSim checks)")
+                      "grf.mot, external_loads.xml, torques.sto")
+_VELOCITY_HELP = ("velocities of the edited motion: central differences (default: physically valid for the motion as a "
+                  "smooth curve, what OpenSim checks) or backward differences (the paper's)")
 
 
 def _check_edit_outputs(args):
@@ -496,6 +507,21 @@ def cmd_filter(args: argparse.Namespace) -> int:
         f = summary["foot_lock"]
         con.print(f"  foot-lock baseline: root residual {f['root_residual_force_pct_bw_mean']:.2f} % BW mean; "
                   f"slip {f['slip_mm_per_frame']:.2f} mm/frame; joint change {f['joint_change_deg_rms']:.2f} deg")
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from ddid_jax.estimate import check_output_path
+    from ddid_jax.io.results import RESULT_FORMATS, export_opensim, read_result
+
+    con = _console()
+    folder = check_output_path(args.opensim, "OpenSim", folder=True)  # before the work
+    result = read_result(args.result)
+    paths = export_opensim(result, folder, model_file=args.model)
+    what = RESULT_FORMATS[result.kind]
+    trial = result.attrs.get("trial") or result.path.stem
+    con.print(f"{trial}: {what} result, {result.time.shape[0]} frames, model {result.model.name!r}")
+    con.print(f"wrote {', '.join(p.name for p in paths.values())} in {folder}/ (check: python ../shared/tools/osim_check.py {folder})")
     return 0
 
 
@@ -629,7 +655,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="HDF5 result file (edited motion, contact, torques)")
     s.add_argument("--json", required=True, help="summary JSON (validity of the input and the output)")
     s.add_argument("--opensim", help=_OPENSIM_EDIT_HELP)
-    s.add_argument("--velocity", choices=["backward", "central"], default="backward", help=_VELOCITY_HELP)
+    s.add_argument("--velocity", choices=["central", "backward"], default="central", help=_VELOCITY_HELP)
     s.set_defaults(func=cmd_edit)
 
     s = sub.add_parser("filter", help="foot-skate filtering of a database trial (physics-based, with the foot-lock baseline)")
@@ -641,8 +667,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="HDF5 result file (filtered motion, contact, torques)")
     s.add_argument("--json", required=True, help="summary JSON (validity of the input, the output and the foot-lock baseline)")
     s.add_argument("--opensim", help=_OPENSIM_EDIT_HELP)
-    s.add_argument("--velocity", choices=["backward", "central"], default="backward", help=_VELOCITY_HELP)
+    s.add_argument("--velocity", choices=["central", "backward"], default="central", help=_VELOCITY_HELP)
     s.set_defaults(func=cmd_filter)
+
+    s = sub.add_parser("export", help="OpenSim files of a solve, estimate, edit or filter result (model, motion, GRF, torques)")
+    s.add_argument("--result", required=True, help="result HDF5 of ddid solve, estimate, edit or filter")
+    s.add_argument("--opensim", required=True, help="folder for model.osim, motion.mot, grf.mot, external_loads.xml, torques.sto")
+    s.add_argument("--model", help="the model's .osim, when the file the result was solved on has moved")
+    s.set_defaults(func=cmd_export)
 
     s = sub.add_parser("synthesize", help="generate the physically valid synthetic motion library (spacetime-corrected)")
     s.add_argument("--out", required=True, help="HDF5 library file to write (resumed if it holds some motions already)")

@@ -316,24 +316,29 @@ def check_output_path(path: PathLike, what: str, *, folder: bool = False) -> Pat
 def write_result(path: PathLike, result: EstimateResult) -> Path:
     """The result as HDF5, atomically: per-foot ``force`` (T, 2, 3) N, ``cop`` (T, 2, 3) m,
     ``free_moment`` (T, 2) N m, ``chi`` (T, 2, 6), ``tau`` (T, na) N m on ``actuated_names``,
-    ``root_residual`` (T, nr), ``contact`` (T, 2), ``status`` (T,), ``time``, ``q``; attributes
+    ``root_residual`` (T, nr), ``contact`` (T, 2), ``status`` (T,), ``time``, ``q``, ``qdd``,
+    ``cop_height`` and the body (``body/``, :func:`ddid_jax.io.results.write_body`); attributes
     say the method, prior, floor and files; with plates, ``chi_measured``, ``scored_mask`` and a
     ``metrics`` group."""
     import h5py
 
     from ddid_jax.io.database import atomic_write
+    from ddid_jax.io.results import write_body
 
     p = check_output_path(path, "result")
     est, trial = result.estimate, result.trial
     summary = result.summary()
 
     def fill(f: h5py.File) -> None:
-        f.attrs.update({"format": "ddid_jax.estimate", "version": 1, "chi_fields": list(CHI_FIELDS), "feet": list(FEET)})
+        f.attrs.update({"format": "ddid_jax.estimate", "version": 2, "chi_fields": list(CHI_FIELDS), "feet": list(FEET)})
         for k in ("trial", "model", "kinematics", "method", "prior", "mass_kg", "fps", "floor_height_m", "floor_source", "floor"):
             if summary.get(k) is not None:
                 f.attrs[k] = summary[k]
         f["time"] = trial.time
         f["q"] = trial.q
+        f["qdd"] = trial.qdd
+        f["cop_height"] = np.asarray(est.cop_height, np.float64)
+        write_body(f, trial.model)
         f["coordinate_names"] = np.array(list(trial.coordinate_names), dtype=h5py.string_dtype())
         f["force"] = est.force
         f["cop"] = est.cop

@@ -110,13 +110,24 @@ def _f(x, fmt=".2f"):
     return "n/a" if x is None or (isinstance(x, float) and not math.isfinite(x)) else format(x, fmt)
 
 
+def _velocities(results: list[dict]) -> str:
+    """The sentence saying which velocity differences the results' edits were solved with
+    (``velocity_differences`` of their JSON; results without it were solved before the option
+    existed, with the paper's backward differences)."""
+    schemes = sorted({r.get("velocity_differences", "backward") for r in results})
+    if len(schemes) == 1:
+        return f"Velocities of the edited motion: {schemes[0]} differences (`EditConfig.velocity`)."
+    per = ", ".join(f"{r['trial']} {r.get('edit_name', '')}: {r.get('velocity_differences', 'backward')}" for r in results)
+    return f"Velocities of the edited motion (`EditConfig.velocity`) differ between results: {per}."
+
+
 def write_markdown(path: Path, results: list[dict]) -> None:
     lines = ["# Motion editing (issue 13)", "",
              "Written by `python experiments/editing.py`; every number measured outside the editor "
              "(host MuJoCo inverse dynamics of the edited motion with its contact, under the edited physics). "
              "`in`/`out`: the input motion with its data-driven contact under the edited physics / the edited motion. "
              "Joint change: RMS from the input, and in brackets from the trial's `mu0.8` edit (the default friction: no "
-             "physics changed, the motion only made valid, its planted feet put on the floor).", ""]
+             "physics changed, the motion only made valid, its planted feet put on the floor). " + _velocities(results), ""]
     for edit in EDITS:
         rows = [r for r in results if r.get("edit_name") == edit]
         if not rows:

@@ -31,7 +31,7 @@ import ddid_jax
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from editing import DEV_WALKS, SYNTHETIC, _f, synthetic_walk  # noqa: E402
+from editing import DEV_WALKS, SYNTHETIC, _f, _velocities, synthetic_walk  # noqa: E402
 
 
 def run_one(db: str | None, trial: str, seed: int) -> dict:
@@ -68,7 +68,8 @@ def write_markdown(path: Path, results: list[dict]) -> None:
     lines = ["# Foot-skate filtering (issue 13)", "",
              "Written by `python experiments/filtering.py`; every number measured outside the editor (host MuJoCo inverse "
              "dynamics of each motion with its contact). `noisy`: the corrupted input (with its data-driven contact); "
-             "`filter`: the physics-based filter; `foot-lock`: the kinematic baseline (the noisy input's contact).", "",
+             "`filter`: the physics-based filter; `foot-lock`: the kinematic baseline (the noisy input's contact). "
+             + _velocities(results), "",
              "| trial | motion | root F % BW mean / max | slip mm/frame | penetration mm | float mm | joint error to clean deg | COP out | s |",
              "|---|---|---|---|---|---|---|---|---|"]
     for r in results:

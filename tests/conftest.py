@@ -278,3 +278,48 @@ def pytest_runtest_teardown(item, nextitem):
     _os.makedirs(out, exist_ok=True)
     with open(_os.path.join(out, f"{worker}.tsv"), "a") as f:
         f.write(f"{item.nodeid}\t{maps[0] if maps else -1}\t{rss}\t{int(released)}\n")
+
+
+# ------------------------------------------------------------------------------------------------
+# OpenSim's own InverseDynamicsTool on an export folder (the OpenSim export and ddid export tests)
+# ------------------------------------------------------------------------------------------------
+def table_columns(path: Path) -> dict[str, np.ndarray]:
+    from ddid_jax.io.opensim_export import read_opensim_table
+
+    labels, values = read_opensim_table(path)
+    return {c: values[:, i] for i, c in enumerate(labels)}
+
+
+def opensim_inverse_dynamics(opensim, paths: dict, time: np.ndarray, folder: Path) -> dict[str, np.ndarray]:
+    """OpenSim's InverseDynamicsTool on an export (no filtering, muscles excluded, as
+    ``../shared/tools/osim_check.py``): its generalized forces by column."""
+    osim = opensim.Model(str(paths["model"]))  # held: the tool keeps a bare pointer to it
+    osim.initSystem()
+    tool = opensim.InverseDynamicsTool()
+    tool.setModel(osim)
+    tool.setCoordinatesFileName(str(paths["motion"]))
+    tool.setExternalLoadsFileName(str(paths["external_loads"]))
+    tool.setStartTime(float(time[0]))
+    tool.setEndTime(float(time[-1]))
+    tool.setLowpassCutoffFrequency(-1)
+    excluded = opensim.ArrayStr()
+    excluded.append("Muscles")
+    tool.setExcludedForces(excluded)
+    tool.setResultsDir(str(folder))
+    tool.setOutputGenForceFileName("id.sto")
+    tool.run()
+    return table_columns(folder / "id.sto")
+
+
+def opensim_worst_torque(ours: dict, theirs: dict, keep=slice(2, -2), joints_only: bool = True) -> tuple[float, str]:
+    """The worst RMS difference of OpenSim's generalized forces from ``torques.sto``, in fractions
+    of the coordinate's peak (coordinates with a peak over 1 N m; without the root rows when
+    ``joints_only``; ``keep``: OpenSim's spline derivatives are poor at the ends)."""
+    worst, name = 0.0, ""
+    for c in ours:
+        if c == "time" or (joints_only and c.startswith("pelvis")) or np.abs(ours[c][keep]).max() <= 1.0:
+            continue
+        e = np.sqrt(np.mean((theirs[c][keep] - ours[c][keep]) ** 2)) / np.abs(ours[c][keep]).max()
+        if e > worst:
+            worst, name = float(e), c
+    return worst, name

@@ -74,7 +74,8 @@ def test_validity_of_the_heavy_foot_edit(case):
     model, mot, _, r = case
     assert r.model.mass == pytest.approx(model.mass + KG)
     v = motion_validity(r.model, r.time, r.q, r.chi[..., :3], r.chi[..., 3:5], r.chi[..., 5], r.contact,
-                        mu=r.edit.mu, input_q=r.input_q, point_forces=r.point_forces)
+                        mu=r.edit.mu, input_q=r.input_q, point_forces=r.point_forces, velocity=r.velocity)
+    assert r.velocity == "central"
     assert v["root_residual_force_pct_bw_mean"] <= 1.0, v
     assert v["root_residual_force_pct_bw_max"] <= 3.0, v
     assert v["cone_violation_frac"] == 0.0
@@ -161,3 +162,28 @@ def test_with_physics_rebuilds_the_windows_objective(problem):
     assert float(heavy.model.total_mass) == pytest.approx(base.mass + 10.0)
     assert float(heavy.clip.weight_scale) == pytest.approx(float(data.clip.weight_scale) * (base.mass + 10.0) / base.mass)
     assert float(ed.energies(y0, heavy)["physical"]) != pytest.approx(float(a["physical"]))
+
+
+def test_edit_result_file_reads_back_the_edited_body(case, tmp_path):
+    """``write_edit_result`` stores the edited body (its gravity and the load's mass, centre of mass
+    and inertia) with the motion and the accelerations its torques are of: ``read_result`` (what
+    ``ddid export`` reads) gives them back exactly; the 44-DOF body has no .osim to export."""
+    from ddid_jax.errors import InputError
+    from ddid_jax.io.results import export_opensim, read_result
+    from ddid_jax.kinematics import finite_differences
+    from ddid_jax.edit.run import edit_summary, write_edit_result
+
+    _, _, _, r = case
+    path = write_edit_result(tmp_path / "edit.h5", r, edit_summary(r, "synthetic/walk"))
+    back = read_result(path)
+    assert back.kind == "ddid_jax.edit" and back.model.mass == pytest.approx(r.model.mass, rel=1e-14)
+    for name in ("body_mass", "body_ipos", "body_inertia", "body_iquat"):
+        np.testing.assert_array_equal(np.asarray(getattr(back.model.mjx_model, name)), np.asarray(getattr(r.model.mjx_model, name)))
+    np.testing.assert_array_equal(np.asarray(back.model.gravity), np.asarray(r.model.gravity))
+    np.testing.assert_array_equal(back.q, r.q)
+    np.testing.assert_array_equal(back.qdd, finite_differences(r.q, float(r.time[1] - r.time[0]))[1])
+    np.testing.assert_array_equal(back.estimate.tau, r.tau)
+    np.testing.assert_array_equal(back.estimate.chi, r.chi)
+    with pytest.raises(InputError, match=r"\.osim"):
+        export_opensim(back, tmp_path / "osim")
+    assert not (tmp_path / "osim").exists()

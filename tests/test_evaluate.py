@@ -1,4 +1,5 @@
-"""Evaluation protocols, the method registry, ``ddid evaluate`` / ``ddid solve`` (Ko & Badler only).
+"""Evaluation protocols, the method registry, ``ddid evaluate`` / ``ddid solve`` (Ko & Badler only),
+and ``ddid export`` of a solve (OpenSim 4.6's InverseDynamicsTool on the files, where installed).
 
 The data-driven solves are too slow for the test suite (about a minute per trial with its
 compilation); they run in ``ddid evaluate`` and ``experiments/bench_solve.py``. Here one short
@@ -17,7 +18,7 @@ import h5py
 import numpy as np
 import pytest
 
-from conftest import DATA
+from conftest import DATA, opensim_inverse_dynamics, opensim_worst_torque, table_columns
 from ddid_jax import cli
 from ddid_jax.errors import InputError
 from ddid_jax.evaluation import protocols as P
@@ -28,6 +29,9 @@ COPY = "OpenSimGait2354_Walk/subject01/walk1b"
 #: Ko & Badler reproduces the required root wrench exactly in every contact frame (walk1 has no
 #: flight), so its root residual is round-off (measured ~2e-15 % BW).
 ROOT_RESIDUAL_TOL_PCT_BW = 1e-6
+#: OpenSim's ID tool on ``ddid export`` of a solve against its torques.sto, fraction of each
+#: coordinate's peak (issue 15's bar; measured 7e-6 for Ko & Badler, 5e-4 for spacetime).
+EXPORT_TORQUE_TOL = 0.01
 
 pytestmark = [pytest.mark.xdist_group(name="gait2354")]
 
@@ -205,6 +209,9 @@ def test_solve_spacetime_writes_its_optimised_motion(walk_db, tmp_path):
         # physics holds on its own motion; the motion changes by under 2 degrees
         assert m["own_root_residual_pct_bw"] < 0.05 and m["deviation_max_deg"] < 2.0
         assert m["friction_violation_frac"] == 0.0 and 0.0 < m["grf_err_n_per_kg"] < 1.0
+    # its export is of the optimised motion, which OpenSim's inverse dynamics reproduces
+    worst, name, _, _ = _opensim_round_trip(out, tmp_path / "osim", tmp_path)
+    assert worst <= EXPORT_TORQUE_TOL, (worst, name)
 
 
 def test_cli_errors_are_one_line(walk_db, tmp_path, capsys):
@@ -216,3 +223,69 @@ def test_cli_errors_are_one_line(walk_db, tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert rc == 2 and "A/b/none" in err and len(err.splitlines()) == 1
     assert not (tmp_path / "r.h5").exists() and not (tmp_path / "x.json").exists()
+
+
+def _opensim_round_trip(result, folder, tmp_path) -> tuple[float, str, dict, dict]:
+    opensim = pytest.importorskip("opensim", reason="opensim python package not installed")
+    opensim.Logger.removeFileSink()
+    opensim.Logger.setLevelString("error")
+    assert cli.main(["export", "--result", str(result), "--opensim", str(folder)]) == 0
+    from ddid_jax.io.opensim_export import OPENSIM_FILES
+
+    paths = {k: folder / v for k, v in OPENSIM_FILES.items()}
+    assert all(p.is_file() for p in paths.values())
+    with h5py.File(result, "r") as f:
+        time = np.asarray(f["time"])
+    ours, theirs = table_columns(paths["torques"]), opensim_inverse_dynamics(opensim, paths, time, tmp_path / "id")
+    worst, name = opensim_worst_torque(ours, theirs)
+    return worst, name, ours, theirs
+
+
+def test_export_of_a_solve_round_trips_through_opensim(walk_db, tmp_path):
+    """``ddid export`` of a ``ddid solve`` result: the result file carries the trial's motion and
+    body (nothing else is read), and OpenSim's own InverseDynamicsTool on the five files
+    reproduces the torques within 1 % of each coordinate's peak, and the root rows."""
+    from ddid_jax.api import Database
+    from ddid_jax.io.results import read_result
+
+    out = tmp_path / "res.h5"
+    assert cli.main(["solve", "--db", str(walk_db), "--trial", TRIAL, "--method", "ko-badler", "--out", str(out)]) == 0
+    stored = read_result(out)
+    with Database(walk_db) as d:
+        trial = d.load_trial(TRIAL)
+    np.testing.assert_array_equal(stored.q, trial.q)
+    np.testing.assert_array_equal(stored.qdd, trial.qdd)
+    np.testing.assert_array_equal(np.asarray(stored.model.mjx_model.body_mass), np.asarray(trial.model.mjx_model.body_mass))
+    assert stored.kind == "ddid_jax.solve" and stored.estimate.coordinate_names == tuple(
+        trial.model.coordinate_names[i] for i in trial.model.actuated_index)
+    worst, name, ours, theirs = _opensim_round_trip(out, tmp_path / "osim", tmp_path)
+    assert worst <= EXPORT_TORQUE_TOL, (worst, name)
+    root = [f"pelvis_t{a}_force" for a in "xyz"]
+    bw = trial.model.body_weight
+    np.testing.assert_allclose(np.linalg.norm([theirs[c][2:-2] for c in root], axis=0) / bw,
+                               np.linalg.norm([ours[c][2:-2] for c in root], axis=0) / bw, rtol=0, atol=2e-3)
+
+
+def test_export_errors_are_one_line(walk_db, tmp_path, capsys):
+    """A missing file, a file that is not HDF5, an HDF5 file of another kind and a result of an
+    earlier version (no body stored) each give one error line, and nothing is written."""
+    not_h5 = tmp_path / "not.h5"
+    not_h5.write_text("hello")
+    other = tmp_path / "other.h5"
+    with h5py.File(other, "w") as f:
+        f.attrs["format"] = "something.else"
+    old = tmp_path / "old.h5"
+    with h5py.File(old, "w") as f:
+        f.attrs["format"] = "ddid_jax.solve"
+        f.attrs["version"] = 1
+    cases = {tmp_path / "missing.h5": "no such result file", not_h5: "not an HDF5", other: "not a ddid_jax result",
+             old: "earlier version"}
+    for path, words in cases.items():
+        folder = tmp_path / f"osim_{path.stem}"
+        rc = cli.main(["export", "--result", str(path), "--opensim", str(folder)])
+        err = capsys.readouterr().err.strip()
+        assert rc == 2 and words in err and len(err.splitlines()) == 1, err
+        assert not folder.exists()
+    rc = cli.main(["export", "--result", str(old), "--opensim", str(tmp_path / "no" / "such")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and len(err.splitlines()) == 1

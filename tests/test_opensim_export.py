@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 
 import ddid_jax
-from conftest import DATA
+from conftest import DATA, opensim_inverse_dynamics, table_columns
 from ddid_jax.dynamics import host
 from ddid_jax.errors import InputError
 from ddid_jax.io.grf import read_external_loads, read_grf
@@ -65,30 +65,8 @@ def exported(tmp_path):
     return trial, truth, paths
 
 
-def _columns(path: Path) -> dict[str, np.ndarray]:
-    labels, values = read_opensim_table(path)
-    return {c: values[:, i] for i, c in enumerate(labels)}
-
-
-def _opensim_id(opensim, paths: dict, time: np.ndarray, folder: Path) -> dict[str, np.ndarray]:
-    """OpenSim's InverseDynamicsTool on an export (no filtering, muscles excluded, as
-    ``../shared/tools/osim_check.py``): its generalized forces by column."""
-    osim = opensim.Model(str(paths["model"]))  # held: the tool keeps a bare pointer to it
-    osim.initSystem()
-    tool = opensim.InverseDynamicsTool()
-    tool.setModel(osim)
-    tool.setCoordinatesFileName(str(paths["motion"]))
-    tool.setExternalLoadsFileName(str(paths["external_loads"]))
-    tool.setStartTime(float(time[0]))
-    tool.setEndTime(float(time[-1]))
-    tool.setLowpassCutoffFrequency(-1)
-    excluded = opensim.ArrayStr()
-    excluded.append("Muscles")
-    tool.setExcludedForces(excluded)
-    tool.setResultsDir(str(folder))
-    tool.setOutputGenForceFileName("id.sto")
-    tool.run()
-    return _columns(folder / "id.sto")
+_columns = table_columns
+_opensim_id = opensim_inverse_dynamics
 
 
 def test_folder_holds_the_five_files(exported):

@@ -13,9 +13,9 @@ Per frame ``t`` the unknowns are
 * ``u_t``: the coefficients of the frame's local PCA subspace (Eq. 18).
 
 The velocities and accelerations are the paper's differences of the unknown ``q``
-(:func:`ddid_jax.kinematics.finite_differences`: backward velocity, central acceleration; or,
-``EditConfig.velocity="central"``, central velocities, which a spline of the samples has), so the
-physics of frame ``t`` couples ``q_{t-1}, q_t, q_{t+1}``. The joint torques are the inverse
+(:func:`ddid_jax.kinematics.finite_differences`: central accelerations, and central velocities,
+which a spline of the samples has, by default; the paper's backward velocities with
+``EditConfig.velocity="backward"``), so the physics of frame ``t`` couples ``q_{t-1}, q_t, q_{t+1}``. The joint torques are the inverse
 dynamics of the unknown motion with its contact (the actuated rows of Eq. 3 under the edited
 model and gravity; not unknowns), so the physical term (Eq. 9-11) acts on the root rows, where
 the contact must supply what the motion needs.
@@ -342,13 +342,17 @@ class EditConfig(eqx.Module):
     weights are array leaves (no recompilation when they change).
 
     ``velocity``: the difference of the unknown motion its velocities are (:func:`differences`).
-    ``"backward"`` is the paper's (Section 5: backward velocities, central accelerations).
-    ``"central"`` makes the edit physically valid for the motion as a smooth curve through its
-    samples, which is what OpenSim's ID tool (and any tool that splines the samples) checks:
-    the backward velocity is half a frame late, and on the Gait2354 walk with a 10 kg shoe
-    that alone moves the host inverse dynamics' hip rotation torque by 7.2 % of its peak and
-    the hip adduction torque by 4.0 %, the whole of OpenSim's disagreement with the edit
-    (``ddid edit --velocity central`` for edits that go on to OpenSim).
+    ``"central"`` (default) makes the edit physically valid for the motion as a smooth curve
+    through its samples, which is what OpenSim's ID tool (and any tool that splines the
+    samples) checks; ``"backward"`` is the paper's (Section 5: backward velocities, central
+    accelerations). A backward velocity is half a frame late, which moves the
+    velocity-dependent torques: on the Gait2354 walk with a 10 kg shoe, OpenSim's ID tool on the
+    ``--opensim`` files disagrees with the edit's hip rotation torque by 7.19 % of its peak with
+    backward velocities and by 0.46 % with central ones; and Arnold walk3 under moon gravity
+    ends with a 8.61 % BW worst root residual with backward velocities, 3.10 % with central
+    ones (``ddid edit`` on dev.h5, 2026-12-18). The paper's differences were made for the inverse
+    dynamics of captured motion, whose samples other tools read as they are; an edit's motion is
+    an output, and the central scheme is the one under which it is valid for them.
     """
 
     lambda_physical: float = 2.0
@@ -372,7 +376,7 @@ class EditConfig(eqx.Module):
     outer_steps: int = eqx.field(static=True, default=10)
     rtol: float = eqx.field(static=True, default=1e-5)
     atol: float = eqx.field(static=True, default=1e-7)
-    velocity: str = eqx.field(static=True, default="backward")
+    velocity: str = eqx.field(static=True, default="central")
 
     def solver_config(self) -> terms.SolverConfig:
         """The solver terms' config with these weights (the editor's physical, prior and
@@ -886,7 +890,7 @@ class EditResult:
     stats: tuple[dict[str, Any], ...]
     seconds: dict[str, float]
     problems: tuple["WindowProblem", ...] = ()
-    velocity: str = "backward"
+    velocity: str = "central"
 
     @property
     def result(self) -> str:

@@ -249,8 +249,10 @@ def _joint_rms(model, q, ref) -> float:
 def write_edit_result(path: PathLike, result: EditResult, summary: dict[str, Any]) -> Path:
     """The edited motion and its contact as HDF5, atomically: ``time``, ``q``, ``input_q``,
     ``chi`` / ``input_chi`` (T, 2, 6), ``point_forces`` (T, 2, M, 3), ``tau`` / ``input_tau`` on
-    ``actuated_names``, ``root_residual``, ``contact``, ``planted``; the summary as a JSON
-    attribute."""
+    ``actuated_names``, ``root_residual``, ``contact``, ``planted``, ``qdd`` (the central
+    accelerations of ``q``), ``cop_height`` and the edited body (``body/``,
+    :func:`ddid_jax.io.results.write_body`: ``ddid export`` reads it back); the summary as a
+    JSON attribute."""
     import json
 
     import h5py
@@ -262,8 +264,13 @@ def write_edit_result(path: PathLike, result: EditResult, summary: dict[str, Any
     p = check_output_path(path, "result")
     model = result.model
 
+    from ddid_jax.io.results import write_body
+    from ddid_jax.kinematics import finite_differences
+
+    _, qdd = finite_differences(np.asarray(result.q, float), float(np.mean(np.diff(result.time))))
+
     def fill(f: h5py.File) -> None:
-        f.attrs.update({"format": "ddid_jax.edit", "version": 1, "chi_fields": list(CHI_FIELDS), "feet": ["r", "l"],
+        f.attrs.update({"format": "ddid_jax.edit", "version": 2, "chi_fields": list(CHI_FIELDS), "feet": ["r", "l"],
                         "summary": json.dumps(summary, default=float), "floor_height_m": result.floor_height,
                         "velocity_differences": result.velocity})
         f["time"] = result.time
@@ -279,6 +286,9 @@ def write_edit_result(path: PathLike, result: EditResult, summary: dict[str, Any
         f["root_residual"] = result.root_residual
         f["contact"] = result.contact
         f["planted"] = result.planted
+        f["qdd"] = qdd
+        f["cop_height"] = result.cop_height()
+        write_body(f, model)
 
     atomic_write(p, fill)
     return p

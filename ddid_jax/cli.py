@@ -525,6 +525,23 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_render(args: argparse.Namespace) -> int:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from ddid_jax.render import render_result
+
+    con = _console()
+    t0 = time.perf_counter()
+    cols = (TextColumn("rendering"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    with Progress(*cols, console=con, transient=True) as prog:
+        task = prog.add_task("rendering", total=None)
+        path = render_result(args.result, args.out, compare=args.compare, gif=args.gif, still=args.still,
+                             width=args.width, height=args.height, fps=args.fps,
+                             on_frame=lambda done, total: prog.update(task, completed=done, total=total))
+    con.print(f"wrote {path} in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from ddid_jax.demo import run_demo
 
@@ -675,6 +692,17 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--opensim", required=True, help="folder for model.osim, motion.mot, grf.mot, external_loads.xml, torques.sto")
     s.add_argument("--model", help="the model's .osim, when the file the result was solved on has moved")
     s.set_defaults(func=cmd_export)
+
+    s = sub.add_parser("render", help="a clip (mp4, GIF) or still of a result: the body with each foot's force arrow at its COP")
+    s.add_argument("--result", required=True, help="result HDF5 of ddid solve, estimate, edit or filter")
+    s.add_argument("--out", required=True, help="file to write: .mp4 (default), .gif with --gif, .png with --still")
+    s.add_argument("--compare", help="a second result of the same clip, drawn beside the first (e.g. input and edit)")
+    s.add_argument("--gif", action="store_true", help="write an animated GIF instead of an mp4")
+    s.add_argument("--still", type=float, metavar="SECONDS", help="one picture (PNG) of the frame this long after the first")
+    s.add_argument("--width", type=int, default=640, help="pixels (default 640)")
+    s.add_argument("--height", type=int, default=480, help="pixels (default 480)")
+    s.add_argument("--fps", type=float, help="frames per second of the clip (default the result's; lower skips frames)")
+    s.set_defaults(func=cmd_render)
 
     s = sub.add_parser("synthesize", help="generate the physically valid synthetic motion library (spacetime-corrected)")
     s.add_argument("--out", required=True, help="HDF5 library file to write (resumed if it holds some motions already)")

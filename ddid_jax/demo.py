@@ -23,9 +23,13 @@
    (:func:`ddid_jax.estimate.estimate_kinematics`: contact and floor from the feet, no ground
    truth used), scored like step 5.
 
+7. **Rendering** (:mod:`ddid_jax.render`): the estimate as a clip and a still of the body with
+   each foot's ground reaction force arrow (skipped, with the reason, without an OpenGL backend).
+
 Step 1's outputs are ``motion.mot``, ``model.xml`` and ``inverse_dynamics.png``; steps 2-5 add
 ``synthetic_motions.h5``, ``ddid_vs_ko_badler.png`` and ``scores.json``; step 6 ``held_out_walk.mot``,
-``estimate.h5`` and ``estimate_report/``; ``report.md`` covers all.
+``estimate.h5`` and ``estimate_report/``; step 7 ``estimate.mp4`` and ``estimate.png``;
+``report.md`` covers all.
 """
 
 from __future__ import annotations
@@ -360,6 +364,8 @@ def _data_driven(stage, out: Path, test_trial: str) -> dict:
         plot_comparison(out / "ddid_vs_ko_badler.png", model, trial, subject, estimates)
     with stage("ddid estimate on the walk's motion file"):
         summary_est = _estimate_motion_file(out, db_path, model, trial, subject)
+    with stage("render the estimate"):
+        summary_est["render"] = _render_estimate(out)
     summary = {
         "estimate": summary_est,
         "database": _database_summary(db_path, models),
@@ -410,9 +416,37 @@ def _estimate_motion_file(out: Path, db_path: Path, model: BodyModel, trial, sub
     }
 
 
+def _render_estimate(out: Path) -> dict:
+    """Step 7: ``estimate.h5`` as a clip (``estimate.mp4``) and a still (``estimate.png``) of the
+    body with each foot's force arrow (:mod:`ddid_jax.render`); skipped, with the reason, on a
+    machine without a headless OpenGL backend."""
+    from ddid_jax.errors import InputError
+    from ddid_jax.render import gl_backend, render_result
+
+    try:
+        backend = gl_backend()
+    except InputError as exc:
+        return {"skipped": str(exc)}
+    t0 = time.perf_counter()
+    render_result(out / "estimate.h5", out / "estimate.mp4")
+    render_result(out / "estimate.h5", out / "estimate.png", still=0.3)
+    return {"backend": backend, "clip": str(out / "estimate.mp4"), "still": str(out / "estimate.png"),
+            "seconds": time.perf_counter() - t0}
+
+
 # ------------------------------------------------------------------------------------------------
 # Report
 # ------------------------------------------------------------------------------------------------
+def _render_lines(r: dict) -> list[str]:
+    if "skipped" in r:
+        return ["Rendering skipped: " + r["skipped"], ""]
+    if not r:
+        return []
+    return ["![the estimate: each foot's force at its centre of pressure](estimate.png)", "",
+            f"`estimate.mp4`: the clip ({r['backend']}, {r['seconds']:.1f} s; `ddid render --result estimate.h5 --out clip.mp4`).",
+            ""]
+
+
 def _report_walk(s: dict) -> list[str]:
     return [
         "## 1. Inverse dynamics of one synthetic walk",
@@ -516,6 +550,7 @@ def _report_ddid(d: dict) -> list[str]:
         "|---|---|",
         *[f"| {title} | {_fmt(d['estimate']['scores'][key])} |" for key, title in DEMO_METRICS],
         "",
+        *_render_lines(d["estimate"].get("render", {})),
         "### Caveats",
         "- one held-out trial of synthetic data: these numbers show that the pipeline runs end to end;",
         "  they are not evidence about real motion. The real-data evaluations are in",
@@ -568,6 +603,8 @@ def run_demo(
             files.update(database=out / "synthetic_motions.h5", comparison=out / "ddid_vs_ko_badler.png",
                          scores=out / "scores.json", estimate=out / "estimate.h5",
                          estimate_report=out / "estimate_report" / "report.md")
+            if "skipped" not in summary["ddid"]["estimate"].get("render", {"skipped": ""}):
+                files.update(clip=out / "estimate.mp4", still=out / "estimate.png")
         files["report"] = out / "report.md"
         summary["stage_s"] = dict(stage.times)
         _report(files["report"], summary)

@@ -241,15 +241,22 @@ def _opensim_round_trip(result, folder, tmp_path) -> tuple[float, str, dict, dic
     return worst, name, ours, theirs
 
 
-def test_export_of_a_solve_round_trips_through_opensim(walk_db, tmp_path):
+@pytest.fixture(scope="module")
+def solved(walk_db, tmp_path_factory):
+    """A ``ddid solve`` result file of the trial (Ko & Badler)."""
+    out = tmp_path_factory.mktemp("solved") / "res.h5"
+    assert cli.main(["solve", "--db", str(walk_db), "--trial", TRIAL, "--method", "ko-badler", "--out", str(out)]) == 0
+    return out
+
+
+def test_export_of_a_solve_round_trips_through_opensim(walk_db, solved, tmp_path):
     """``ddid export`` of a ``ddid solve`` result: the result file carries the trial's motion and
     body (nothing else is read), and OpenSim's own InverseDynamicsTool on the five files
     reproduces the torques within 1 % of each coordinate's peak, and the root rows."""
     from ddid_jax.api import Database
     from ddid_jax.io.results import read_result
 
-    out = tmp_path / "res.h5"
-    assert cli.main(["solve", "--db", str(walk_db), "--trial", TRIAL, "--method", "ko-badler", "--out", str(out)]) == 0
+    out = solved
     stored = read_result(out)
     with Database(walk_db) as d:
         trial = d.load_trial(TRIAL)
@@ -289,3 +296,30 @@ def test_export_errors_are_one_line(walk_db, tmp_path, capsys):
     rc = cli.main(["export", "--result", str(old), "--opensim", str(tmp_path / "no" / "such")])
     err = capsys.readouterr().err.strip()
     assert rc == 2 and len(err.splitlines()) == 1
+
+
+def test_render_of_a_solved_trial_draws_each_loaded_foots_force(solved, tmp_path):
+    """``ddid render`` of the solve: at the frame where each foot is most loaded, its arrow (red
+    right, blue left) leaves the floor at the projection of its COP; a still PNG is written."""
+    from ddid_jax import render
+    from ddid_jax.io.results import read_result
+
+    try:
+        render.gl_backend()
+    except InputError as exc:
+        pytest.skip(str(exc))
+    r = read_result(solved)
+    force, cop = np.asarray(r.estimate.force), np.asarray(r.estimate.cop)
+    colour = {0: lambda im: (im[..., 0] > 120) & (im[..., 1] < 90) & (im[..., 2] < 90),
+              1: lambda im: (im[..., 2] > 150) & (im[..., 0] < 90)}
+    with render.Renderer(r.model, 640, 480) as rr:
+        for k in (0, 1):
+            t = int(np.argmax(force[:, k, 1]))
+            im = rr.frame(r.q[t], force[t], cop[t], floor_height=float(r.estimate.cop_height[k]))
+            base = rr.project(cop[t, k])[0]
+            rows, cols = np.nonzero(colour[k](im))
+            assert rows.size > 200, k
+            low = rows >= rows.max() - 3
+            assert abs(rows.max() - base[1]) <= 12 and abs(cols[low].mean() - base[0]) <= 12, (k, rows.max(), base)
+    assert cli.main(["render", "--result", str(solved), "--out", str(tmp_path / "still.png"), "--still", "0.5"]) == 0
+    assert (tmp_path / "still.png").stat().st_size > 1000

@@ -11,10 +11,13 @@ OUT ?= demo_output
 
 venv: $(STAMP)
 
+# nimblephysics (the B3D reader's tests) without its dependencies: its file reader is in its compiled
+# core, which needs no torch (the [b3d] extra installs nimblephysics with torch, for users)
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[test]"
+	$(BIN)/python -m pip install --quiet --no-deps nimblephysics==0.10.52.1
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -23,12 +23,34 @@ def _console():
 
 
 def cmd_import(args: argparse.Namespace) -> int:
-    from rich.progress import Progress
-
-    from ddid_jax.io.database import update_database, write_database
-    from ddid_jax.io.importer import ImportOptions, discover_trials, import_trials
+    from ddid_jax.io.importer import discover_trials
 
     con = _console()
+    db = _import_target(args)
+    trials, skipped = discover_trials(args.dir)
+    return _import_found(con, args, db, trials, skipped, source=str(Path(args.dir).resolve()))
+
+
+def cmd_import_b3d(args: argparse.Namespace) -> int:
+    from ddid_jax.estimate import check_output_path
+    from ddid_jax.io.b3d import read_b3d, write_opensim_folder
+    from ddid_jax.io.importer import discover_trials
+
+    con = _console()
+    db = _import_target(args)
+    files = Path(args.files) if args.files else db.with_name(f"{Path(args.b3d).stem}_opensim")
+    check_output_path(files, "OpenSim files", folder=True)
+    subject = read_b3d(args.b3d)  # before anything is written
+    con.print(f"{args.b3d}: {len(subject.trials)} trial(s), {subject.mass_kg:g} kg, {subject.height_m:g} m; "
+              + ", ".join(f"{t.name} ({t.time.size} frames, {t.pass_type.lower()} pass, {t.plate_force.shape[1]} plates)"
+                          for t in subject.trials))
+    write_opensim_folder(subject, files, dataset=args.dataset, subject_name=args.subject)
+    con.print(f"wrote the model, coordinates and plates as OpenSim files in {files}/ (the database's trials point at them)")
+    trials, skipped = discover_trials(files)
+    return _import_found(con, args, db, trials, skipped, source=str(Path(args.b3d).resolve()))
+
+
+def _import_target(args: argparse.Namespace) -> Path:
     db = Path(args.db)
     if db.is_dir() or not db.parent.is_dir():
         raise DDIDError(f"{db}: cannot write the database here (a folder, or its folder does not exist)")
@@ -36,14 +58,23 @@ def cmd_import(args: argparse.Namespace) -> int:
         from ddid_jax.io.database import MotionDatabase
 
         MotionDatabase(db).close()  # a file to add to must be a database this version reads: checked first
-    trials, skipped = discover_trials(args.dir)
+    return db
+
+
+def _import_found(con, args: argparse.Namespace, db: Path, trials, skipped, source: str) -> int:
+    """The import of discovered trials into ``db`` (``ddid import`` and ``ddid import-b3d``)."""
+    from rich.progress import Progress
+
+    from ddid_jax.io.database import update_database, write_database
+    from ddid_jax.io.importer import ImportOptions, import_trials
+
     for name, why in skipped:
         con.print(f"skipped {name}: {why}")
     if not trials:
         if skipped:
             why = "; ".join(f"{n}: {r}" for n, r in skipped[:2]) + (f" (and {len(skipped) - 2} more above)" if len(skipped) > 2 else "")
             raise DDIDError(f"no trial could be imported, the database was not written: {why}")
-        raise DDIDError(f"{args.dir}: no trial found (a trials.csv manifest, or DATASET/SUBJECT folders with an .osim "
+        raise DDIDError(f"{source}: no trial found (a trials.csv manifest, or DATASET/SUBJECT folders with an .osim "
                         "model and .mot files)")
     cutoff = "auto" if args.cutoff_hz is None else (None if args.cutoff_hz <= 0 else args.cutoff_hz)
     opts = ImportOptions(fps=args.fps, cutoff_hz=cutoff, derivatives=args.derivatives)
@@ -51,7 +82,7 @@ def cmd_import(args: argparse.Namespace) -> int:
 
     from ddid_jax.io.journal import Journal, file_identity
 
-    journal = Journal(db, "import", {"dir": str(Path(args.dir).resolve()), "options": dataclasses.asdict(opts),
+    journal = Journal(db, "import", {"dir": source, "options": dataclasses.asdict(opts),
                                      "overwrite": bool(args.overwrite), "db": file_identity(db)}, resume=args.resume)
     if journal.stale and not args.resume:
         con.print("an interrupted import's checkpoints were discarded (pass --resume to continue one)")
@@ -594,6 +625,21 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--resume", action="store_true",
                    help="continue an interrupted import: trials it finished are taken from its checkpoints")
     s.set_defaults(func=cmd_import)
+
+    s = sub.add_parser("import-b3d", help="import an AddBiomechanics .b3d subject file (needs nimblephysics) into a database")
+    s.add_argument("b3d", help="the .b3d file: a subject's scaled OpenSim model, coordinates and force plates")
+    s.add_argument("--db", required=True, help="HDF5 motion database to create or update")
+    s.add_argument("--dataset", default="AddBiomechanics", help="the trials' DATASET name (default AddBiomechanics)")
+    s.add_argument("--subject", help="the trials' SUBJECT name (default the file's stem)")
+    s.add_argument("--files", help="folder for the model, coordinates and plates as OpenSim files, which the database's "
+                                   "trials point at (default: <b3d stem>_opensim beside the database)")
+    s.add_argument("--fps", type=float, default=100.0, help="frame rate of the database (default 100, the paper's)")
+    s.add_argument("--cutoff-hz", type=float, default=None, help="low-pass cutoff for coordinates; <=0 for none; default per category")
+    s.add_argument("--derivatives", choices=["spline", "paper"], default="spline")
+    s.add_argument("--overwrite", action="store_true", help="replace the database instead of adding to it")
+    s.add_argument("--resume", action="store_true",
+                   help="continue an interrupted import: trials it finished are taken from its checkpoints")
+    s.set_defaults(func=cmd_import_b3d)
 
     s = sub.add_parser("list", help="one line per trial: DATASET/SUBJECT/TRIAL category frames fps")
     s.add_argument("--db", required=True)

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import itertools
 import os
 import subprocess
 import sys
@@ -40,7 +41,7 @@ from jaxtyping import Float
 from ddid_jax.errors import InputError
 from ddid_jax.model.build import BodyModel
 
-__all__ = ["LOADED_N", "Renderer", "gl_backend", "render_frames", "render_result"]
+__all__ = ["LOADED_N", "Renderer", "gl_backend", "render_frames", "render_result", "write_video"]
 
 LOADED_N = 20.0
 """A foot's force arrow is drawn while its vertical force exceeds this, N."""
@@ -330,6 +331,18 @@ def _clip(result) -> dict[str, Any]:
     floor = float(np.mean(np.asarray(est.cop_height, float)))
     return {"model": result.model, "q": result.q, "force": np.asarray(est.force), "cop": np.asarray(est.cop),
             "floor": floor, "time": result.time}
+
+
+def write_video(path: str | Path, images: Iterator[np.ndarray], fps: float, gif: bool = False) -> Path:
+    """Frames (equal-size RGB uint8 arrays, e.g. of :func:`render_frames`) as an mp4 (H.264,
+    imageio-ffmpeg's own ffmpeg) or, with ``gif``, an animated GIF, written atomically."""
+    path = Path(path)
+    images = iter(images)
+    first = next(images, None)
+    if first is None:
+        raise InputError("no frames to write")
+    _write_video(path, itertools.chain([first], images), float(fps), gif, (first.shape[1], first.shape[0]))
+    return path
 
 
 def _write_video(path: Path, images: Iterator[np.ndarray], fps: float, gif: bool, size: tuple[int, int]) -> None:

@@ -3,6 +3,8 @@
 Each notebook is executed in a fresh kernel of this interpreter, from the notebooks folder, with
 the Agg backend; a cell that raises fails the test with the cell's traceback. The quickstart's
 and 06's ``scores`` cells (tagged) are read back and checked: the solve produced finite scores;
+04's solves have finite scores and OpenSim's ID tool on their export reproduces the joint torques
+within 1 %; 05's every method scored, ddid's forces better than Ko & Badler's;
 02's edits are physically valid under their own physics and 03's filter stops the feet sliding
 with a small root residual.
 A notebook of the development data (``NEEDS_SHARED_DATA``) is skipped when ../shared/data, next
@@ -24,7 +26,7 @@ nbclient = pytest.importorskip("nbclient")
 NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
 CELL_TIMEOUT_S = 900
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
-NEEDS_SHARED_DATA = {"06_your_own_kinematics.ipynb"}  # they read ../../shared/data from notebooks/
+NEEDS_SHARED_DATA = {"04_bring_your_own_opensim_data.ipynb", "06_your_own_kinematics.ipynb"}  # they read ../../shared/data from notebooks/
 
 
 def _param(path: Path):
@@ -74,6 +76,17 @@ def test_notebook_executes(path):
         for key in ("grf_err_n_per_kg", "cop_err_cm", "tau_hka_rmse_n_m_per_kg", "root_residual_pct_bw"):
             assert math.isfinite(scores[key]), (key, scores)
         assert scores["friction_violation_frac"] == 0.0
+    if path.name == "04_bring_your_own_opensim_data.ipynb":
+        scores = ast.literal_eval(_tagged_output(nb, "scores"))
+        assert len(scores) == 2 and all(math.isfinite(v) for s in scores.values() for v in s.values()), scores
+        agreement = ast.literal_eval(_tagged_output(nb, "agreement"))
+        if agreement:  # OpenSim installed: its ID tool on the export reproduces the joint torques within 1 %
+            assert max(agreement.values()) <= 1.0, agreement
+    if path.name == "05_gallery.ipynb":
+        scores = ast.literal_eval(_tagged_output(nb, "scores"))
+        assert set(scores) == {"ddid", "physics-only", "prior-only", "global-pca", "ko-badler", "spacetime"}
+        # the paper's method beats the fixed split of single-frame inverse dynamics on the forces
+        assert scores["ddid"]["grf_err_n_per_kg"] < scores["ko-badler"]["grf_err_n_per_kg"], scores
     if path.name == "02_motion_editing.ipynb":
         # every edit physically valid under its own physics (host inverse dynamics, outside the editor)
         scores = ast.literal_eval(_tagged_output(nb, "scores"))

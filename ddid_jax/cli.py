@@ -566,7 +566,8 @@ def cmd_render(args: argparse.Namespace) -> int:
     cols = (TextColumn("rendering"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     with Progress(*cols, console=con, transient=True) as prog:
         task = prog.add_task("rendering", total=None)
-        path = render_result(args.result, args.out, compare=args.compare, gif=args.gif, still=args.still,
+        path = render_result(args.result, args.out, compare=args.compare, compare_input=args.compare_input,
+                             gif=args.gif, still=args.still,
                              width=args.width, height=args.height, fps=args.fps,
                              on_frame=lambda done, total: prog.update(task, completed=done, total=total))
     con.print(f"wrote {path} in {time.perf_counter() - t0:.1f} s")
@@ -743,6 +744,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--result", required=True, help="result HDF5 of ddid solve, estimate, edit or filter")
     s.add_argument("--out", required=True, help="file to write: .mp4 (default), .gif with --gif, .png with --still")
     s.add_argument("--compare", help="a second result of the same clip, drawn beside the first (e.g. input and edit)")
+    s.add_argument("--compare-input", action="store_true",
+                   help="an edit's or filter's own input motion beside it (its contact: the input's solve under the edit)")
     s.add_argument("--gif", action="store_true", help="write an animated GIF instead of an mp4")
     s.add_argument("--still", type=float, metavar="SECONDS", help="one picture (PNG) of the frame this long after the first")
     s.add_argument("--width", type=int, default=640, help="pixels (default 640)")

@@ -326,11 +326,14 @@ def render_frames(
                           floor_height=floor_height)
 
 
-def _clip(result) -> dict[str, Any]:
-    est = result.estimate
+def _clip(result, of_input: bool = False) -> dict[str, Any]:
+    if of_input and result.input_q is None:
+        raise InputError(f"a {result.kind} result holds no input motion to compare with (edit and filter results do)",
+                         result.path)
+    est = result.input_estimate if of_input else result.estimate
     floor = float(np.mean(np.asarray(est.cop_height, float)))
-    return {"model": result.model, "q": result.q, "force": np.asarray(est.force), "cop": np.asarray(est.cop),
-            "floor": floor, "time": result.time}
+    return {"model": result.model, "q": result.input_q if of_input else result.q, "force": np.asarray(est.force),
+            "cop": np.asarray(est.cop), "floor": floor, "time": result.time}
 
 
 def write_video(path: str | Path, images: Iterator[np.ndarray], fps: float, gif: bool = False) -> Path:
@@ -376,6 +379,7 @@ def render_result(
     out: str | Path,
     *,
     compare: str | Path | None = None,
+    compare_input: bool = False,
     gif: bool = False,
     still: float | None = None,
     width: int = 640,
@@ -391,6 +395,8 @@ def render_result(
         result: a result of ``ddid solve``, ``estimate``, ``edit`` or ``filter``.
         out: the file to write (written atomically).
         compare: another result of the same clip (e.g. the input's solve beside an edit).
+        compare_input: an edit's or filter's own input motion (with its data-driven contact
+            under the edited physics) beside the result (instead of ``compare``).
         gif, still, width, height: the output's kind and size.
         fps: the clip's frame rate (default the result's; lower skips frames, never resamples).
         on_frame: called with ``(done, total)`` after each frame (progress).
@@ -403,8 +409,11 @@ def render_result(
     from ddid_jax.io.results import read_result
 
     path = check_output_path(out, "render")
-    a = _clip(read_result(result))
-    b = None if compare is None else _clip(read_result(compare))
+    if compare is not None and compare_input:
+        raise InputError("give compare or compare_input, not both")
+    stored = read_result(result)
+    a = _clip(stored)
+    b = _clip(stored, of_input=True) if compare_input else (None if compare is None else _clip(read_result(compare)))
     t = a["time"]
     rate = 1.0 / float(np.median(np.diff(t))) if t.size > 1 else 1.0
     fps = rate if fps is None else float(fps)

@@ -70,6 +70,39 @@ def make_edit(name: str):
     raise SystemExit(f"unknown edit {name!r}; choose from {', '.join(EDITS)}")
 
 
+def picture(out: Path, folder: str, trial: str, name: str, result, summary: dict) -> str | None:
+    """A still of the result beside its input at mid-clip (``ddid render --compare-input``: the
+    input with its data-driven contact under the edit, left; the edit, right), as
+    ``out/folder/<trial>__<name>.png``; the path relative to ``out``, or None without a headless
+    OpenGL backend (the report then says so)."""
+    import tempfile
+
+    from ddid_jax.edit.run import write_edit_result
+    from ddid_jax.errors import InputError
+    from ddid_jax.render import gl_backend, render_result
+
+    try:
+        gl_backend()
+    except InputError:
+        return None
+    rel = f"{folder}/{trial.replace('/', '__')}__{name}.png"
+    (out / folder).mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        h5 = write_edit_result(Path(tmp) / "edit.h5", result, summary)
+        t = np.asarray(result.time)
+        render_result(h5, out / rel, compare_input=True, still=0.5 * float(t[-1] - t[0]), width=400, height=300)
+    return rel
+
+
+def pictures_markdown(rows: list[dict], caption: str) -> list[str]:
+    """The report's lines for the rows' ``picture`` entries (a table of images)."""
+    pics = [(r["trial"], r["picture"]) for r in rows if r.get("picture")]
+    if not pics:
+        return []
+    return ["", caption, "", "| trial | input (left) and result (right), mid-clip |", "|---|---|",
+            *[f"| {t} | ![{t}]({p}) |" for t, p in pics]]
+
+
 def _motion_file(out: Path, trial: str, edit_name: str) -> Path:
     return out / "editing_motions" / f"{trial.replace('/', '__')}__{edit_name}.npz"
 
@@ -95,6 +128,7 @@ def run_one(db: str | None, trial: str, edit_name: str, out: Path | None = None)
     s["edit_name"] = edit_name
     s["wall_s"] = time.perf_counter() - t0
     if out is not None:
+        s["picture"] = picture(out, "editing_pictures", trial, edit_name, result, s)
         f = _motion_file(out, trial, edit_name)
         f.parent.mkdir(parents=True, exist_ok=True)
         np.savez(f, q=result.q, input_q=result.input_q)
@@ -149,6 +183,8 @@ def write_markdown(path: Path, results: list[dict]) -> None:
         lines.append("")
         if edit == "heavy_foot":
             lines += _heavy_rise_lines(rows, results)
+        lines += pictures_markdown(rows, f"Pictures of `{edit}` (`ddid render --compare-input --still`; each foot's "
+                                         "force as an arrow from its COP, one body weight per metre):") + [""]
     path.write_text("\n".join(lines) + "\n")
 
 

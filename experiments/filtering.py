@@ -31,10 +31,10 @@ import ddid_jax
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from editing import DEV_WALKS, SYNTHETIC, _f, _velocities, synthetic_walk  # noqa: E402
+from editing import DEV_WALKS, SYNTHETIC, _f, _velocities, picture, pictures_markdown, synthetic_walk  # noqa: E402
 
 
-def run_one(db: str | None, trial: str, seed: int) -> dict:
+def run_one(db: str | None, trial: str, seed: int, out: Path | None = None) -> dict:
     from ddid_jax.edit.run import edit_summary, filter_trial
 
     t0 = time.perf_counter()
@@ -61,6 +61,8 @@ def run_one(db: str | None, trial: str, seed: int) -> dict:
     s = edit_summary(result, trial, extras)
     s["seed"] = seed
     s["wall_s"] = time.perf_counter() - t0
+    if out is not None:
+        s["picture"] = picture(out, "filtering_pictures", trial, f"seed{seed}", result, s)
     return s
 
 
@@ -82,6 +84,8 @@ def write_markdown(path: Path, results: list[dict]) -> None:
                 f"{_f(v.get('joint_error_to_clean_deg_rms'))} | {_f(v['cop_outside_frac'], '.3f')} | "
                 f"{_f(r['wall_s'], '.0f') if name == 'filter' else ''} |"
             )
+    lines += pictures_markdown(results, "Pictures (`ddid render --compare-input --still`: the noisy input with its "
+                                        "data-driven contact, left, and the filtered motion, right):")
     path.write_text("\n".join(lines) + "\n")
 
 
@@ -108,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
             continue
         print(f"{trial}: filtering (seed {a.seed}) ...", flush=True)
         try:
-            r = run_one(a.db, trial, a.seed)
+            r = run_one(a.db, trial, a.seed, out)
         except Exception as exc:  # noqa: BLE001 - reported, the others still run
             r = {"trial": trial, "error": f"{type(exc).__name__}: {exc}"}
             print(f"  failed: {r['error']}", flush=True)

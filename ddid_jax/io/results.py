@@ -92,6 +92,8 @@ class StoredResult:
         estimate: contact, torques and root residual as the package's one result type
             (:class:`~ddid_jax.evaluation.protocols.Estimate`).
         attrs: the file's attributes (method, trial, summary ...).
+        input_q, input_estimate: an edit's or filter's input motion and its data-driven contact
+            under the edited physics (None for the other results).
     """
 
     path: Path
@@ -102,6 +104,8 @@ class StoredResult:
     qdd: np.ndarray
     estimate: Any
     attrs: dict[str, Any]
+    input_q: np.ndarray | None = None
+    input_estimate: Any = None
 
 
 def _dataset(f: h5py.File, name: str, path: Path, shape: tuple[int | None, ...]) -> np.ndarray:
@@ -153,9 +157,16 @@ def read_result(path: str | Path) -> StoredResult:
         root = _dataset(f, "root_residual", p, (n, len(model.root_index)))
         cop_height = _dataset(f, "cop_height", p, (2,))
         attrs = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in f.attrs.items()}
+        input_q = input_est = None
+        if "input_q" in f and "input_chi" in f:
+            input_q = _dataset(f, "input_q", p, (n, model.nc))
+            input_est = Estimate(chi=_dataset(f, "input_chi", p, (n, 2, 6)), tau=_dataset(f, "input_tau", p, (n, len(names))),
+                                 root_residual=np.zeros_like(root), method="input", coordinate_names=names,
+                                 cop_height=cop_height)
     est = Estimate(chi=chi, tau=tau, root_residual=root, method=str(attrs.get("method", RESULT_FORMATS[kind])),
                    coordinate_names=names, cop_height=cop_height)
-    return StoredResult(path=p, kind=kind, model=model, time=time, q=q, qdd=qdd, estimate=est, attrs=attrs)
+    return StoredResult(path=p, kind=kind, model=model, time=time, q=q, qdd=qdd, estimate=est, attrs=attrs,
+                        input_q=input_q, input_estimate=input_est)
 
 
 def export_opensim(

@@ -145,12 +145,19 @@ def read_result(path: str | Path) -> StoredResult:
             raise InputError(
                 f"this {RESULT_FORMATS[kind]} result was written by an earlier version of ddid_jax, which did not "
                 "store the body model and motion: run the command again to export it", p)
-        model = _read_body(f["body"])
+        try:
+            model = _read_body(f["body"])
+        except InputError as exc:
+            raise InputError(str(exc), p) from None
+        except (KeyError, ValueError, TypeError, AttributeError) as exc:
+            raise InputError(f"the result's body/ group is damaged ({type(exc).__name__}: {exc})", p) from None
         time = _dataset(f, "time", p, (None,))
         n = time.shape[0]
         motion = "q_optimised" if "q_optimised" in f else "q"
         q = _dataset(f, motion, p, (n, model.nc))
         qdd = _dataset(f, "qdd_optimised" if motion == "q_optimised" else "qdd", p, (n, model.nc))
+        if "actuated_names" not in f:
+            raise InputError("the result file has no 'actuated_names': it is damaged, or not a complete result", p)
         names = tuple(str(x.decode() if isinstance(x, bytes) else x) for x in np.asarray(f["actuated_names"]))
         chi = _dataset(f, "chi", p, (n, 2, 6))
         tau = _dataset(f, "tau", p, (n, len(names)))

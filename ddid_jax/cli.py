@@ -612,6 +612,16 @@ def cmd_synthesize(args: argparse.Namespace) -> int:
     return 0
 
 
+def _import_arguments(s: argparse.ArgumentParser) -> None:
+    """The options ``ddid import`` and ``ddid import-b3d`` share."""
+    s.add_argument("--fps", type=float, default=100.0, help="frame rate of the database (default 100, the paper's)")
+    s.add_argument("--cutoff-hz", type=float, default=None, help="low-pass cutoff for coordinates; <=0 for none; default per category")
+    s.add_argument("--derivatives", choices=["spline", "paper"], default="spline")
+    s.add_argument("--overwrite", action="store_true", help="replace the database instead of adding to it")
+    s.add_argument("--resume", action="store_true",
+                   help="continue an interrupted import: trials it finished are taken from its checkpoints")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="ddid", description="Data-driven inverse dynamics for human motion.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -619,12 +629,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("import", help="import a folder of trials (dataset/subject/files) into a database")
     s.add_argument("dir", help="folder laid out as DATASET/SUBJECT/files, with an optional trials.csv manifest")
     s.add_argument("--db", required=True, help="HDF5 motion database to create or update")
-    s.add_argument("--fps", type=float, default=100.0, help="frame rate of the database (default 100, the paper's)")
-    s.add_argument("--cutoff-hz", type=float, default=None, help="low-pass cutoff for coordinates; <=0 for none; default per category")
-    s.add_argument("--derivatives", choices=["spline", "paper"], default="spline")
-    s.add_argument("--overwrite", action="store_true", help="replace the database instead of adding to it")
-    s.add_argument("--resume", action="store_true",
-                   help="continue an interrupted import: trials it finished are taken from its checkpoints")
+    _import_arguments(s)
     s.set_defaults(func=cmd_import)
 
     s = sub.add_parser("import-b3d", help="import an AddBiomechanics .b3d subject file (needs nimblephysics) into a database")
@@ -634,12 +639,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--subject", help="the trials' SUBJECT name (default the file's stem)")
     s.add_argument("--files", help="folder for the model, coordinates and plates as OpenSim files, which the database's "
                                    "trials point at (default: <b3d stem>_opensim beside the database)")
-    s.add_argument("--fps", type=float, default=100.0, help="frame rate of the database (default 100, the paper's)")
-    s.add_argument("--cutoff-hz", type=float, default=None, help="low-pass cutoff for coordinates; <=0 for none; default per category")
-    s.add_argument("--derivatives", choices=["spline", "paper"], default="spline")
-    s.add_argument("--overwrite", action="store_true", help="replace the database instead of adding to it")
-    s.add_argument("--resume", action="store_true",
-                   help="continue an interrupted import: trials it finished are taken from its checkpoints")
+    _import_arguments(s)
     s.set_defaults(func=cmd_import_b3d)
 
     s = sub.add_parser("list", help="one line per trial: DATASET/SUBJECT/TRIAL category frames fps")

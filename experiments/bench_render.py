@@ -23,42 +23,19 @@ import numpy as np
 
 
 def _walk_result(path: Path, frames: int):
-    """The library walk as an estimate result file (its own contact and inverse dynamics)."""
-    import h5py
-
-    from ddid_jax.dynamics import host
-    from ddid_jax.io.database import atomic_write
-    from ddid_jax.io.records import CHI_FIELDS, FEET
-    from ddid_jax.io.results import write_body
-    from ddid_jax.kinematics import finite_differences
+    """The library walk as a result file (its own contact and inverse dynamics)."""
+    from ddid_jax.io.results import write_motion_result
     from ddid_jax.model.skeleton import skeleton44
     from ddid_jax.synth.library import load_library
 
     v, attrs = load_library()["SyntheticValid/s1/walk_slow"]
     model = skeleton44(float(attrs["height_m"]), float(attrs["mass_kg"]))
     n = np.asarray(v.q).shape[0]
-    if n < frames:  # the walk is 198 frames: repeat its last frame (the drawing's cost is per frame)
-        pick = np.minimum(np.arange(frames), n - 1)
-    else:
-        pick = np.arange(frames)
-    q = np.asarray(v.q)[pick]
-    chi = np.asarray(v.chi)[pick]
-    force = chi[..., :3]
+    pick = np.minimum(np.arange(frames), n - 1)  # the walk is 198 frames: its last one repeated (the cost is per frame)
+    q, chi = np.asarray(v.q)[pick], np.asarray(v.chi)[pick]
+    write_motion_result(path, model, np.arange(frames) / v.fps, q, chi)
     cop = np.stack([chi[..., 3], np.zeros(chi.shape[:2]), chi[..., 4]], axis=-1)
-    qd, qdd = finite_differences(q, 1.0 / v.fps)
-    gen = host.generalized_forces(model, q, qd, qdd, force, cop, chi[..., 5])
-
-    def fill(f):
-        f.attrs.update({"format": "ddid_jax.estimate", "version": 2, "chi_fields": list(CHI_FIELDS), "feet": list(FEET)})
-        f["time"], f["q"], f["qdd"], f["chi"] = np.arange(frames) / v.fps, q, qdd, chi
-        f["tau"] = gen[:, list(model.actuated_index)]
-        f["actuated_names"] = np.array([model.coordinate_names[i] for i in model.actuated_index], dtype=h5py.string_dtype())
-        f["root_residual"] = gen[:, list(model.root_index)]
-        f["cop_height"] = np.zeros(2)
-        write_body(f, model)
-
-    atomic_write(path, fill)
-    return model, q, force, cop
+    return model, q, chi[..., :3], cop
 
 
 def main(argv: list[str] | None = None) -> int:

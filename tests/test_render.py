@@ -92,37 +92,15 @@ def test_frames_follow_the_motion(walk):
 
 @pytest.fixture(scope="module")
 def result_file(walk, tmp_path_factory):
-    """The walk as a result file (its own contact and inverse dynamics, as ``ddid estimate``
-    stores them), for the file-level entry points."""
-    import h5py
+    """The walk as a result file (its own contact and inverse dynamics), for the file-level
+    entry points."""
+    from ddid_jax.io.results import write_motion_result
+    from ddid_jax.synth.library import load_library
 
-    from ddid_jax.dynamics import host
-    from ddid_jax.io.database import atomic_write
-    from ddid_jax.io.records import CHI_FIELDS, FEET
-    from ddid_jax.io.results import write_body
-    from ddid_jax.kinematics import finite_differences
-
-    model, q, force, cop = walk
-    q, force, cop = q[:60], force[:60], cop[:60]
-    time = np.arange(q.shape[0]) / 100.0
-    qd, qdd = finite_differences(q, 0.01)
-    free = np.zeros(force.shape[:2])
-    gen = host.generalized_forces(model, q, qd, qdd, force, cop, free)
-    chi = np.concatenate([force, cop[..., [0, 2]], free[..., None]], axis=-1)
-    path = tmp_path_factory.mktemp("render") / "walk.h5"
-
-    def fill(f):
-        f.attrs.update({"format": "ddid_jax.estimate", "version": 2, "chi_fields": list(CHI_FIELDS), "feet": list(FEET),
-                        "method": "ground truth", "trial": TRIAL})
-        f["time"], f["q"], f["qdd"], f["chi"] = time, q, qdd, chi
-        f["tau"] = gen[:, list(model.actuated_index)]
-        f["actuated_names"] = np.array([model.coordinate_names[i] for i in model.actuated_index], dtype=h5py.string_dtype())
-        f["root_residual"] = gen[:, list(model.root_index)]
-        f["cop_height"] = np.zeros(2)
-        write_body(f, model)
-
-    atomic_write(path, fill)
-    return path
+    model, q, _, _ = walk
+    v, _ = load_library()[TRIAL]
+    return write_motion_result(tmp_path_factory.mktemp("render") / "walk.h5", model, np.arange(60) / 100.0, q[:60],
+                               np.asarray(v.chi)[:60], trial=TRIAL)
 
 
 def test_clips_stills_and_side_by_side(result_file, tmp_path):

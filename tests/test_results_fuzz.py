@@ -21,32 +21,14 @@ pytestmark = [pytest.mark.xdist_group(name="skeleton44")]
 
 @pytest.fixture(scope="module")
 def good(tmp_path_factory) -> Path:
-    from ddid_jax.dynamics import host
-    from ddid_jax.io.database import atomic_write
-    from ddid_jax.io.records import CHI_FIELDS, FEET
-    from ddid_jax.io.results import read_result, write_body
-    from ddid_jax.kinematics import finite_differences
+    from ddid_jax.io.results import read_result, write_motion_result
     from ddid_jax.model.skeleton import skeleton44
     from ddid_jax.synth.library import load_library
 
     v, attrs = load_library()["SyntheticValid/s2/walk_slow"]
     model = skeleton44(float(attrs["height_m"]), float(attrs["mass_kg"]))
-    q, chi = np.asarray(v.q)[:30], np.asarray(v.chi)[:30]
-    _, qdd = finite_differences(q, 0.01)
-    gen = host.generalized_forces(model, q, *finite_differences(q, 0.01), chi[..., :3],
-                                  np.stack([chi[..., 3], np.zeros((30, 2)), chi[..., 4]], -1), chi[..., 5])
-    path = tmp_path_factory.mktemp("good") / "good.h5"
-
-    def fill(f):
-        f.attrs.update({"format": "ddid_jax.estimate", "version": 2, "chi_fields": list(CHI_FIELDS), "feet": list(FEET)})
-        f["time"], f["q"], f["qdd"], f["chi"] = np.arange(30) / 100.0, q, qdd, chi
-        f["tau"] = gen[:, list(model.actuated_index)]
-        f["actuated_names"] = np.array([model.coordinate_names[i] for i in model.actuated_index], dtype=h5py.string_dtype())
-        f["root_residual"] = gen[:, list(model.root_index)]
-        f["cop_height"] = np.zeros(2)
-        write_body(f, model)
-
-    atomic_write(path, fill)
+    path = write_motion_result(tmp_path_factory.mktemp("good") / "good.h5", model, np.arange(30) / 100.0,
+                               np.asarray(v.q)[:30], np.asarray(v.chi)[:30])
     assert read_result(path).q.shape == (30, model.nc)
     return path
 

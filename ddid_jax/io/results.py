@@ -38,7 +38,7 @@ import numpy as np
 from ddid_jax.errors import InputError
 from ddid_jax.model.build import BodyModel
 
-__all__ = ["RESULT_FORMATS", "StoredResult", "export_opensim", "read_result", "write_body"]
+__all__ = ["RESULT_FORMATS", "StoredResult", "export_opensim", "read_result", "write_body", "write_motion_result"]
 
 RESULT_FORMATS: dict[str, str] = {
     "ddid_jax.solve": "ddid solve",
@@ -202,3 +202,55 @@ def export_opensim(
 
     r = result if isinstance(result, StoredResult) else read_result(result)
     return write_opensim(folder, model_file, r.model, r.time, r.q, r.estimate, accelerations=r.qdd)
+
+
+def write_motion_result(
+    path: str | Path,
+    model: BodyModel,
+    time: np.ndarray,
+    q: np.ndarray,
+    chi: np.ndarray,
+    *,
+    method: str = "ground truth",
+    trial: str | None = None,
+) -> Path:
+    """A motion with a contact of its own (a synthetic motion's ground truth, a measured trial's
+    plates) as a result file (``ddid_jax.estimate`` format, version 2), so that ``ddid render``
+    and ``ddid export`` take it like any solve: the torques and root residual are the host
+    inverse dynamics of ``q`` (the paper's differences, uniform ``time``) with the contact
+    ``chi`` (T, 2, 6) on the floor ``y = 0``."""
+    import h5py
+
+    from ddid_jax.dynamics import host
+    from ddid_jax.dynamics.wrench import chi_to_wrench
+    from ddid_jax.io.database import atomic_write
+    from ddid_jax.io.records import CHI_FIELDS, FEET
+    from ddid_jax.kinematics import check_uniform, finite_differences
+
+    t = np.asarray(time, np.float64)
+    qq = np.asarray(q, np.float64)
+    c = np.asarray(chi, np.float64)
+    if qq.shape != (t.shape[0], model.nc) or c.shape != (t.shape[0], 2, 6):
+        raise InputError(f"q {qq.shape} and chi {c.shape} must be (T, {model.nc}) and (T, 2, 6) for T = {t.shape[0]}")
+    qd, qdd = finite_differences(qq, check_uniform(t))
+    w = chi_to_wrench(c, np.zeros(2), xp=np)
+    gen = host.generalized_forces(model, qq, qd, qdd, w.force, w.cop, w.free_moment)
+
+    def fill(f: h5py.File) -> None:
+        f.attrs.update({"format": "ddid_jax.estimate", "version": 2, "chi_fields": list(CHI_FIELDS), "feet": list(FEET),
+                        "method": method})
+        if trial:
+            f.attrs["trial"] = trial
+        f["time"], f["q"], f["qdd"], f["chi"] = t, qq, qdd, c
+        f["coordinate_names"] = np.array(list(model.coordinate_names), dtype=h5py.string_dtype())
+        f["tau"] = gen[:, list(model.actuated_index)]
+        f["actuated_names"] = np.array([model.coordinate_names[i] for i in model.actuated_index],
+                                       dtype=h5py.string_dtype())
+        f["root_residual"] = gen[:, list(model.root_index)]
+        f["cop_height"] = np.zeros(2)
+        write_body(f, model)
+
+    p = Path(path)
+    atomic_write(p, fill)
+    return p
+

@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[test]"
-	$(BIN)/python -m pip install --quiet --no-deps nimblephysics==0.10.52.1
+	$(BIN)/python -m pip install --quiet --no-deps nimblephysics==0.10.52.1 || echo "nimblephysics is not available here: the B3D tests will skip"
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -552,6 +552,9 @@ def cmd_export(args: argparse.Namespace) -> int:
     what = RESULT_FORMATS[result.kind]
     trial = result.attrs.get("trial") or result.path.stem
     con.print(f"{trial}: {what} result, {result.time.shape[0]} frames, model {result.model.name!r}")
+    if result.attrs.get("velocity_differences") == "backward":
+        con.print("  note: this edit was solved with the paper's backward velocities; OpenSim's spline velocities "
+                  "are central, so its velocity-dependent torques will differ by a few % of their peak")
     con.print(f"wrote {', '.join(p.name for p in paths.values())} in {folder}/ (check: python ../shared/tools/osim_check.py {folder})")
     return 0
 
@@ -786,6 +789,8 @@ def main(argv: list[str] | None = None) -> int:
                          "from the trials it finished)",
                "preprocess": "ddid: interrupted; the database was left as it was (run it again with --resume to "
                              "continue from the subjects it finished)",
+               "import-b3d": "ddid: interrupted; the database was left as it was (the OpenSim files are written; run it "
+                             "again with --resume to continue from the trials it finished)",
                "evaluate": "ddid: interrupted; the JSON holds the trials finished so far (run it again with --resume "
                            "to continue)"}.get(args.command, "ddid: interrupted; nothing was written"), file=sys.stderr)
         return 130

@@ -428,8 +428,11 @@ def _render_estimate(out: Path) -> dict:
     except InputError as exc:
         return {"skipped": str(exc)}
     t0 = time.perf_counter()
-    render_result(out / "estimate.h5", out / "estimate.mp4")
-    render_result(out / "estimate.h5", out / "estimate.png", still=0.3)
+    try:
+        render_result(out / "estimate.h5", out / "estimate.mp4")
+        render_result(out / "estimate.h5", out / "estimate.png", still=0.3)
+    except (InputError, OSError, RuntimeError) as exc:  # pictures are optional: the demo's numbers stand
+        return {"skipped": f"{type(exc).__name__}: {exc}"}
     return {"backend": backend, "clip": str(out / "estimate.mp4"), "still": str(out / "estimate.png"),
             "seconds": time.perf_counter() - t0}
 

@@ -78,6 +78,12 @@ def gl_backend() -> str:
     forced = os.environ.get("MUJOCO_GL", "").strip().lower()
     if forced and forced not in _BACKENDS:
         raise InputError(f"MUJOCO_GL={forced!r}: headless rendering needs 'egl' or 'osmesa'")
+    platform = os.environ.get("PYOPENGL_PLATFORM", "").strip().lower()
+    if platform:  # PyOpenGL in this process is bound to it: the only backend that can work here
+        if platform not in _BACKENDS or (forced and forced != platform):
+            raise InputError(f"PYOPENGL_PLATFORM={platform!r}" + (f" and MUJOCO_GL={forced!r}" if forced else "")
+                             + ": headless rendering needs 'egl' or 'osmesa', the same in both")
+        forced = platform
     tried = []
     for name in (forced,) if forced else _BACKENDS:
         env = {k: v for k, v in os.environ.items() if k != "PYOPENGL_PLATFORM"}
@@ -148,10 +154,15 @@ class Renderer:
         m.vis.headlight.ambient[:] = 0.45
         m.vis.headlight.diffuse[:] = 0.55
         self._m, self._d = m, mujoco.MjData(m)
+        self._con = None
         self._ctx = _gl_context(width, height)
-        self._ctx.make_current()
-        self._con = mujoco.MjrContext(m, mujoco.mjtFontScale.mjFONTSCALE_100)
-        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._con)
+        try:
+            self._ctx.make_current()
+            self._con = mujoco.MjrContext(m, mujoco.mjtFontScale.mjFONTSCALE_100)
+            mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._con)
+        except Exception:
+            self.close()
+            raise
         self._scene = mujoco.MjvScene(m, maxgeom=2000)
         self._opt = mujoco.MjvOption()
         self._opt.geomgroup[:] = 0  # the model's own geoms (the floor, the COM spheres) are not drawn
@@ -171,9 +182,18 @@ class Renderer:
     def close(self) -> None:
         """Frees the OpenGL context."""
         if getattr(self, "_ctx", None) is not None:
-            self._con.free()
+            self._ctx.make_current()  # the GL objects freed are this context's
+            if self._con is not None:
+                self._con.free()
+                self._con = None
             self._ctx.free()
             self._ctx = None
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 - at interpreter exit the GL library may be gone
+            pass
 
     # -- geometry --------------------------------------------------------------------------
     def _add(self, kind, size, pos, mat, rgba, emission: float = 0.0) -> None:
@@ -348,6 +368,11 @@ def write_video(path: str | Path, images: Iterator[np.ndarray], fps: float, gif:
     return path
 
 
+GIF_MAX_FPS = 50.0
+"""A GIF's frame delay is counted in hundredths of a second and players treat 1/100 s as 1/10:
+GIFs are written at 50 frames per second at most (``render_result`` keeps every n-th frame)."""
+
+
 def _write_video(path: Path, images: Iterator[np.ndarray], fps: float, gif: bool, size: tuple[int, int]) -> None:
     from ddid_jax.io.database import temporary_sibling
 
@@ -356,19 +381,29 @@ def _write_video(path: Path, images: Iterator[np.ndarray], fps: float, gif: bool
         if gif:
             from PIL import Image
 
-            first, *rest = (Image.fromarray(im) for im in images)
-            first.save(tmp, format="GIF", save_all=True, append_images=rest, duration=int(round(1000 / fps)), loop=0)
+            delay = 10 * max(2, round(100.0 / fps))  # whole hundredths of a second, at least 2
+            frames = iter(images)
+            first = Image.fromarray(next(frames))
+            first.save(tmp, format="GIF", save_all=True, append_images=(Image.fromarray(im) for im in frames),
+                       duration=delay, loop=0)
         else:
             import imageio_ffmpeg
 
             w = imageio_ffmpeg.write_frames(str(tmp), size, fps=fps, codec="libx264", pix_fmt_out="yuv420p",
                                             output_params=["-f", "mp4"], macro_block_size=2, ffmpeg_log_level="error")
-            with _exec_quietly():
-                w.send(None)
-            for im in images:
-                w.send(np.ascontiguousarray(im))
-            w.close()
+            try:
+                with _exec_quietly():
+                    w.send(None)
+                for im in images:
+                    w.send(np.ascontiguousarray(im))
+            finally:
+                w.close()
+            frames, _ = imageio_ffmpeg.count_frames_and_secs(str(tmp))  # ffmpeg's exit status is not checked
+            if frames < 1:
+                raise InputError("ffmpeg wrote no frames", path)
         os.replace(tmp, path)
+    except (OSError, RuntimeError) as exc:
+        raise InputError(f"the clip could not be written ({type(exc).__name__}: {exc})", path) from None
     finally:
         if tmp.exists():
             tmp.unlink()
@@ -398,7 +433,8 @@ def render_result(
         compare_input: an edit's or filter's own input motion (with its data-driven contact
             under the edited physics) beside the result (instead of ``compare``).
         gif, still, width, height: the output's kind and size.
-        fps: the clip's frame rate (default the result's; lower skips frames, never resamples).
+        fps: the clip's frame rate (default the result's, a GIF's at most :data:`GIF_MAX_FPS`;
+            lower skips frames, never resamples).
         on_frame: called with ``(done, total)`` after each frame (progress).
 
     Raises:
@@ -409,16 +445,27 @@ def render_result(
     from ddid_jax.io.results import read_result
 
     path = check_output_path(out, "render")
+    kind = "png" if still is not None else ("gif" if gif else "mp4")
+    if path.suffix.lower() != f".{kind}":
+        raise InputError(f"{'a still' if kind == 'png' else 'a GIF' if kind == 'gif' else 'a clip'} is written as "
+                         f".{kind}: name the output *.{kind}" + ("" if kind != "mp4" else " (or give --gif / --still)"), path)
+    if not (isinstance(width, int) and isinstance(height, int) and 16 <= width <= 4096 and 16 <= height <= 4096):
+        raise InputError(f"image size must be whole numbers of pixels in 16..4096, got {width} x {height}")
     if compare is not None and compare_input:
         raise InputError("give compare or compare_input, not both")
     stored = read_result(result)
     a = _clip(stored)
     b = _clip(stored, of_input=True) if compare_input else (None if compare is None else _clip(read_result(compare)))
     t = a["time"]
-    rate = 1.0 / float(np.median(np.diff(t))) if t.size > 1 else 1.0
-    fps = rate if fps is None else float(fps)
+    rate = 1.0 / float(np.median(np.diff(t)))
+    if fps is None:
+        fps = min(rate, GIF_MAX_FPS) if gif else rate
+    fps = float(fps)
     if not (np.isfinite(fps) and 0 < fps <= rate + 1e-9):
         raise InputError(f"fps must be positive and at most the result's frame rate {rate:g}, got {fps}")
+    if gif and fps > GIF_MAX_FPS:
+        raise InputError(f"a GIF plays at most {GIF_MAX_FPS:g} frames per second (its delays are hundredths of a "
+                         f"second), got --fps {fps:g}")
     if still is not None:
         if not (np.isfinite(still) and t[0] - 1e-9 <= t[0] + still <= t[-1] + 1e-9):
             raise InputError(f"still time {still} s is outside the clip (0 .. {t[-1] - t[0]:.3f} s)")
@@ -431,9 +478,10 @@ def render_result(
     gl_backend()  # one clear error before anything is set up
 
     def images() -> Iterator[np.ndarray]:
-        ra = Renderer(a["model"], width, height)
-        rb = None if b is None else Renderer(b["model"], width, height, force_scale=ra.force_scale)
+        ra = rb = None
         try:
+            ra = Renderer(a["model"], width, height)
+            rb = None if b is None else Renderer(b["model"], width, height, force_scale=ra.force_scale)
             for n, i in enumerate(idx):
                 im = ra.frame(a["q"][i], a["force"][i], a["cop"][i], floor_height=a["floor"])
                 if rb is not None:
@@ -443,9 +491,9 @@ def render_result(
                     on_frame(n + 1, len(idx))
                 yield im
         finally:
-            ra.close()
-            if rb is not None:
-                rb.close()
+            for r in (rb, ra):
+                if r is not None:
+                    r.close()
 
     size = (width * (1 if b is None else 2), height)
     if still is not None:

@@ -87,10 +87,14 @@ def picture(out: Path, folder: str, trial: str, name: str, result, summary: dict
         return None
     rel = f"{folder}/{trial.replace('/', '__')}__{name}.png"
     (out / folder).mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory() as tmp:
-        h5 = write_edit_result(Path(tmp) / "edit.h5", result, summary)
-        t = np.asarray(result.time)
-        render_result(h5, out / rel, compare_input=True, still=0.5 * float(t[-1] - t[0]), width=400, height=300)
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            h5 = write_edit_result(Path(tmp) / "edit.h5", result, summary)
+            t = np.asarray(result.time)
+            render_result(h5, out / rel, compare_input=True, still=0.5 * float(t[-1] - t[0]), width=400, height=300)
+    except Exception as exc:  # noqa: BLE001 - a picture is optional: the edit's numbers are kept
+        print(f"  no picture: {type(exc).__name__}: {exc}", flush=True)
+        return None
     return rel
 
 

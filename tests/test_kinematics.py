@@ -259,6 +259,14 @@ def test_central_velocity_differences_on_sine() -> None:
         np.testing.assert_allclose(np.asarray(jd), qd, rtol=0, atol=1e-12)
         np.testing.assert_allclose(np.asarray(jdd), qdd, rtol=0, atol=1e-9)
     np.testing.assert_array_equal(derivatives(t, q, "central")[0], qd_c)
+    # a window padded by repeating its last frame: with its validity mask, the real frames get the
+    # unpadded clip's differences (its end convention at the last real frame)
+    padded = np.concatenate([q, np.repeat(q[-1:], 4, 0)])
+    valid = np.r_[np.ones(len(q)), np.zeros(4)]
+    for scheme, (qd, qdd) in (("backward", (qd_b, qdd_b)), ("central", (qd_c, qdd_c))):
+        jd, jdd = differences(padded, 1 / fs, scheme, valid)
+        np.testing.assert_allclose(np.asarray(jd)[: len(q)], qd, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(jdd)[: len(q)], qdd, rtol=0, atol=1e-9)
     with pytest.raises(InputError, match="velocity scheme"):
         finite_differences(q, 1 / fs, velocity="forward")
 

@@ -455,15 +455,20 @@ def pinned_unknowns(y: Float[Array, "T n"], data: "EditData") -> Float[Array, "T
     return jnp.concatenate([q, y[:, nc:]], axis=1)
 
 
-def differences(q: Float[Array, "T nc"], dt, velocity: str = "backward") -> tuple[Array, Array]:
+def differences(q: Float[Array, "T nc"], dt, velocity: str = "backward", valid: Array | None = None) -> tuple[Array, Array]:
     """The paper's differences of ``q`` (:func:`ddid_jax.kinematics.finite_differences`, with its
-    ``velocity`` scheme: ``"backward"``, the paper's, or ``"central"``) in JAX."""
+    ``velocity`` scheme: ``"backward"``, the paper's, or ``"central"``) in JAX. With ``valid``
+    (T,) (a window padded by repeating its last frame), the last real frame takes the clip's end
+    convention, as if its padded neighbours were not there: the one-sided velocity and the
+    previous frame's acceleration."""
     back = q[1:] - q[:-1]
-    if velocity == "central":
-        qd = jnp.concatenate([back[:1], 0.5 * (q[2:] - q[:-2]), back[-1:]], 0) / dt
-    else:
-        qd = jnp.concatenate([back[:1], back], 0) / dt
-    acc = (q[2:] - 2.0 * q[1:-1] + q[:-2]) / dt**2
+    acc = (q[2:] - 2.0 * q[1:-1] + q[:-2]) / dt**2  # frames 1 .. T-2
+    inner = 0.5 * (q[2:] - q[:-2]) if velocity == "central" else back[:-1]  # frames 1 .. T-2
+    if valid is not None:
+        end = (valid[2:] <= 0)[:, None]  # the frame's next one is padding
+        inner = jnp.where(end, back[:-1], inner)
+        acc = jnp.where(end, jnp.concatenate([acc[:1], acc[:-1]], 0), acc)
+    qd = jnp.concatenate([back[:1], inner, back[-1:]], 0) / dt
     qdd = jnp.concatenate([acc[:1], acc, acc[-1:]], 0)
     return qd, qdd
 
@@ -542,7 +547,7 @@ def linearize_window(y: Float[Array, "T n"], data: "EditData") -> Linearization:
     model = data.model
     y = pinned_unknowns(y, data)
     q, v, _ = split_unknowns(y, model.nc, data.n_points)
-    qd, qdd = differences(q, data.dt, data.ecfg.velocity)
+    qd, qdd = differences(q, data.dt, data.ecfg.velocity, data.valid)
     (origin, origin_q, jac, points, points_q, hip, hip_q, fwd, fwd_q, pins, pins_q) = jax.vmap(
         lambda a: _position_model(model, a, data))(q)
     w0 = jax.vmap(lambda vv, p, o, c: terms.point_wrench(vv, p, o, c, data.clip))(v, points, origin, data.contact)
@@ -574,11 +579,11 @@ class _Dyn(NamedTuple):
     pins: Array
 
 
-def _dynamics_model(q, qd, qdd, lin: Linearization, dt, velocity: str = "backward") -> _Dyn:
+def _dynamics_model(q, qd, qdd, lin: Linearization, dt, velocity: str = "backward", valid=None) -> _Dyn:
     """The first-order model of the MJX quantities about ``lin`` at the motion ``q`` (frames
     first); the wrench maps are held at ``lin.jac`` (their change is in ``lin.gen_q``)."""
     dq = q - lin.q
-    qd0, qdd0 = differences(lin.q, dt, velocity)
+    qd0, qdd0 = differences(lin.q, dt, velocity, valid)
     mv = lambda m, x: jnp.einsum("t...c,tc->t...", m, x)  # noqa: E731
     return _Dyn(
         generalized=lin.gen + mv(lin.gen_q, dq) + mv(lin.gen_qd, qd - qd0) + mv(lin.gen_qdd, qdd - qdd0),
@@ -606,8 +611,8 @@ def edit_residuals(y: Float[Array, "T n"], data: EditData, lin: Linearization | 
     nc = model.nc
     y = pinned_unknowns(y, data)
     q, v, u = split_unknowns(y, nc, data.n_points)
-    qd, qdd = differences(q, data.dt, data.ecfg.velocity)
-    fd = exact_dynamics(q, qd, qdd, data) if lin is None else _dynamics_model(q, qd, qdd, lin, data.dt, data.ecfg.velocity)
+    qd, qdd = differences(q, data.dt, data.ecfg.velocity, data.valid)
+    fd = exact_dynamics(q, qd, qdd, data) if lin is None else _dynamics_model(q, qd, qdd, lin, data.dt, data.ecfg.velocity, data.valid)
     psi = jnp.arctan2(-fd.fwd[:, 2], fd.fwd[:, 0])
     heading = jnp.stack([jnp.cos(psi), jnp.sin(psi)], -1)
     frames = terms.Frame(
@@ -663,7 +668,7 @@ def joint_prior_residual(y: Float[Array, "T n"], data: EditData) -> Float[Array,
     coefficients fixed for the whole edit (the input frames' local models), so its banded
     ``J^T J`` is formed once per window (:func:`fixed_blocks`)."""
     q, _, u = split_unknowns(pinned_unknowns(y, data), data.model.nc, data.n_points)
-    qd, qdd = differences(q, data.dt, data.ecfg.velocity)
+    qd, qdd = differences(q, data.dt, data.ecfg.velocity, data.valid)
     pca = jax.tree_util.tree_map(lambda x: x[1:-1], data.pca)
     kin_joint = jnp.stack([q[1:-1], qd[1:-1], qdd[1:-1]], 1)[:, :, data.joint_cols]  # (T-2, 3, nj)
     z_kin = (kin_joint - data.kin_mean) / data.kin_std
@@ -776,8 +781,8 @@ def window_quantities(y: Float[Array, "T n"], data: EditData, lin: Linearization
     model, clip = data.model, data.clip
     y = pinned_unknowns(y, data)
     q, v, u = split_unknowns(y, model.nc, data.n_points)
-    qd, qdd = differences(q, data.dt, data.ecfg.velocity)
-    fd = exact_dynamics(q, qd, qdd, data) if lin is None else _dynamics_model(q, qd, qdd, lin, data.dt, data.ecfg.velocity)
+    qd, qdd = differences(q, data.dt, data.ecfg.velocity, data.valid)
+    fd = exact_dynamics(q, qd, qdd, data) if lin is None else _dynamics_model(q, qd, qdd, lin, data.dt, data.ecfg.velocity, data.valid)
     frames = terms.Frame(
         bias=fd.generalized, origin=fd.origin, jac=fd.jac, points=fd.points, contact=data.contact * data.valid[:, None],
         heading=jnp.zeros((q.shape[0], 2)), hip=fd.hip, kin=data.kin, pca=data.pca, gmm=data.gmm,

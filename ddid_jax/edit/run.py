@@ -318,8 +318,8 @@ def write_edit_opensim(folder: PathLike, result: EditResult) -> dict[str, Path]:
     samples moved by the least amount that gives the spline the editor's accelerations
     (``write_opensim(..., accelerations=)``), so OpenSim's inverse dynamics reproduces the edit's
     torques and root residual instead of those of another differentiation scheme. The spline's
-    velocities are the central differences': an edit solved with the paper's backward
-    velocities (``EditConfig.velocity``, default) keeps their half-frame lag in its
+    velocities are the central differences', the editor's default (``EditConfig.velocity``); an
+    edit solved with the paper's backward velocities keeps their half-frame lag in its
     velocity-dependent torques, which OpenSim does not see."""
     from ddid_jax.io.opensim_export import write_opensim
     from ddid_jax.kinematics import finite_differences

@@ -242,7 +242,7 @@ def physics_linearization(y: Float[Array, "T n"], data: ed.EditData, lin: ed.Lin
     held: how the first-order model moves with the physics at a fixed motion (the derivatives'
     own change with the physics is second order, dropped as in :func:`newton_polish`)."""
     q, _, _ = ed.split_unknowns(ed.pinned_unknowns(y, data), data.model.nc, data.n_points)
-    qd, qdd = ed.differences(q, data.dt, data.ecfg.velocity)
+    qd, qdd = ed.differences(q, data.dt, data.ecfg.velocity, data.valid)
     dyn = ed.exact_dynamics(q, qd, qdd, data)
     held = jax.tree_util.tree_map(jax.lax.stop_gradient, lin)
     return held._replace(gen=dyn.generalized, origin=dyn.origin, jac=dyn.jac, points=dyn.points, hip=dyn.hip,

@@ -10,9 +10,10 @@ the plates per trial, and a ``trials.csv`` manifest), so that a B3D subject goes
 import path: the same filtering and derivatives, the same plate-to-foot assignment from the feet's
 kinematics, the same database records.
 
-Which pass: the *last* processing pass of each trial (AddBiomechanics appends passes: kinematics,
-then dynamics, then low-pass). Its ``pos`` are the coordinates; plates are always the raw
-recordings (a kinematics-only pass has no per-foot forces of its own). The plate torque is the
+Which pass: the *last* processing pass (AddBiomechanics appends passes: kinematics, then dynamics,
+then low-pass). Its ``pos`` are the coordinates and its model is the ``.osim`` (a dynamics pass
+adjusts segment masses); plates are always the raw recordings (a kinematics-only pass has no
+per-foot forces of its own). The plate torque is the
 free moment at the COP (AddBiomechanics' convention; in the test file it is vertical, at most
 4.4 N m).
 
@@ -58,18 +59,27 @@ def _biomechanics():
 @contextlib.contextmanager
 def _captured_output():
     """The C++ core's prints on file descriptors 1 and 2, collected instead of shown."""
+    import ctypes
     import sys
 
-    sys.stdout.flush()
-    sys.stderr.flush()
-    saved = (os.dup(1), os.dup(2))
+    def flush_all() -> None:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        try:
+            ctypes.CDLL(None).fflush(None)  # the C/C++ runtime's own buffers (std::cout through stdio)
+        except (OSError, AttributeError):  # pragma: no cover - no C library to ask
+            pass
+
     box: list[str] = []
     with tempfile.TemporaryFile(mode="w+b") as sink:
-        os.dup2(sink.fileno(), 1)
-        os.dup2(sink.fileno(), 2)
+        flush_all()
+        saved = (os.dup(1), os.dup(2))
         try:
+            os.dup2(sink.fileno(), 1)
+            os.dup2(sink.fileno(), 2)
             yield box
         finally:
+            flush_all()
             os.dup2(saved[0], 1)
             os.dup2(saved[1], 2)
             os.close(saved[0])
@@ -149,9 +159,10 @@ def read_b3d(path: str | Path) -> B3DSubject:
         try:
             s = bio.SubjectOnDisk(str(p.resolve()))
             n_trials = int(s.getNumTrials())
-            osim_text = str(s.getOpensimFileText(0))
+            last_pass = int(s.getNumProcessingPasses()) - 1  # the model the last pass's coordinates are of
+            osim_text = str(s.getOpensimFileText(last_pass))
             with tempfile.TemporaryDirectory() as geometry:  # no meshes wanted: only the names
-                skel = s.readSkel(0, geometry + os.sep)
+                skel = s.readSkel(last_pass, geometry + os.sep)
             names = tuple(skel.getDofByIndex(i).getName() for i in range(skel.getNumDofs()))
             trials = []
             for t in range(n_trials):
@@ -186,7 +197,7 @@ def read_b3d(path: str | Path) -> B3DSubject:
             mass, height = float(s.getMassKg()), float(s.getHeightM())
         except InputError:
             raise
-        except (RuntimeError, MemoryError, ValueError, IndexError) as exc:
+        except (RuntimeError, MemoryError, ValueError, IndexError, TypeError) as exc:
             damaged = exc
         else:
             damaged = None
@@ -199,6 +210,10 @@ def read_b3d(path: str | Path) -> B3DSubject:
     if not trials:
         raise InputError("the B3D file holds no trials", p)
     return B3DSubject(path=p, mass_kg=mass, height_m=height, osim_text=osim_text, trials=tuple(trials))
+
+
+_MARKER = ".ddid_import_b3d"
+"""The file that marks a folder of :func:`write_opensim_folder` (which may write into it again)."""
 
 
 def _safe(name: str) -> str:
@@ -219,6 +234,11 @@ def write_opensim_folder(
     from ddid_jax.io.tables import write_table
 
     root = Path(root)
+    if root.exists() and any(root.iterdir()) and not (root / _MARKER).is_file():
+        raise InputError("is not empty: the B3D's OpenSim files go into an empty folder (or one an earlier "
+                         "import-b3d wrote), so that nothing of yours is overwritten", root)
+    root.mkdir(parents=True, exist_ok=True)
+    (root / _MARKER).write_text("written by ddid import-b3d\n", encoding="utf-8")
     subj = _safe(subject_name or subject.path.stem)
     folder = root / _safe(dataset) / subj
     folder.mkdir(parents=True, exist_ok=True)

@@ -67,14 +67,16 @@ def _read_body(g: h5py.Group) -> BodyModel:
     from ddid_jax.model.spec import spec_from_json
 
     model = build_model(spec_from_json(str(g.attrs["spec"])))
-    arrays = {name: np.asarray(g[name], np.float64) for name in _BODY_ARRAYS}
+    arrays = {name: np.asarray(g[name], np.float64) for name in (*_BODY_ARRAYS, "gravity")}
     for name, a in arrays.items():
-        want = np.shape(getattr(model.mjx_model, name))
+        want = (3,) if name == "gravity" else np.shape(getattr(model.mjx_model, name))
         if a.shape != want:
             raise InputError(f"the result's body/{name} has shape {a.shape}, its model's {want}: the file is damaged")
+        if not np.isfinite(a).all() or (name == "body_mass" and (a < 0).any()):
+            raise InputError(f"the result's body/{name} is not finite (or a mass is negative): the file is damaged")
     model = model.with_segments(mass=arrays["body_mass"], ipos=arrays["body_ipos"], inertia=arrays["body_inertia"],
                                 iquat=arrays["body_iquat"])
-    return model.with_gravity(np.asarray(g["gravity"], np.float64))
+    return model.with_gravity(arrays["gravity"])
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -153,12 +155,18 @@ def read_result(path: str | Path) -> StoredResult:
             raise InputError(f"the result's body/ group is damaged ({type(exc).__name__}: {exc})", p) from None
         time = _dataset(f, "time", p, (None,))
         n = time.shape[0]
+        if n < 3 or (np.diff(time) <= 0).any():
+            raise InputError(f"the result's time has {n} frames" + ("" if n < 3 else " and is not increasing")
+                             + ": a result needs 3 or more frames in time order", p)
         motion = "q_optimised" if "q_optimised" in f else "q"
         q = _dataset(f, motion, p, (n, model.nc))
         qdd = _dataset(f, "qdd_optimised" if motion == "q_optimised" else "qdd", p, (n, model.nc))
         if "actuated_names" not in f:
             raise InputError("the result file has no 'actuated_names': it is damaged, or not a complete result", p)
         names = tuple(str(x.decode() if isinstance(x, bytes) else x) for x in np.asarray(f["actuated_names"]))
+        unknown = [c for c in names if c not in model.coordinate_names]
+        if unknown:
+            raise InputError(f"the result's torques name {unknown[:3]}, which its body does not have", p)
         chi = _dataset(f, "chi", p, (n, 2, 6))
         tau = _dataset(f, "tau", p, (n, len(names)))
         root = _dataset(f, "root_residual", p, (n, len(model.root_index)))

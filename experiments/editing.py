@@ -107,6 +107,45 @@ def pictures_markdown(rows: list[dict], caption: str) -> list[str]:
             *[f"| {t} | ![{t}]({p}) |" for t, p in pics]]
 
 
+def swing_hip(result) -> dict:
+    """The right hip flexion torque over the right foot's swing frames (its mean and the peak of
+    its magnitude, N m), and a rigid-body estimate of what a load at ``calcn_r``'s origin asks of
+    that hip: ``((p_load - p_hip) x m (a_load - g)) . axis`` per kilogram of load, with ``p`` from
+    the motion's host kinematics, ``a_load`` its central second difference and ``axis`` the hip
+    flexion joint's world axis (the torque that accelerates and holds up the load alone; the rest
+    of the leg's dynamics changes too). ``rigid_per_kg_mean`` is its mean over the same frames."""
+    import mujoco
+
+    model = result.model
+    m = model.mj_model
+    names = list(model.coordinate_names)
+    act = [names[i] for i in model.actuated_index]
+    if "hip_flexion_r" not in act:
+        return {}
+    tau = np.asarray(result.tau)[:, act.index("hip_flexion_r")]
+    swing = ~np.asarray(result.contact, bool)[:, 0]
+    swing[[0, -1]] = False
+    if swing.sum() < 3:
+        return {}
+    jid = next(j for j in range(m.njnt) if f":hip_flexion_r:" in (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) or ""))
+    foot = model.body_id("calcn_r")
+    data = mujoco.MjData(m)
+    qpos = model.cmap.host_qpos(np.asarray(result.q))
+    p_load, p_hip, axis = (np.empty((qpos.shape[0], 3)) for _ in range(3))
+    for t in range(qpos.shape[0]):
+        data.qpos[:] = qpos[t]
+        mujoco.mj_kinematics(m, data)
+        p_load[t], axis[t] = data.xpos[foot], data.xaxis[jid]
+        p_hip[t] = data.xanchor[jid]
+    dt = float(np.mean(np.diff(result.time)))
+    acc = np.zeros_like(p_load)
+    acc[1:-1] = (p_load[2:] - 2 * p_load[1:-1] + p_load[:-2]) / dt**2
+    g = np.asarray(model.gravity, float)
+    demand = np.einsum("ti,ti->t", np.cross(p_load - p_hip, acc - g), axis)  # per kg of load
+    return {"tau_mean_n_m": float(tau[swing].mean()), "tau_peak_n_m": float(np.abs(tau[swing]).max()),
+            "rigid_per_kg_mean_n_m": float(demand[swing].mean()), "frames": int(swing.sum())}
+
+
 def _motion_file(out: Path, trial: str, edit_name: str) -> Path:
     return out / "editing_motions" / f"{trial.replace('/', '__')}__{edit_name}.npz"
 
@@ -131,6 +170,7 @@ def run_one(db: str | None, trial: str, edit_name: str, out: Path | None = None)
     s = edit_summary(result, trial)
     s["edit_name"] = edit_name
     s["wall_s"] = time.perf_counter() - t0
+    s["output"]["swing_hip_flexion"] = swing_hip(result)
     if out is not None:
         s["picture"] = picture(out, "editing_pictures", trial, edit_name, result, s)
         f = _motion_file(out, trial, edit_name)
@@ -209,6 +249,13 @@ def _heavy_rise_lines(rows: list[dict], results: list[dict]) -> list[str]:
         want = HEAVY_KG * g
         out.append(f"- {r['trial']}: mean vertical GRF rises by {rise:.1f} N over its `{REFERENCE}` edit, against"
                    f" {want:.1f} N for 10 kg ({100 * (rise - want) / want:+.1f} %)")
+        h, h0 = r["output"].get("swing_hip_flexion") or {}, base["output"].get("swing_hip_flexion") or {}
+        if h and h0:
+            est = HEAVY_KG * h["rigid_per_kg_mean_n_m"]
+            out.append(f"  - right swing-phase hip flexion torque: mean {h0['tau_mean_n_m']:.2f} -> {h['tau_mean_n_m']:.2f} N m "
+                       f"({h['tau_mean_n_m'] - h0['tau_mean_n_m']:+.2f}; peak |tau| {h0['tau_peak_n_m']:.1f} -> "
+                       f"{h['tau_peak_n_m']:.1f}); the rigid-body demand of the 10 kg load alone about the hip "
+                       f"(`swing_hip`): {est:+.2f} N m over the same {h['frames']} frames")
     return out + [""] if out else out
 
 

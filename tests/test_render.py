@@ -11,6 +11,8 @@ otherwise).
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -111,9 +113,11 @@ def test_clips_stills_and_side_by_side(result_file, tmp_path):
     done = []
     mp4 = render.render_result(result_file, tmp_path / "walk.mp4", width=160, height=120, fps=50,
                                on_frame=lambda k, n: done.append((k, n)))
-    reader = imageio_ffmpeg.read_frames(str(mp4))
-    meta = next(reader)
-    frames = sum(1 for _ in reader)
+    with warnings.catch_warnings():  # JAX warns at the fork of ffmpeg, which is exec'd at once
+        warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called")
+        reader = imageio_ffmpeg.read_frames(str(mp4))
+        meta = next(reader)
+        frames = sum(1 for _ in reader)
     assert tuple(meta["size"]) == (160, 120) and frames == 30 and done[-1] == (30, 30)
     gif = render.render_result(result_file, tmp_path / "walk.gif", gif=True, width=160, height=120, fps=25)
     with Image.open(gif) as im:

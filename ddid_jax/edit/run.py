@@ -265,9 +265,8 @@ def write_edit_result(path: PathLike, result: EditResult, summary: dict[str, Any
     model = result.model
 
     from ddid_jax.io.results import write_body
-    from ddid_jax.kinematics import finite_differences
 
-    _, qdd = finite_differences(np.asarray(result.q, float), float(np.mean(np.diff(result.time))))
+    qdd = edit_accelerations(result)
 
     def fill(f: h5py.File) -> None:
         f.attrs.update({"format": "ddid_jax.edit", "version": 2, "chi_fields": list(CHI_FIELDS), "feet": ["r", "l"],
@@ -322,8 +321,14 @@ def write_edit_opensim(folder: PathLike, result: EditResult) -> dict[str, Path]:
     edit solved with the paper's backward velocities keeps their half-frame lag in its
     velocity-dependent torques, which OpenSim does not see."""
     from ddid_jax.io.opensim_export import write_opensim
+
+    return write_opensim(folder, None, result.model, result.time, result.q, edit_estimate(result),
+                         accelerations=edit_accelerations(result))
+
+
+def edit_accelerations(result: EditResult) -> np.ndarray:
+    """The accelerations the edit's torques are of: the central differences of the edited motion
+    (either velocity scheme), what the OpenSim export and the result file carry."""
     from ddid_jax.kinematics import finite_differences
 
-    dt = float(np.mean(np.diff(result.time)))
-    _, qdd = finite_differences(np.asarray(result.q, float), dt)
-    return write_opensim(folder, None, result.model, result.time, result.q, edit_estimate(result), accelerations=qdd)
+    return finite_differences(np.asarray(result.q, float), float(np.mean(np.diff(result.time))))[1]

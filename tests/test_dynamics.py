@@ -263,3 +263,27 @@ def test_point_jacobians_are_mjx_jac(models, key):
         jacp, jacr, ref_p, ref_r = jax.tree.map(np.asarray, jitted(model, _points_probe)(model, jnp.asarray(s.q)))
         assert_close(jacp, ref_p, "point_jacobians translational")
         assert_close(jacr, ref_r, "point_jacobians rotational")
+
+
+def test_bench_dynamics_engines_agree(tmp_path):
+    """``experiments/bench_dynamics.py`` on a few frames of the 44-DOF body: every engine it times
+    (ours on the model's coordinates, MJX's RNE, MuJoCo C's ``mj_inverse`` and its RNE stages,
+    Pinocchio when installed) gives the same generalized forces, and the JSON has the keys the
+    README quotes (per-frame times and their ratios to MuJoCo C)."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "experiments" / "bench_dynamics.py"
+    out = tmp_path / "bench.json"
+    subprocess.run([sys.executable, str(script), "--frames", "40", "--repeats", "1", "--models", "skeleton44",
+                    "--json", str(out)], check=True, timeout=600)
+    rep = json.loads(out.read_text())
+    eng = rep["models"]["skeleton44"]["engines"]
+    timed = [e for e, v in eng.items() if "per_frame_us" in v]
+    assert {"jax_model", "jax_mjx", "mujoco_c", "mujoco_c_rne"} <= set(timed)
+    for e in timed:
+        assert eng[e]["per_frame_us"] > 0 and eng[e]["max_abs_diff"] < 1e-7, (e, eng[e])
+    assert "pinocchio" in timed or eng["pinocchio"]["absent"]
+    assert rep["models"]["skeleton44"]["ratio_to_mujoco_c"]["mujoco_c"] == 1.0

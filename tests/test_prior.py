@@ -350,6 +350,81 @@ def test_local_models_equal_a_loop_over_frames():
         assert int(models.pca.mask[t].sum()) == n_keep
 
 
+@pytest.mark.parametrize("source", ["arrays", "hdf5"])
+def test_blocked_knn_equals_the_full_search(tmp_path, source):
+    """``nearest_blocked`` over blocks (a ragged last one; an HDF5 file read a block at a time)
+    gives the full search's indices in its order, ties across blocks included (a duplicated row
+    in a later block comes after its twin), and its distances to rounding."""
+    import h5py
+
+    rng = np.random.default_rng(3)
+    n, d, nq, k = 2500, 9, 12, 30
+    ex = rng.normal(size=(n, d))
+    prim = rng.integers(0, 3, n)
+    ex[2100], prim[2100] = ex[40], prim[40]  # a tie across blocks
+    query = rng.normal(size=(nq, d))
+    qprim = rng.integers(0, 3, nq)
+    query[0], qprim[0] = ex[40], prim[40]
+    w = rng.uniform(0.05, 1.0, d)
+    ref = knn.nearest(*map(jnp.asarray, (query, qprim, ex, prim, w)), k=k, fast=False)
+    if source == "hdf5":
+        with h5py.File(tmp_path / "db.h5", "w") as f:
+            f["kin"], f["primitive"] = ex, prim
+        f = h5py.File(tmp_path / "db.h5", "r")
+        blocks = knn.array_blocks(f["kin"], f["primitive"], 512)
+    else:
+        blocks = knn.array_blocks(ex, prim, 512)
+    got = knn.nearest_blocked(query, qprim, blocks, w, k=k, block_rows=512)
+    np.testing.assert_array_equal(np.asarray(got.index), np.asarray(ref.index))
+    np.testing.assert_allclose(np.asarray(got.distance), np.asarray(ref.distance), rtol=1e-12, atol=1e-12)
+    assert list(np.asarray(got.index)[0, :2]) == [40, 2100]
+    with pytest.raises(ValueError, match="larger than block_rows"):
+        knn.nearest_blocked(query, qprim, knn.array_blocks(ex, prim, 600), w, k=k, block_rows=512)
+
+
+def test_primitive_sorted_search_and_h5_rows(tmp_path):
+    """On a database sorted by primitive, ``nearest_sorted`` (each primitive's queries scan its
+    rows only, in blocks, from HDF5) equals the full search, a query of a primitive with fewer
+    examples than k gets them all then invalid columns, and ``h5_rows`` reads the same rows by a
+    memory map (contiguous dataset) and by h5py (chunked); unsorted rows are an error."""
+    import h5py
+
+    rng = np.random.default_rng(5)
+    n, d, k = 1500, 7, 25
+    prim = np.sort(np.r_[rng.integers(0, 3, n - 10), np.full(10, 3)])
+    ex = rng.normal(size=(n, d))
+    query = rng.normal(size=(20, d))
+    qprim = np.r_[rng.integers(0, 3, 19), 3]
+    w = rng.uniform(0.05, 1.0, d)
+    with h5py.File(tmp_path / "db.h5", "w") as f:
+        f["kin"], f["primitive"] = ex, prim
+        f.create_dataset("z_chunked", data=ex, chunks=(100, d))
+    with h5py.File(tmp_path / "db.h5", "r") as f:
+        ranges = knn.primitive_ranges(f["primitive"][:])
+        got = knn.nearest_sorted(query, qprim, f["kin"], ranges, w, k=k, block_rows=256)
+        idx = np.array([3, 17, 400, 1499])
+        np.testing.assert_array_equal(knn.h5_rows(f["kin"])(idx), ex[idx])
+        np.testing.assert_array_equal(knn.h5_rows(f["z_chunked"])(idx), ex[idx])
+    ref = knn.nearest(*map(jnp.asarray, (query, qprim, ex, prim, w)), k=k, fast=False)
+    ok = np.asarray(ref.valid)
+    np.testing.assert_array_equal(np.asarray(got.valid), ok)
+    np.testing.assert_array_equal(np.asarray(got.index)[ok], np.asarray(ref.index)[ok])
+    assert int(np.asarray(got.valid)[-1].sum()) == 10
+    with pytest.raises(ValueError, match="not sorted"):
+        knn.primitive_ranges(np.array([0, 2, 1]))
+
+
+def test_blocked_local_models_equal_local_models():
+    query, qp, db_kin, db_z, db_prim, weights = local_data(2)
+    cfg = dataclasses.replace(CFG, fast_knn=False)
+    ref = local.local_models(*[jnp.asarray(x) for x in (query, qp, db_kin, db_z, db_prim, weights)], cfg)
+    got = local.local_models_blocked(query, qp, knn.array_blocks(db_kin, db_prim, 32), lambda i: db_z[i], weights, cfg,
+                                     block_rows=32)
+    np.testing.assert_array_equal(np.asarray(got.nearest), np.asarray(ref.nearest))
+    for a, b in zip(jax.tree_util.tree_leaves((got.pca, got.gmm)), jax.tree_util.tree_leaves((ref.pca, ref.gmm))):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=BATCH_TOL, atol=BATCH_TOL)
+
+
 def test_global_models_one_per_primitive():
     query, qp, db_kin, db_z, db_prim, weights = local_data(1)
     models = local.global_models(*[jnp.asarray(x) for x in (query, qp, db_kin, db_z, db_prim, weights)], CFG)

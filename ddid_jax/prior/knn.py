@@ -13,6 +13,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax
+import numpy as np
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
@@ -105,3 +106,167 @@ def smallest(d: Float[Array, "Q N"], k: int) -> tuple[Float[Array, "Q k"], Int[A
     neg, pos = jax.lax.top_k(-jnp.take_along_axis(d, cand, axis=1), k)
     exact = (-neg[:, -1]).astype(jnp.float32) < tau
     return neg, jnp.take_along_axis(cand, pos, axis=1), exact
+
+
+# ------------------------------------------------------------------------------------------------
+# Large databases: the search in blocks of rows (no (Q, N) matrix)
+# ------------------------------------------------------------------------------------------------
+BLOCK_ROWS = 32768
+"""Database rows per block of :func:`nearest_blocked` (a (Q, B) float64 block: 52 MB for Q = 200)."""
+
+
+@jax.jit
+def _merge_block(best_neg, best_idx, query, query_primitive, block, block_primitive, offset, weights):
+    """The running ``k`` best (``best_neg = -distance``, ascending distance; ``best_idx``) merged
+    with one block of examples whose first row is database row ``offset``. Returns the merged
+    ``(neg, idx)``, the fast search's per-row exactness flag, and the exact top-k of the same
+    concatenation, computed only when asked (see :func:`nearest_blocked`)."""
+    k = best_neg.shape[1]
+    d = query_distances(query, block, weights)
+    d = jnp.where(query_primitive[:, None] == block_primitive[None, :], d, jnp.inf)
+    cand_d = jnp.concatenate([-best_neg, d], axis=1)
+    cand_i = jnp.concatenate([best_idx, offset + jnp.arange(block.shape[0], dtype=best_idx.dtype)[None, :]
+                              * jnp.ones_like(query_primitive)[:, None]], axis=1)
+    neg, pos, exact = smallest(cand_d, k)
+    return neg, jnp.take_along_axis(cand_i, pos, axis=1), exact
+
+
+@jax.jit
+def _merge_block_exact(best_neg, best_idx, query, query_primitive, block, block_primitive, offset, weights):
+    """:func:`_merge_block` by a full ``lax.top_k`` (the rows the fast search could not answer)."""
+    d = query_distances(query, block, weights)
+    d = jnp.where(query_primitive[:, None] == block_primitive[None, :], d, jnp.inf)
+    cand_d = jnp.concatenate([-best_neg, d], axis=1)
+    cand_i = jnp.concatenate([best_idx, offset + jnp.arange(block.shape[0], dtype=best_idx.dtype)[None, :]
+                              * jnp.ones_like(query_primitive)[:, None]], axis=1)
+    neg, pos = jax.lax.top_k(-cand_d, best_neg.shape[1])
+    return neg, jnp.take_along_axis(cand_i, pos, axis=1)
+
+
+def array_blocks(examples, example_primitive, block_rows: int = BLOCK_ROWS):
+    """``(examples (B, D), primitive (B,))`` blocks of in-memory arrays (numpy, JAX or anything
+    sliceable, such as an ``h5py.Dataset``: then each block is read from the file as it is
+    needed, in order, and only one block is in memory at a time)."""
+    n = int(example_primitive.shape[0])
+    if int(examples.shape[0]) != n:
+        raise ValueError(f"examples have {examples.shape[0]} rows, their primitives {n}")
+    for a in range(0, n, int(block_rows)):
+        b = min(n, a + int(block_rows))
+        yield np.asarray(examples[a:b], dtype=np.float64), np.asarray(example_primitive[a:b], dtype=np.int32)
+
+
+def nearest_blocked(
+    query: Float[Array, "Q D"],
+    query_primitive: Int[Array, " Q"],
+    blocks,
+    weights: Float[Array, " D"],
+    k: int = K_NEAREST,
+    block_rows: int = BLOCK_ROWS,
+    offset: int = 0,
+    trim: bool = True,
+) -> Neighbours:
+    """:func:`nearest` over a database given as ``blocks`` (an iterable of ``(examples (B, D),
+    primitive (B,))`` in row order, e.g. :func:`array_blocks` of an HDF5 dataset), without its
+    ``(Q, N)`` distance matrix: the ``k`` best so far are merged with each block in turn (one
+    compiled step, every block padded to ``block_rows``), so memory is ``O(Q (k + block_rows))``
+    whatever ``N``. Equal to ``nearest(..., fast=False)`` on the whole database (indices and the
+    order of ties: a block's rows come after every earlier row, and the running best sit before
+    them in each merge; the distances to the rounding of the two matrix products, ~1e-15
+    relative): each merge takes the float32 pre-selection of
+    :func:`smallest` and, for a block where it could not answer a row exactly, the full
+    ``lax.top_k``. ``exact`` is all True. Host loop over blocks; ``blocks`` larger than
+    ``block_rows`` are an error. ``offset``: the database row of the first block's first row;
+    ``trim=False`` keeps ``k`` columns when the blocks hold fewer rows (``valid`` False there)."""
+    query = jnp.asarray(query, jnp.float64)
+    query_primitive = jnp.asarray(query_primitive, jnp.int32)
+    weights = jnp.asarray(weights, jnp.float64)
+    nq, dim = query.shape
+    best_neg = jnp.full((nq, k), -jnp.inf)
+    best_idx = jnp.zeros((nq, k), jnp.int64)
+    offset, n_rows = int(offset), 0
+    for block, prim in blocks:
+        rows = int(block.shape[0])
+        if rows > block_rows:
+            raise ValueError(f"a block of {rows} rows is larger than block_rows={block_rows}")
+        if block.shape[1:] != (dim,):
+            raise ValueError(f"a block of shape {block.shape} does not have the queries' {dim} features")
+        if rows < block_rows:  # pad: never a candidate (primitive -1), so one compiled shape
+            block = np.concatenate([np.asarray(block, np.float64), np.zeros((block_rows - rows, dim))], 0)
+            prim = np.concatenate([np.asarray(prim, np.int32), np.full(block_rows - rows, -1, np.int32)], 0)
+        args = (best_neg, best_idx, query, query_primitive, jnp.asarray(block, jnp.float64),
+                jnp.asarray(prim, jnp.int32), jnp.int64(offset), weights)
+        neg, idx, exact = _merge_block(*args)
+        if not bool(jnp.all(exact)):
+            neg, idx = _merge_block_exact(*args)
+        best_neg, best_idx = neg, idx
+        offset += rows
+        n_rows += rows
+    k_eff = min(k, n_rows) if trim else k
+    neg, idx = best_neg[:, :k_eff], best_idx[:, :k_eff]
+    return Neighbours(index=idx, distance=-neg, valid=jnp.isfinite(neg), exact=jnp.ones(nq, bool))
+
+
+def h5_rows(dataset):
+    """``rows_of(sorted indices) -> (n, D)`` for a 2-D ``h5py.Dataset`` (what
+    :func:`ddid_jax.prior.local.local_models_blocked` gathers the neighbours' rows with): a
+    read-only memory map of the file's bytes when the dataset is stored contiguously and
+    uncompressed (then only the pages of those rows are read, in one numpy gather), h5py's own
+    selection otherwise (correct for any layout; slow for tens of thousands of scattered rows:
+    2 s for 40,000 of a million 182-wide float64 rows on this CPU)."""
+    offset = dataset.id.get_offset() if dataset.chunks is None and dataset.compression is None else None
+    if offset is None:
+        return lambda idx: dataset[np.asarray(idx)]
+    mm = np.memmap(dataset.file.filename, mode="r", dtype=dataset.dtype, offset=offset, shape=dataset.shape)
+    return lambda idx: np.asarray(mm[np.asarray(idx)])
+
+
+def primitive_ranges(primitive: np.ndarray) -> dict[int, tuple[int, int]]:
+    """``{code: (first row, end row)}`` of a database whose rows are sorted by contact primitive
+    (the index :func:`nearest_sorted` needs, built once per database); an error if they are not."""
+    p = np.asarray(primitive)
+    if p.size and np.any(np.diff(p) < 0):
+        raise ValueError("the database rows are not sorted by contact primitive")
+    codes, first = np.unique(p, return_index=True)
+    ends = np.r_[first[1:], p.size]
+    return {int(c): (int(a), int(b)) for c, a, b in zip(codes, first, ends)}
+
+
+def _bucket(n: int) -> int:
+    """Query rows padded to a power of two (at least 8): a few compiled shapes for any clip."""
+    return max(8, 1 << (int(n) - 1).bit_length())
+
+
+def nearest_sorted(
+    query: Float[Array, "Q D"],
+    query_primitive: Int[Array, " Q"],
+    examples,
+    ranges: dict[int, tuple[int, int]],
+    weights: Float[Array, " D"],
+    k: int = K_NEAREST,
+    block_rows: int = BLOCK_ROWS,
+) -> Neighbours:
+    """:func:`nearest_blocked` on a database sorted by primitive (``ranges`` from
+    :func:`primitive_ranges`; ``examples`` sliceable, e.g. an ``h5py.Dataset``): each primitive's
+    queries (padded to a power of two) scan only that primitive's rows, so the work is
+    ``sum_p Q_p N_p`` instead of ``Q N`` (a quarter of it when the four primitives are about as
+    common). The same answer as :func:`nearest` with ``fast=False`` on the whole database, ``k``
+    columns (``valid`` False past a primitive's examples)."""
+    query = np.asarray(query, np.float64)
+    qp = np.asarray(query_primitive, np.int64)
+    nq, dim = query.shape
+    neg = np.full((nq, k), -np.inf)
+    idx = np.zeros((nq, k), np.int64)
+    for code in np.unique(qp):
+        sel = np.flatnonzero(qp == code)
+        a, b = ranges.get(int(code), (0, 0))
+        if b <= a:
+            continue
+        pad = _bucket(sel.size)
+        rows = np.r_[sel, np.full(pad - sel.size, sel[0])]
+        blocks = ((np.asarray(examples[s:min(b, s + block_rows)], np.float64), np.full(min(b, s + block_rows) - s, code, np.int32))
+                  for s in range(a, b, block_rows))
+        nb = nearest_blocked(query[rows], np.full(pad, code, np.int32), blocks, weights, k, block_rows, offset=a, trim=False)
+        neg[sel] = -np.asarray(nb.distance)[: sel.size]
+        idx[sel] = np.asarray(nb.index)[: sel.size]
+    return Neighbours(index=jnp.asarray(idx), distance=jnp.asarray(-neg), valid=jnp.isfinite(jnp.asarray(neg)),
+                      exact=jnp.ones(nq, bool))

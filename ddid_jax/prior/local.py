@@ -99,6 +99,49 @@ def local_models(
 
 
 @cached_jit
+def fit_neighbours(
+    z_nb: Float[Array, "T K D"], valid: Bool[Array, "T K"], cfg: PriorConfig, columns: Int[Array, " Dv"] | None = None
+) -> tuple:
+    """The local PCA and GMM of every query frame from its neighbours' standardised rows ``z_nb``
+    (``valid`` False for the padding of a primitive with fewer than K examples): the second half
+    of :func:`local_models`, for neighbours found elsewhere (:func:`local_models_blocked`)."""
+    return jax.vmap(lambda z, w: _fit(z, w, cfg, columns))(z_nb, valid.astype(z_nb.dtype))
+
+
+def local_models_blocked(
+    query_kin: Float[np.ndarray, "T Dk"],
+    query_primitive: Int[np.ndarray, " T"],
+    kin_blocks,
+    rows_of,
+    kin_weights: Float[np.ndarray, " Dk"],
+    cfg: PriorConfig,
+    columns: np.ndarray | None = None,
+    block_rows: int = knn_mod.BLOCK_ROWS,
+) -> PriorModels:
+    """:func:`local_models` for a database too large for one ``(T, N)`` distance matrix or for
+    memory: the neighbours by :func:`ddid_jax.prior.knn.nearest_blocked` over ``kin_blocks``
+    (``(kin (B, Dk), primitive (B,))`` in row order, e.g. :func:`~ddid_jax.prior.knn.array_blocks`
+    of HDF5 datasets, read a block at a time), then only the neighbours' standardised rows,
+    ``rows_of(sorted unique indices) -> (n, D)`` (an HDF5 dataset's fancy indexing reads just
+    those), then :func:`fit_neighbours`. The same models as :func:`local_models` with
+    ``fast_knn=False`` (the neighbour search is exact)."""
+    nb = knn_mod.nearest_blocked(query_kin, query_primitive, kin_blocks, kin_weights, cfg.k, block_rows)
+    return local_models_of(nb, rows_of, cfg, columns)
+
+
+def local_models_of(nb: knn_mod.Neighbours, rows_of, cfg: PriorConfig, columns: np.ndarray | None = None) -> PriorModels:
+    """The local models of the queries whose neighbours ``nb`` were found by any exact search
+    (:func:`ddid_jax.prior.knn.nearest_blocked`, :func:`~ddid_jax.prior.knn.nearest_sorted`):
+    the neighbours' standardised rows by ``rows_of(sorted unique indices)`` (e.g.
+    :func:`ddid_jax.prior.knn.h5_rows`), then :func:`fit_neighbours`."""
+    index = np.asarray(nb.index)
+    uniq, inverse = np.unique(index.reshape(-1), return_inverse=True)
+    z_nb = np.asarray(rows_of(uniq), np.float64)[inverse].reshape(*index.shape, -1)
+    pca, g = fit_neighbours(z_nb, np.asarray(nb.valid), cfg, columns)
+    return PriorModels(pca=pca, gmm=g, nearest=nb.index[:, 0], knn_exact=nb.exact)
+
+
+@cached_jit
 def global_models(
     query_kin: Float[Array, "T Dk"],
     query_primitive: Int[Array, " T"],
@@ -120,4 +163,5 @@ def global_models(
     )
 
 
-__all__ = ["MIN_EXAMPLES", "PriorConfig", "PriorModels", "check_primitives", "global_models", "local_models", "varying_columns"]
+__all__ = ["MIN_EXAMPLES", "PriorConfig", "PriorModels", "check_primitives", "fit_neighbours", "global_models", "local_models",
+           "local_models_blocked", "local_models_of", "varying_columns"]

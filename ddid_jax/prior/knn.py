@@ -212,7 +212,9 @@ def h5_rows(dataset):
     read-only memory map of the file's bytes when the dataset is stored contiguously and
     uncompressed (then only the pages of those rows are read, in one numpy gather), h5py's own
     selection otherwise (correct for any layout; slow for tens of thousands of scattered rows:
-    2 s for 40,000 of a million 182-wide float64 rows on this CPU)."""
+    on a chunked file of a million 182-wide float64 rows, reading the ~40,000 neighbours of 200
+    frames and fitting their models took 2.45 s, the fits alone 0.9-1.3 s; by the memory map the
+    read takes 0.03 s, ``experiments/bench_prior.py``)."""
     offset = dataset.id.get_offset() if dataset.chunks is None and dataset.compression is None else None
     if offset is None:
         return lambda idx: dataset[np.asarray(idx)]

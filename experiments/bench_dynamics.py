@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import json
 import platform
 import statistics
 import sys
@@ -51,6 +50,7 @@ import jax  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ddid_jax.evaluation.protocols import write_json_atomic  # noqa: E402
 from ddid_jax.dynamics import inverse_dynamics_sequence, inverse_mj  # noqa: E402
 from ddid_jax.kinematics import finite_differences  # noqa: E402
 
@@ -245,9 +245,7 @@ def main(argv: list[str] | None = None) -> int:
         for eng, r in report["models"][name]["ratio_to_mujoco_c"].items():
             print(f"  {name:>10} {eng:>13}: {r:6.2f} x MuJoCo C per frame")
     a.json.parent.mkdir(parents=True, exist_ok=True)
-    tmp = a.json.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(report, indent=1) + "\n")
-    tmp.replace(a.json)
+    write_json_atomic(a.json, report)
     print(f"wrote {a.json}")
     return 0
 

@@ -35,7 +35,6 @@ on this 2-core CPU.
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import resource
 import statistics
@@ -52,6 +51,7 @@ import h5py  # noqa: E402
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ddid_jax.evaluation.protocols import write_json_atomic  # noqa: E402
 from ddid_jax.model.skeleton import skeleton44  # noqa: E402
 from ddid_jax.prior import knn  # noqa: E402
 from ddid_jax.prior.local import PriorConfig, local_models_of, varying_columns  # noqa: E402
@@ -201,9 +201,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{gather_s:.2f} s, fits {total_s - knn_s - gather_s:.2f} s); peak RSS {peak_prior:.0f} MB (with the numpy "
           f"reference {peak:.0f} MB; now {rss}); equal to exact: {equal}")
     a.json.parent.mkdir(parents=True, exist_ok=True)
-    tmp_json = a.json.with_suffix(".json.tmp")
-    tmp_json.write_text(json.dumps(report, indent=1) + "\n")
-    tmp_json.replace(a.json)
+    write_json_atomic(a.json, report)
     print(f"wrote {a.json}")
     return 0
 

@@ -180,9 +180,8 @@ def bench_model(name: str, frames: int, repeats: int) -> dict[str, Any]:
     model, q0, fps = _motion(name)
     q = _tile(q0, frames)
     qd, qdd = finite_differences(q, 1.0 / fps)
-    qpos, qvel, qacc, _ = model.cmap.host_lift(q, qd, qdd)
-    m = model.mj_model
-    # the C model carries the runtime physical parameters; compare on the same one in MJX
+    qpos, qvel, qacc, jac = model.cmap.host_lift(q, qd, qdd)
+    m = model.mj_model  # the C model carrying the model's physical parameters, as MJX's does
     out: dict[str, Any] = {"model": model.name, "nc": int(model.nc), "nv": int(m.nv), "nbody": int(m.nbody),
                            "frames": int(frames), "engines": {}}
     qj, qdj, qddj = (jax.numpy.asarray(x) for x in (q, qd, qdd))
@@ -215,7 +214,7 @@ def bench_model(name: str, frames: int, repeats: int) -> dict[str, Any]:
     ref = results["mujoco_c"]
     for eng, res in results.items():
         # jax_model is on the model's coordinates: compare its projection of MuJoCo C's result
-        other = ref if eng != "jax_model" else np.einsum("tqc,tq->tc", model.cmap.host_lift(q, qd, qdd)[3], ref)
+        other = ref if eng != "jax_model" else np.einsum("tqc,tq->tc", jac, ref)
         out["engines"][eng]["max_abs_diff"] = float(np.max(np.abs(res - other)))
     base = out["engines"]["mujoco_c"]["per_frame_us"]
     out["ratio_to_mujoco_c"] = {e: v["per_frame_us"] / base for e, v in out["engines"].items() if "per_frame_us" in v}

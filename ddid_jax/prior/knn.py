@@ -115,30 +115,29 @@ BLOCK_ROWS = 32768
 """Database rows per block of :func:`nearest_blocked` (a (Q, B) float64 block: 52 MB for Q = 200)."""
 
 
+def _block_candidates(best_neg, best_idx, query, query_primitive, block, block_primitive, offset, weights):
+    """The running best's distances and indices followed by one block's (database rows from
+    ``offset``; other primitives' rows at infinity): ``(Q, k + B)`` each."""
+    d = query_distances(query, block, weights)
+    d = jnp.where(query_primitive[:, None] == block_primitive[None, :], d, jnp.inf)
+    rows = jnp.broadcast_to(offset + jnp.arange(block.shape[0], dtype=best_idx.dtype), d.shape)
+    return jnp.concatenate([-best_neg, d], axis=1), jnp.concatenate([best_idx, rows], axis=1)
+
+
 @jax.jit
 def _merge_block(best_neg, best_idx, query, query_primitive, block, block_primitive, offset, weights):
     """The running ``k`` best (``best_neg = -distance``, ascending distance; ``best_idx``) merged
-    with one block of examples whose first row is database row ``offset``. Returns the merged
-    ``(neg, idx)``, the fast search's per-row exactness flag, and the exact top-k of the same
-    concatenation, computed only when asked (see :func:`nearest_blocked`)."""
-    k = best_neg.shape[1]
-    d = query_distances(query, block, weights)
-    d = jnp.where(query_primitive[:, None] == block_primitive[None, :], d, jnp.inf)
-    cand_d = jnp.concatenate([-best_neg, d], axis=1)
-    cand_i = jnp.concatenate([best_idx, offset + jnp.arange(block.shape[0], dtype=best_idx.dtype)[None, :]
-                              * jnp.ones_like(query_primitive)[:, None]], axis=1)
-    neg, pos, exact = smallest(cand_d, k)
+    with one block of examples whose first row is database row ``offset``, by :func:`smallest`:
+    ``(neg, idx, exact)``, ``exact`` False for rows the fast search could not answer."""
+    cand_d, cand_i = _block_candidates(best_neg, best_idx, query, query_primitive, block, block_primitive, offset, weights)
+    neg, pos, exact = smallest(cand_d, best_neg.shape[1])
     return neg, jnp.take_along_axis(cand_i, pos, axis=1), exact
 
 
 @jax.jit
 def _merge_block_exact(best_neg, best_idx, query, query_primitive, block, block_primitive, offset, weights):
     """:func:`_merge_block` by a full ``lax.top_k`` (the rows the fast search could not answer)."""
-    d = query_distances(query, block, weights)
-    d = jnp.where(query_primitive[:, None] == block_primitive[None, :], d, jnp.inf)
-    cand_d = jnp.concatenate([-best_neg, d], axis=1)
-    cand_i = jnp.concatenate([best_idx, offset + jnp.arange(block.shape[0], dtype=best_idx.dtype)[None, :]
-                              * jnp.ones_like(query_primitive)[:, None]], axis=1)
+    cand_d, cand_i = _block_candidates(best_neg, best_idx, query, query_primitive, block, block_primitive, offset, weights)
     neg, pos = jax.lax.top_k(-cand_d, best_neg.shape[1])
     return neg, jnp.take_along_axis(cand_i, pos, axis=1)
 

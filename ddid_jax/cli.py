@@ -541,6 +541,58 @@ def cmd_filter(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_control(args: argparse.Namespace) -> int:
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from ddid_jax.control.run import control_summary, control_trial, write_control_result
+    from ddid_jax.control.samcon import SamconConfig
+    from ddid_jax.estimate import check_output_path
+    from ddid_jax.evaluation.protocols import write_json_atomic
+
+    con = _console()
+    out = check_output_path(args.out, "result")
+    if out.suffix.lower() not in (".h5", ".hdf5"):
+        raise DDIDError(f"{args.out}: the result file is HDF5; give --out a name ending in .h5")
+    if out.resolve() == Path(args.db).resolve():
+        raise DDIDError("--out must not be the database")
+    if args.json is not None:
+        check_output_path(args.json, "JSON")
+    if args.video is not None:
+        check_output_path(args.video, "video")
+    config = SamconConfig(samples=args.samples, save=args.save, window_s=args.window, seed=args.seed, engine=args.engine).checked()
+    with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                  TimeElapsedColumn(), console=con, transient=True) as prog:
+        task = prog.add_task("starting", total=None)
+
+        def say(text: str) -> None:
+            if text.startswith("window "):
+                k, n = text.split(":")[0].split()[1].split("/")
+                prog.update(task, description=text, completed=int(k), total=int(n))
+            else:
+                prog.update(task, description=text)
+
+        result = control_trial(args.db, args.trial, args.feedforward, config, mu=args.friction, on_stage=say)
+    summary = control_summary(result)
+    write_control_result(out, result, summary)
+    if args.json is not None:
+        write_json_atomic(args.json, summary)
+    o = summary["overall"]
+    con.print(f"{args.trial}: {args.feedforward} feed-forward, {args.samples}/{args.save}: "
+              f"{'FELL at ' + format(o['tracked_s'], '.2f') + ' s' if o['fell'] else 'tracked to the end'}; joints "
+              f"{o['joint_error_deg_rms']:.2f} deg RMS, root {o['root_error_cm_rms']:.2f} cm RMS, pelvis orientation "
+              f"{o['root_orientation_error_deg_rms']:.2f} deg RMS; {o['steps_per_second']:.0f} steps/s, {o['seconds']:.1f} s")
+    if "grf_err_n_per_kg" in o:
+        own = f" (ddid's own estimate {o['estimate_grf_err_n_per_kg']:.2f})" if "estimate_grf_err_n_per_kg" in o else ""
+        con.print(f"  simulated floor force against the plates: {o['grf_err_n_per_kg']:.2f} N/kg{own}")
+    if args.video is not None:
+        from ddid_jax.control.video import write_control_video
+
+        write_control_video(args.video, result)
+        con.print(f"wrote {args.video}")
+    con.print(f"wrote {args.out}" + (f" and {args.json}" if args.json else ""))
+    return 0
+
+
 def cmd_export(args: argparse.Namespace) -> int:
     from ddid_jax.estimate import check_output_path
     from ddid_jax.io.results import RESULT_FORMATS, export_opensim, read_result
@@ -736,6 +788,24 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--opensim", help=_OPENSIM_EDIT_HELP)
     s.add_argument("--velocity", choices=["central", "backward"], default="central", help=_VELOCITY_HELP)
     s.set_defaults(func=cmd_filter)
+
+    s = sub.add_parser("control", help="sampling-based control (SAMCON) tracking a database trial in MuJoCo, with feed-forward torques")
+    s.add_argument("--db", required=True, help="preprocessed motion database (ddid feed-forward: the prior of its other subjects)")
+    s.add_argument("--trial", required=True, help="DATASET/SUBJECT/TRIAL to track")
+    s.add_argument("--samples", type=int, default=500, help="nSample: rollouts per window (default 500)")
+    s.add_argument("--save", type=int, default=100, help="nSave: states kept per window (default 100)")
+    s.add_argument("--feedforward", choices=["ddid", "offset", "physics-only", "none"], default="ddid",
+                   help="feed-forward torques: ddid (default), offset (Liu et al.: single-frame ID as PD-target offsets), "
+                        "physics-only, none (PD alone)")
+    s.add_argument("--window", type=float, default=0.1, help="control window, s (default 0.1)")
+    s.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    s.add_argument("--friction", type=float, default=0.8, help="the floor's friction coefficient (default 0.8)")
+    s.add_argument("--engine", choices=["rollout", "mjx"], default="rollout",
+                   help="batched rollouts: MuJoCo's multi-threaded rollout (default; faster on a CPU) or jax.vmap of mjx.step")
+    s.add_argument("--out", required=True, help="HDF5 result file (simulated motion, controls, floor forces)")
+    s.add_argument("--json", help="summary JSON (tracking errors overall and per window, speed)")
+    s.add_argument("--video", help="mp4 or GIF of the simulated body beside the reference")
+    s.set_defaults(func=cmd_control)
 
     s = sub.add_parser("export", help="OpenSim files of a solve, estimate, edit or filter result (model, motion, GRF, torques)")
     s.add_argument("--result", required=True, help="result HDF5 of ddid solve, estimate, edit or filter")

@@ -15,6 +15,7 @@ leave_category_out  experiments/eval_leave_category_out.py      evaluation_leave
 heavy_object        experiments/heavy_object.py                 heavy_object.{json,md,png}
 editing             experiments/editing.py                      editing.{json,md} (Section 6.1)
 filtering           experiments/filtering.py                    filtering.{json,md} (Section 6.2)
+control             experiments/control.py                      control.{json,md} (Section 6.3)
 ==================  ==========================================  =======================================
 
 Leave-subject-out runs first so that the two others take the records of the methods that need
@@ -99,13 +100,19 @@ class Script:
         return self.out_dir(results, labels) / "evaluation.json"
 
 
-APPLICATIONS = ("editing", "filtering")
-"""Script kinds of the paper's Section 6 (``experiments/editing.py``, ``filtering.py``): their
-JSON and markdown tables sit in the results folder (``editing.json`` / ``editing.md`` ...)."""
+APPLICATIONS = ("editing", "filtering", "control")
+"""Script kinds of the paper's Section 6 (``experiments/editing.py``, ``filtering.py``,
+``control.py``): their JSON and markdown tables sit in the results folder (``editing.json`` /
+``editing.md`` ...)."""
 QUICK_APPLICATION_ARGS = {
     "editing": ["--trials", "OpenSimGait2354_Walk/subject01/walk1", "--edits", "mu0.2", "--no-synthetic"],
     "filtering": ["--trials", "OpenSimGait2354_Walk/subject01/walk1", "--no-synthetic"],
+    "control": ["--trials", "OpenSimGait2354_Walk/subject01/walk1", "--reduced", "--variants", "ddid,offset"],
 }
+FULL_APPLICATION_ARGS = {"control": ["--reduced"]}
+"""The full run's arguments of an application whose whole sweep does not fit the time budget:
+SAMCON's nSample sweep is reduced to 100, 500 and 2000 (the whole sweep, ``python
+experiments/control.py --db DB``, takes about half an hour on the 2-core CPU)."""
 
 
 SCRIPTS: tuple[Script, ...] = (
@@ -118,6 +125,7 @@ SCRIPTS: tuple[Script, ...] = (
     Script("sensitivity", "experiments/eval_sensitivity.py", "sensitivity"),
     Script("editing", "experiments/editing.py", "editing"),
     Script("filtering", "experiments/filtering.py", "filtering"),
+    Script("control", "experiments/control.py", "control"),
 )
 BY_NAME = {s.name: s for s in SCRIPTS}
 
@@ -237,7 +245,7 @@ def quick_trials(db: Path) -> list[str]:
 def script_argv(s: Script, o: Options, trials: list[str] | None) -> list[str]:
     if s.kind in APPLICATIONS:  # the dev walks and the synthetic walk; --quick: one walk
         argv = [sys.executable, str(C.REPO / s.path), "--db", str(o.db), "--results-dir", str(o.results)]
-        return argv + (QUICK_APPLICATION_ARGS[s.kind] if o.quick else [])
+        return argv + (QUICK_APPLICATION_ARGS[s.kind] if o.quick else FULL_APPLICATION_ARGS.get(s.kind, []))
     argv = [sys.executable, str(C.REPO / s.path), "--db", str(o.db), "--out", str(s.out_dir(o.results, o.labels))]
     if s.kind == "heavy":
         return argv

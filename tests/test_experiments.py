@@ -208,7 +208,7 @@ def test_failed_script_is_reported_and_the_others_run(tmp_path, monkeypatch, cap
     assert "**failed: leave_trial_out**" in text
     assert "### leave_trial_out: exit status 3" in text and "Traceback: boom in the solver" in text
     assert "| leave_trial_out | failed |" in text
-    for name in ("leave_subject_out", "leave_category_out", "heavy_object", "sensitivity", "editing", "filtering"):
+    for name in ("leave_subject_out", "leave_category_out", "heavy_object", "sensitivity", "editing", "filtering", "control"):
         assert f"| {name} | ok |" in text
         assert RA.BY_NAME[name].json_path(res).is_file()
     assert "[editing.json](editing.json); 2 run(s), 1 failed: a/b/d moon: InputError: x" in text
@@ -221,7 +221,7 @@ def test_failed_script_is_reported_and_the_others_run(tmp_path, monkeypatch, cap
     rc = RA.main(["--db", str(db), "--results-dir", str(res), "--resume"])
     assert rc == 0
     out = capsys.readouterr().out
-    assert out.count("not rerun (--resume)") == 6 and "== leave_trial_out: ok" in out
+    assert out.count("not rerun (--resume)") == 7 and "== leave_trial_out: ok" in out
     text = (res / "REPORT.md").read_text()
     assert "| leave_subject_out | resumed |" in text and "| leave_trial_out | ok |" in text and "Failures" not in text
 

@@ -38,7 +38,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ddid_jax.control.samcon import Reference, SamconConfig, SamconResult, _features, _rotation_angle, replay, samcon
+from ddid_jax.control.samcon import Reference, SamconConfig, check_finite_frames, SamconResult, _features, _rotation_angle, replay, samcon
 from ddid_jax.control.sim import SimBody, SimConfig, resting_point_heights, simulation_body
 from ddid_jax.errors import InputError
 
@@ -127,11 +127,8 @@ def control_trial(
     contact = tr.contact
     if contact is None:
         contact = np.asarray(labels_from_kinematics(tr.model, tr.q, tr.qd, tr.fps), bool)
-    for name, a in (("q", tr.q), ("qd", tr.qd)):
-        bad = ~np.isfinite(np.asarray(a, float)).all(axis=1)
-        if bad.any():
-            raise InputError(f"{trial}: the reference's {name} has {int(bad.sum())} frame(s) with NaN or infinite values "
-                             f"(first at frame {int(np.argmax(bad))}); fill or trim them before tracking")
+    for name, a in (("q", tr.q), ("qd", tr.qd)):  # before the solve of the feed-forward torques
+        check_finite_frames(name, a, f"{trial}: the reference's")
     floor = resting_floor(tr, contact)
     heights = resting_point_heights(tr.model, tr.q, contact, floor)
     q = np.asarray(tr.q, float)

@@ -59,7 +59,7 @@ from mujoco import rollout as mj_rollout
 from ddid_jax.control.sim import SimBody
 from ddid_jax.errors import InputError
 
-__all__ = ["Reference", "SamconConfig", "SamconResult", "samcon", "window_cost", "replay", "Rollouts"]
+__all__ = ["check_finite_frames", "Reference", "SamconConfig", "SamconResult", "samcon", "window_cost", "replay", "Rollouts"]
 
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
@@ -101,6 +101,15 @@ class SamconConfig:
         return self
 
 
+def check_finite_frames(name: str, a: np.ndarray, what: str = "the reference's") -> None:
+    """One error line naming how many frames (rows) of ``a`` hold NaN or infinite values."""
+    a = np.asarray(a, np.float64)
+    bad = ~np.isfinite(a).reshape(a.shape[0], -1).all(axis=1)
+    if bad.any():
+        raise InputError(f"{what} {name} has {int(bad.sum())} frame(s) with NaN or infinite values "
+                         f"(first at frame {int(np.argmax(bad))}); fill or trim them before tracking")
+
+
 @dataclasses.dataclass(frozen=True)
 class Reference:
     """What SAMCON tracks: coordinates at frame times and a feed-forward torque track.
@@ -128,10 +137,7 @@ class Reference:
         if ff.shape != (t.size, na):
             raise InputError(f"the feed-forward torques must be ({t.size}, {na}) (the actuated coordinates), got {ff.shape}")
         for name, a in (("time", t), ("q", q), ("qd", qd), ("feed-forward torques", ff)):
-            bad = ~np.isfinite(a).reshape(a.shape[0], -1).all(axis=1)
-            if bad.any():
-                raise InputError(f"the reference's {name} has {int(bad.sum())} frame(s) with NaN or infinite values "
-                                 f"(first at frame {int(np.argmax(bad))}); fill or trim them before tracking")
+            check_finite_frames(name, a)
         if np.any(np.diff(t) <= 0):
             raise InputError("the reference's frame times must increase")
         return Reference(t, q, qd, ff)

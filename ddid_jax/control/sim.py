@@ -192,33 +192,17 @@ def resting_point_heights(
     centimetre or more above or below the floor where the real foot stood (marker placement, the
     model's foot, soft tissue): fitting the foot spheres to it keeps the simulated stance foot at
     the reference's pitch."""
+    from ddid_jax.contact import _point_kinematics_sequence
+
     q = np.asarray(q, float)
     c = np.asarray(contact, bool)
-    feet = model.feet
-    pts = _contact_point_positions(model, q)  # (T, 2, M, 3)
+    pts, _ = _point_kinematics_sequence(model, q, np.zeros_like(q))  # (T, 2, M, 3), host MuJoCo; cached per clip
     out = np.zeros((2, pts.shape[2]))
     for side in range(2):
         on = c[:, side]
         if on.any():
             h = pts[on, side, :, model.up_axis] - float(floor_height)
             out[side] = np.clip(np.percentile(h, percentile, axis=0), *limits)
-    return out[:, : len(feet[0].contact_points)]
-
-
-def _contact_point_positions(model: BodyModel, q: np.ndarray) -> np.ndarray:
-    """(T, 2, M, 3) world positions of each foot's contact points (host MuJoCo kinematics)."""
-    m = model.mj_model
-    d = mujoco.MjData(m)
-    qpos = model.cmap.host_qpos(q)
-    feet = model.feet
-    M = max(len(f.contact_points) for f in feet)
-    out = np.full((q.shape[0], 2, M, 3), np.nan)
-    for t in range(q.shape[0]):
-        d.qpos[:] = qpos[t]
-        mujoco.mj_kinematics(m, d)
-        for side, f in enumerate(feet):
-            for k, (bid, p) in enumerate(f.contact_points):
-                out[t, side, k] = d.xpos[bid] + d.xmat[bid].reshape(3, 3) @ np.asarray(p, float)
     return out
 
 
@@ -272,14 +256,16 @@ def simulation_body(
     notes: list[str] = []
 
     # -- the driving joint of each coordinate: a joint linear in it ---------------------------
+    # the first joint linear in its coordinate drives it, unless a later one is the identity
     drive: dict[str, tuple[str, float, float]] = {}
     for jn in names:
         coord, fn = fn_of[jn]
-        if coord in coords and fn.coeffs.shape[0] == 1 and np.all(fn.coeffs[0, 2:] == 0.0) and fn.coeffs.shape[1] >= 2:
-            a = float(fn.coeffs[0, 1])
-            b = float(fn.coeffs[0, 0] - fn.origins[0] * a)
-            if a != 0.0 and (coord not in drive or (fn.is_identity and not (drive[coord][1] == 1.0 and drive[coord][2] == 0.0))):
-                drive[coord] = (jn, a, b)
+        c0 = fn.coeffs
+        if coord not in coords or c0.shape[0] != 1 or c0.shape[1] < 2 or np.any(c0[0, 2:] != 0.0) or c0[0, 1] == 0.0:
+            continue
+        a = float(c0[0, 1])
+        if coord not in drive or (fn.is_identity and drive[coord][1:] != (1.0, 0.0)):
+            drive[coord] = (jn, a, float(c0[0, 0] - fn.origins[0] * a))
     missing = [n for n in coords if n not in drive]
     if missing:
         raise ModelError(

@@ -19,11 +19,10 @@ __all__ = ["write_control_video"]
 
 def _foot_centres(c: ControlResult) -> np.ndarray:
     """(K, 2, 3) the mean of each foot's contact points in the world, per reference frame."""
-    from ddid_jax.contact import contact_points_world
-    import jax
+    from ddid_jax.contact import _point_kinematics_sequence
 
-    pts = jax.vmap(lambda q: contact_points_world(c.sim.model, q))(np.asarray(c.frame_q))
-    return np.asarray(pts).mean(axis=2)
+    q = np.asarray(c.frame_q, float)
+    return _point_kinematics_sequence(c.sim.model, q, np.zeros_like(q))[0].mean(axis=2)
 
 
 def write_control_video(path: str | os.PathLike, c: ControlResult, *, width: int = 480, height: int = 400) -> Path:

@@ -50,7 +50,7 @@ from jaxtyping import Bool, Float
 
 from ddid_jax.contact import FloorEstimate
 from ddid_jax.errors import InputError
-from ddid_jax.evaluation.metrics import score_trial
+from ddid_jax.evaluation.metrics import COVERAGE_LEVELS, band_coverage, body_weight, score_trial
 from ddid_jax.evaluation.protocols import (
     METHODS,
     STATUS_OK,
@@ -537,6 +537,9 @@ def solve(
         The :class:`Estimate`: ``force`` (T, 2, 3) N, ``cop`` (T, 2, 3) m, ``free_moment``
         (T, 2) N m per foot (right, left), ``torques`` (T, na) on ``coordinate_names``,
         ``root_residual`` (T, nr), ``failed_frames`` / ``status`` per frame, ``timings``.
+        The data-driven methods also give posterior standard deviations of each: ``force_std``,
+        ``cop_std``, ``free_moment_std``, ``torque_std`` (the Laplace approximation at the MAP,
+        calibrated on the dev data: :mod:`ddid_jax.solver.uncertainty`); None for the others.
         The first solve of a model compiles (tens of seconds on a CPU).
 
     Raises:
@@ -626,8 +629,11 @@ def score(estimate: Estimate, trial: Trial) -> dict[str, Any]:
         ``root_residual_pct_bw``, ``friction_violation_frac``, ``seconds_per_frame`` (NaN where
         no frame qualifies), plus ``root_residual_support_pct_bw``, ``tau_rmse_per_joint``
         ``{coordinate: N m/kg}``, ``frames``, ``scored_frames``, ``scored_foot_frames`` and
-        ``compile_s`` (:func:`ddid_jax.evaluation.metrics.score_trial`). Scored foot-frames:
-        measured by a plate; the torque ground truth is that of :func:`ground_truth`.
+        ``compile_s`` (:func:`ddid_jax.evaluation.metrics.score_trial`); for an estimate with
+        posterior bands (``ddid``) also ``coverage_68`` and ``coverage_95``, the fraction of
+        measured values inside its 68 % and 95 % intervals per kind
+        (:func:`ddid_jax.evaluation.metrics.band_coverage`). Scored foot-frames: measured by a
+        plate; the torque ground truth is that of :func:`ground_truth`.
 
     Raises:
         InputError: the trial has no measured contact, or the estimate is of another clip or
@@ -642,8 +648,14 @@ def score(estimate: Estimate, trial: Trial) -> dict[str, Any]:
     if estimate.coordinate_names and tuple(estimate.coordinate_names) != names:
         raise InputError(f"the estimate's torques are not on the actuated coordinates of trial {trial.name!r}'s model")
     truth = _ground_truth(trial.record, trial.model)
-    return score_trial(
+    out = score_trial(
         estimate.chi, estimate.tau, truth.chi, truth.tau, truth.mask, trial.mass_kg, trial.model,
         estimate.root_residual, float(estimate.timings.get("solve_s", math.nan)),
         compile_seconds=estimate.timings.get("compile_s"),
     )
+    if estimate.chi_std is not None:
+        bw = body_weight(trial.mass_kg, trial.model.gravity)
+        for key, z in COVERAGE_LEVELS.items():
+            out[key] = band_coverage(estimate.chi, estimate.chi_std, truth.chi, truth.mask, None, bw, z,
+                                     tau_est=estimate.tau, tau_std=estimate.tau_std, tau_gt=truth.tau)
+    return out

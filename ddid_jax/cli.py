@@ -233,6 +233,10 @@ def _solve_result_file(path: Path, out, meta: dict, trial) -> None:
             f["scored_mask"] = truth.mask
         if est.stage1_failed is not None:
             f["stage1_failed"] = est.stage1_failed
+        if est.chi_std is not None:  # the posterior bands (ddid_jax.solver.uncertainty)
+            f["chi_std"] = est.chi_std
+            if est.tau_std is not None:
+                f["tau_std"] = est.tau_std
         for k, v in est.arrays.items():  # method-specific outputs (spacetime: its optimised motion)
             f[k] = v
         g = f.create_group("metrics")
@@ -241,7 +245,7 @@ def _solve_result_file(path: Path, out, meta: dict, trial) -> None:
                 g.attrs[k] = scalar(v)
             elif isinstance(v, (str, bool)):  # text, and "scored"
                 g.attrs[k] = v
-            elif k == "tau_rmse_per_joint":
+            elif k == "tau_rmse_per_joint" or (k.startswith("coverage_") or k == "band_calibration") and isinstance(v, dict):
                 gj = g.create_group(k)
                 gj.attrs.update({j: scalar(x) for j, x in v.items()})
             elif k == "breakdown_s":

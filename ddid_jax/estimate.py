@@ -345,6 +345,11 @@ def write_result(path: PathLike, result: EstimateResult) -> Path:
         f["free_moment"] = est.free_moment
         f["chi"] = est.chi
         f["tau"] = est.tau
+        if est.chi_std is not None:  # the posterior bands (ddid_jax.solver.uncertainty)
+            f["chi_std"] = est.chi_std
+            f["force_std"], f["cop_std"], f["free_moment_std"] = est.force_std, est.cop_std, est.free_moment_std
+            if est.tau_std is not None:
+                f["tau_std"] = est.tau_std
         f["actuated_names"] = np.array(list(est.coordinate_names), dtype=h5py.string_dtype())
         f["root_residual"] = est.root_residual
         f["contact"] = result.contact
@@ -358,7 +363,7 @@ def write_result(path: PathLike, result: EstimateResult) -> Path:
                 continue
             if isinstance(v, (int, float)):
                 g.attrs[k] = float(v)
-            elif k == "tau_rmse_per_joint":
+            elif k == "tau_rmse_per_joint" or k.startswith("coverage_"):
                 g.create_group(k).attrs.update({j: float("nan") if x is None else float(x) for j, x in v.items()})
 
     atomic_write(p, fill)

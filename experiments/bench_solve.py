@@ -13,7 +13,14 @@ trial with its ground-truth contact labels, and times :func:`ddid_jax.solver.sol
 * ``solve_s``: the median wall time of ``--repeats`` further calls (default 3);
 * ``speedup_vs_paper``: ``paper_s / solve_s``, the paper's 5 minutes for its fastest sequence
   (Sec. 7) against this solve;
-* ``breakdown_s``: the medians of ``SolveResult.seconds`` (``prior_s``, ``setup_s``, ``solve_s``).
+* ``breakdown_s``: the medians of ``SolveResult.seconds`` (``prior_s``, ``setup_s``, ``solve_s``,
+  ``bands_s``);
+* ``first_result_s``: from the start of this process (before JAX is imported) to the first
+  solve's result: imports, the database's prior features, tracing or loading the compiled
+  programs, and the solve;
+* ``solve_no_bands_s`` and ``bands_cost``: the median of as many calls without the posterior
+  bands (``solve_clip(..., bands=False)``, interleaved with the others), and what the bands add,
+  ``solve_s / solve_no_bands_s - 1``.
 
 The persistent compilation cache is off here (``DDID_JAX_CACHE=off`` unless set), so that
 ``compile_s`` is a real compilation.
@@ -23,13 +30,16 @@ The issue's bar on the 2-core CPU: ``solve_s <= 2``, ``compile_s <= 60``.
 
 from __future__ import annotations
 
+import time
+
+_T0 = time.perf_counter()  # first_result_s counts from here: imports included
+
 import argparse
 import dataclasses
 import json
 import os
 import platform
 import statistics
-import time
 from pathlib import Path
 
 # the compile time is part of what is measured: no persistent compilation cache here
@@ -59,7 +69,7 @@ class Config:
     trial: str = "Arnold2013_Walk/subject02/walk3"
     start: int = 0
     frames: int = 200
-    repeats: int = 3
+    repeats: int = 5
     method: str = "ddid"
 
 
@@ -85,22 +95,27 @@ def run(cfg: Config) -> dict:
     say(f"prior features of {len(pdb.trials)} trials in {build_s:.1f} s; {prior.n_rows} rows leave-subject-out; "
         f"clip {cfg.trial} frames {cfg.start}..{cfg.start + n - 1}")
 
-    def solve():
+    def solve(bands: bool = True):
         t = time.perf_counter()
-        res = solve_clip(model, *clip, prior, height_m=subject.height_m, method=cfg.method)
+        res = solve_clip(model, *clip, prior, height_m=subject.height_m, method=cfg.method, bands=bands)
         jax.block_until_ready(res.chi)  # host arrays already; kept for clarity
         return time.perf_counter() - t, res
 
     with compile_timer() as compiled:
         first_s, res = solve()
+    first_result_s = time.perf_counter() - _T0
     say(f"first call {first_s:.1f} s (JAX compile events {compiled['s']:.1f} s), stage 2 {res.stage2_result}")
-    walls, parts = [], []
+    solve(bands=False)  # its own first call (the program without the bands' part)
+    walls, parts, plain = [], [], []
     for i in range(cfg.repeats):
         w, res = solve()
         walls.append(w)
         parts.append(res.seconds)
-        say(f"call {i + 1}: {w:.3f} s " + ", ".join(f"{k} {v:.3f}" for k, v in res.seconds.items()))
+        plain.append(solve(bands=False)[0])
+        say(f"call {i + 1}: {w:.3f} s " + ", ".join(f"{k} {v:.3f}" for k, v in res.seconds.items())
+            + f"; without bands {plain[-1]:.3f} s")
     solve_s = statistics.median(walls)
+    plain_s = statistics.median(plain)
     out = {
         "clip_frames": int(n),
         "compile_s": float(first_s - solve_s),
@@ -108,6 +123,9 @@ def run(cfg: Config) -> dict:
         "paper_s": PAPER_S,
         "speedup_vs_paper": float(PAPER_S / solve_s),
         "first_call_s": float(first_s),
+        "first_result_s": float(first_result_s),
+        "solve_no_bands_s": float(plain_s),
+        "bands_cost": float(solve_s / plain_s - 1.0),
         "jax_compile_events_s": float(compiled["s"]),
         "solve_runs_s": [float(w) for w in walls],
         "breakdown_s": {k: float(statistics.median(p[k] for p in parts)) for k in parts[0]},
@@ -118,6 +136,7 @@ def run(cfg: Config) -> dict:
         "method": cfg.method,
         "prior_rows": int(prior.n_rows),
         "prior_build_s": float(build_s),
+        "compilation_cache": jax.config.jax_compilation_cache_dir or "off",
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "jax_backend": jax.default_backend()},
     }
     return out
@@ -137,7 +156,8 @@ def main(argv=None) -> int:
     say(
         f"{out['clip_frames']} frames: compile {out['compile_s']:.1f} s, solve {out['solve_s']:.3f} s "
         f"(prior {out['breakdown_s'].get('prior_s', float('nan')):.3f} s, stages {out['breakdown_s'].get('solve_s', float('nan')):.3f} s), "
-        f"{out['speedup_vs_paper']:.2f}x faster than the paper's {PAPER_S:.0f} s"
+        f"{out['speedup_vs_paper']:.2f}x faster than the paper's {PAPER_S:.0f} s; without bands {out['solve_no_bands_s']:.3f} s "
+        f"(bands add {100 * out['bands_cost']:.1f} %); first result {out['first_result_s']:.1f} s after the process started"
     )
     cfg.json.write_text(json.dumps(out, indent=1))
     say(f"wrote {cfg.json}")

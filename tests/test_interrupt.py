@@ -199,6 +199,21 @@ def test_evaluate_killed_and_resumed(synthetic_db, tmp_path):
     assert a["complete"] and b["complete"]
     diff = _differences(_strip(a), _strip(b))
     assert not diff, "\n".join(diff[:20])
+    # issue 18's keys: ddid's band coverage; every method's contact agreement with the plates
+    solved = [r for r in b["methods"]["ddid"]["per_trial"].values() if "error" not in r and r.get("scored", True)]
+    assert solved
+    for rec in solved:
+        for key in ("coverage_68", "coverage_95"):
+            assert {"vertical_force", "horizontal_force", "cop"} <= set(rec[key]), rec.get(key)
+        lo, hi = rec["coverage_68"]["vertical_force"], rec["coverage_95"]["vertical_force"]
+        assert 0.0 <= lo <= hi <= 1.0
+    for method in ("ddid", "ko-badler"):
+        for rec in b["methods"][method]["per_trial"].values():
+            if "error" in rec:
+                continue
+            assert rec["contact_agreement"] == rec["label_agreement"] and 0.0 <= rec["contact_agreement"] <= 1.0
+    assert all("coverage_68" not in r for r in b["methods"]["ko-badler"]["per_trial"].values())
+    assert set(b["methods"]["ddid"]["overall"]["coverage_95"]) >= {"vertical_force", "horizontal_force", "cop"}
 
 
 def test_resume_of_another_evaluation_is_refused(synthetic_db, tmp_path, capsys):

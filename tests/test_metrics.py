@@ -206,3 +206,37 @@ def test_external_coronal_moment_adduction_positive_both_sides():
         # the COP lateral of the hip: abduction, negative
         chi[0, :, 3], chi[0, :, 4] = 2 * hip[0, :, 0], 2 * hip[0, :, 2]
         assert np.all(external_coronal_moment(chi, hip, np.array([[c, s]]), np.zeros(2)) < 0)
+
+
+def test_band_coverage_counts_each_component_of_the_loaded_scored_feet():
+    T = 4
+    gt = np.zeros((T, 2, 6))
+    gt[:, 0, 1] = 600.0  # right foot loaded on the plate
+    est = gt.copy()
+    sd = np.zeros((T, 2, 6))
+    sd[:, 0] = [10.0, 10.0, 10.0, 0.01, 0.01, 1.0]
+    # vertical errors of 0.5, 1.5, 2.5, 5 standard deviations; fx inside, fz outside; COP x inside
+    est[:, 0, 1] += np.array([0.5, 1.5, 2.5, 5.0]) * 10.0
+    est[:, 0, 2] += 30.0
+    est[:, 0, 4] += 0.05
+    mask = np.ones((T, 2), bool)
+    mask[3] = False  # frame 3 not scored
+    loaded = np.zeros((T, 2), bool)
+    loaded[:, 0] = True
+    c68 = M.band_coverage(est, sd, gt, mask, loaded, 700.0, M.COVERAGE_LEVELS["coverage_68"])
+    c95 = M.band_coverage(est, sd, gt, mask, loaded, 700.0, M.COVERAGE_LEVELS["coverage_95"])
+    assert c68["vertical_force"] == pytest.approx(1 / 3) and c95["vertical_force"] == pytest.approx(2 / 3)
+    assert c95["horizontal_force"] == 0.5 and c95["cop"] == 0.5 and c95["free_moment"] == 1.0
+    assert M.band_coverage(est, sd, gt, mask, None, 700.0, 1.0) == c68  # loaded from the bands
+    n = M.band_coverage(est, sd, gt, mask, loaded, 700.0, 1.0, counts=True)
+    assert n == {"vertical_force": 3, "horizontal_force": 6, "cop": 6, "free_moment": 3}
+    # torques: only the entries whose band is above 0 count, on frames where both feet are scored
+    tau_gt = np.zeros((T, 2))
+    tau_est = np.array([[0.5, 1e-9], [3.0, 0.0], [0.1, 0.0], [9.0, 0.0]])
+    tau_sd = np.array([[1.0, 0.0]] * T)
+    got = M.band_coverage(est, sd, gt, mask, loaded, 700.0, 1.96, tau_est=tau_est, tau_std=tau_sd, tau_gt=tau_gt)
+    assert got["torque"] == pytest.approx(2 / 3)
+    empty = M.band_coverage(est, sd, gt, np.zeros((T, 2), bool), loaded, 700.0, 1.0)
+    assert all(math.isnan(v) for v in empty.values())
+    with pytest.raises(InputError):
+        M.band_coverage(est, sd[:2], gt, mask, loaded, 700.0, 1.0)

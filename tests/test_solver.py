@@ -704,3 +704,90 @@ def test_stitch_takes_each_frame_from_its_most_interior_window():
     assert margin[solve_mod.WINDOW_OVERLAP // 2 : n - solve_mod.WINDOW_OVERLAP // 2].min() >= solve_mod.WINDOW_OVERLAP // 2 - 1
     assert res.stage2_result == "nonlinear_max_steps_reached" and res.stage2_steps == 4 + len(starts) - 1
     assert res.seconds == {"prior_s": float(len(starts)), "solve_s": 2.0 * len(starts)}
+
+
+# ------------------------------------------------------------------------------------------------
+# Posterior bands: selected inversion and the Laplace approximation against dense algebra
+# ------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("n_frames,n,bandwidth", BANDED_CASES)
+def test_banded_inverse_blocks_equal_the_dense_inverse(n_frames, n, bandwidth):
+    from ddid_jax.solver.banded import banded_inverse_blocks
+
+    blocks, _, dense_n, _ = banded_case(n_frames, n, bandwidth)
+    blocks = blocks.copy()
+    blocks[:, 0] += 0.1 * np.eye(n)
+    inv = np.linalg.inv(dense_n + 0.1 * np.eye(n_frames * n))
+    got = np.asarray(jax.jit(banded_inverse_blocks)(jnp.asarray(blocks)))
+    for t in range(n_frames):
+        np.testing.assert_allclose(got[t], inv[t * n:(t + 1) * n, t * n:(t + 1) * n], rtol=0,
+                                   atol=LINALG_TOL * max(1.0, np.abs(inv).max()))
+
+
+@pytest.mark.parametrize("n_frames,n,nb,bandwidth", [(7, 5, 2, 2), (6, 4, 1, 1), (5, 3, 3, 2)])
+def test_schur_inverse_blocks_equal_the_dense_inverse(n_frames, n, nb, bandwidth):
+    """Frame-local columns eliminated first: every entry of each diagonal block, the local
+    columns' rows and the coupling between the two included."""
+    from ddid_jax.solver.banded import schur_inverse_blocks
+
+    rng = np.random.default_rng(10 + n_frames + n + nb)
+    blocks = np.zeros((n_frames, bandwidth + 1, n, n))
+    for t in range(n_frames):
+        for d in range(bandwidth + 1):
+            if t + d < n_frames:
+                m = rng.normal(size=(n, n))
+                if d == 0:
+                    blocks[t, 0] = m @ m.T + n * np.eye(n)
+                else:
+                    blocks[t, d, :nb, :nb] = 0.3 * m[:nb, :nb]
+    inv = np.linalg.inv(banded_to_dense(blocks))
+    got = np.asarray(jax.jit(schur_inverse_blocks, static_argnums=1)(jnp.asarray(blocks), nb))
+    for t in range(n_frames):
+        np.testing.assert_allclose(got[t], inv[t * n:(t + 1) * n, t * n:(t + 1) * n], rtol=0, atol=LINALG_TOL)
+
+
+def test_laplace_bands_equal_the_dense_laplace_approximation():
+    """``laplace_blocks`` + ``output_std`` on a banded residual against the dense
+    ``(J^T J)^-1`` pushed through a nonlinear per-frame output by its dense Jacobian."""
+    from ddid_jax.solver.uncertainty import laplace_blocks, output_std
+
+    n_frames, n, bandwidth = 7, 3, 2
+    res, y0 = banded_problem(n_frames, n, bandwidth)
+    weights = jnp.asarray(np.random.default_rng(3).normal(size=(n_frames, n)))
+
+    def out(yt, w):
+        return jnp.stack([jnp.sin(yt).sum(), (yt ** 2) @ w, yt[0] * yt[1]])
+
+    cov = jax.jit(lambda y: laplace_blocks(res, y, None, bandwidth=bandwidth))(y0)
+    std = np.asarray(output_std(out, y0, weights, cov))
+    jac, _ = dense_normal(res, y0)
+    full = np.linalg.inv(np.asarray(jac))
+    g = np.zeros((n_frames * 3, n_frames * n))
+    for t in range(n_frames):
+        g[3 * t:3 * t + 3, n * t:n * t + n] = np.asarray(jax.jacfwd(out)(y0[t], weights[t]))
+    ref = np.sqrt(np.diag(g @ full @ g.T)).reshape(n_frames, 3)
+    np.testing.assert_allclose(std, ref, rtol=1e-9, atol=0)
+
+
+def test_residual_scale_and_calibration():
+    from ddid_jax.solver.uncertainty import BAND_KINDS, band_calibration, calibrate, residual_scale
+
+    e = np.r_[np.zeros(10), np.full(10, 4.0)]
+    s = residual_scale(e, fps=10.0, half_width_s=0.2)  # +-2 frames
+    np.testing.assert_allclose(s[[0, 5, 15, 19]], [0.0, 0.0, 2.0, 2.0])
+    np.testing.assert_allclose(s[10], np.sqrt(3 * 4.0 / 5))
+    factors = band_calibration()
+    assert set(factors) == set(BAND_KINDS) and all(f > 0 for f in factors.values())
+    chi, tau = calibrate(np.ones((2, 2, 6)), np.ones((2, 3)), {"vertical_force": 2.0, "cop": 3.0})
+    np.testing.assert_array_equal(chi[0, 0], [1, 2, 1, 3, 3, 1])
+    np.testing.assert_array_equal(tau, 1.0)
+
+
+@synthetic
+def test_solve_clip_bands_are_finite_and_zero_on_the_swing_foot(stance, solved):
+    res = solved["prior_consistent"]
+    assert res.chi_std.shape == res.chi.shape and res.tau_std.shape == res.tau.shape
+    assert np.all(np.isfinite(res.chi_std)) and np.all(np.isfinite(res.tau_std))
+    assert np.all(res.chi_std >= 0) and np.all(res.tau_std >= 0)
+    assert np.all(res.chi_std[:, 1] == 0.0)  # the labels leave the left foot unloaded
+    assert res.frame_energy.shape == (res.chi.shape[0],) and np.all(res.frame_energy >= 0)
+    assert "bands_s" in res.seconds and set(res.band_calibration) >= {"vertical_force", "cop"}

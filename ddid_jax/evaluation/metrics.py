@@ -54,6 +54,9 @@ from ddid_jax.errors import InputError
 from ddid_jax.constants import STANDARD_GRAVITY
 
 __all__ = [
+    "COVERAGE_KINDS",
+    "COVERAGE_LEVELS",
+    "band_coverage",
     "external_coronal_moment",
     "COP_MIN_LOAD_BW",
     "FRICTION_MU",
@@ -376,6 +379,73 @@ def seconds_per_frame(solve_seconds: float, n_frames: int) -> float:
     if int(n_frames) <= 0:
         raise InputError(f"n_frames must be positive, got {n_frames}")
     return float(solve_seconds) / int(n_frames)
+
+
+COVERAGE_LEVELS: dict[str, float] = {"coverage_68": 0.9944578832097535, "coverage_95": 1.959963984540054}
+"""The central intervals scored by :func:`band_coverage`: ``mean +- z std``, with ``z`` the
+standard normal quantiles of a 68.27 % and a 95 % two-sided interval."""
+
+COVERAGE_KINDS: tuple[str, ...] = ("vertical_force", "horizontal_force", "cop", "free_moment", "torque")
+"""The kinds :func:`band_coverage` scores (``torque`` only with the torques' bands)."""
+
+
+def band_coverage(
+    chi_est: Float[np.ndarray, "T 2 6"],
+    chi_std: Float[np.ndarray, "T 2 6"],
+    chi_gt: Float[np.ndarray, "T 2 6"],
+    mask: Bool[np.ndarray, "T 2"],
+    loaded: Bool[np.ndarray, "T 2"] | None,
+    body_weight_n: float,
+    z: float,
+    *,
+    tau_est: Float[np.ndarray, "T na"] | None = None,
+    tau_std: Float[np.ndarray, "T na"] | None = None,
+    tau_gt: Float[np.ndarray, "T na"] | None = None,
+    cop_min_load_bw: float = COP_MIN_LOAD_BW,
+    counts: bool = False,
+) -> dict[str, float] | dict[str, int]:
+    """Fraction of measured values inside the estimate's interval ``est +- z std``, per kind
+    (with ``counts``: how many values each fraction is over, for pooling over trials).
+
+    Counted over the scored foot-frames (``mask``) that the estimate loads (``loaded``: its
+    contact labels; an unloaded foot's zero force is a label, not an estimate with a spread;
+    None: the feet whose force bands are above 0),
+    each component on its own: ``vertical_force`` fy; ``horizontal_force`` fx and fz;
+    ``cop`` cop_x and cop_z where the plate also carries more than ``cop_min_load_bw`` BW (as
+    :func:`cop_err_cm`); ``free_moment`` tau_y; and, given the torques and their bands,
+    ``torque`` every joint torque the contact reaches (its band above 0) on the frames where
+    both feet are scored. NaN for a kind
+    with nothing to count.
+    """
+    e, g, sd = _chi(chi_est, "chi_est"), _chi(chi_gt, "chi_gt"), _chi(chi_std, "chi_std")
+    if not (e.shape == g.shape == sd.shape):
+        raise InputError(f"chi_est {e.shape}, chi_std {sd.shape} and chi_gt {g.shape} differ in shape")
+    T = e.shape[0]
+    if loaded is None:
+        loaded = (sd[..., FORCE] > 0).any(axis=-1)
+    m = _mask(mask, T) & _mask(loaded, T, "loaded")
+    inside = np.abs(e - g) <= z * sd  # (T, 2, 6)
+    cop_m = m & (g[..., UP] > cop_min_load_bw * _positive(body_weight_n, "body_weight_n"))
+
+    def frac(x: np.ndarray) -> float:
+        if counts:
+            return int(x.size)
+        return float(np.mean(x)) if x.size else _NAN
+
+    out = {
+        "vertical_force": frac(inside[..., UP][m]),
+        "horizontal_force": frac(inside[..., [0, 2]][m]),
+        "cop": frac(inside[..., 3:5][cop_m]),
+        "free_moment": frac(inside[..., FREE_MOMENT][m]),
+    }
+    if tau_est is not None and tau_std is not None and tau_gt is not None:
+        te, tg = _pair(tau_est, tau_gt, ("tau_est", "tau_gt"))
+        ts = np.asarray(tau_std, np.float64)
+        fm = _mask(mask, T).all(axis=1)
+        # torques the contact reaches (a band above 0; the others follow from the kinematics alone)
+        reached = ts > 0
+        out["torque"] = frac((np.abs(te - tg) <= z * ts)[fm & reached.any(axis=1)][reached[fm & reached.any(axis=1)]])
+    return out
 
 
 # ------------------------------------------------------------------------------------------------

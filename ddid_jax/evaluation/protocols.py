@@ -64,7 +64,9 @@ import numpy as np
 from ddid_jax.dynamics.mjx_engine import FootWrench
 from ddid_jax.dynamics.wrench import chi_to_wrench
 from ddid_jax.errors import InputError
-from ddid_jax.evaluation.metrics import MEDIAN_KEYS, METRIC_KEYS, root_force_rows, score_trial
+from ddid_jax.evaluation.metrics import (
+    COVERAGE_KINDS, COVERAGE_LEVELS, MEDIAN_KEYS, METRIC_KEYS, band_coverage, body_weight, root_force_rows, score_trial,
+)
 from ddid_jax.evaluation.plausibility import check_estimate
 from ddid_jax.io.database import MotionDatabase
 from ddid_jax.io.records import FEET, SubjectRecord, TrialRecord
@@ -160,6 +162,11 @@ class Estimate:
             method reports nothing per frame (every frame is then ``"ok"``).
         timings: ``compile_s`` (JAX tracing + compilation inside the solve), ``solve_s`` (the
             rest of the wall time), ``wall_s``, ``seconds_per_frame`` (``solve_s / T``).
+        chi_std: (T, 2, 6) posterior standard deviations of ``chi`` (the Laplace approximation
+            of the data-driven solve, calibrated: :mod:`ddid_jax.solver.uncertainty`; 0 on a
+            foot the labels leave unloaded), or None for a method without bands; read as
+            :attr:`force_std`, :attr:`cop_std`, :attr:`free_moment_std`.
+        tau_std: (T, na) posterior standard deviations of ``tau`` (:attr:`torque_std`), or None.
     """
 
     chi: np.ndarray  # (T, 2, 6)
@@ -174,6 +181,33 @@ class Estimate:
     status: np.ndarray | None = None
     timings: dict[str, float] = dataclasses.field(default_factory=dict)
     failure_reasons: tuple[str, ...] = ()  # one sentence per failed plausibility check
+    chi_std: np.ndarray | None = None  # (T, 2, 6) posterior standard deviations of chi
+    tau_std: np.ndarray | None = None  # (T, na) posterior standard deviations of tau
+
+    @property
+    def force_std(self) -> np.ndarray | None:
+        """(T, 2, 3) standard deviation of each force component, N (None: no bands)."""
+        return None if self.chi_std is None else np.asarray(self.chi_std)[..., 0:3]
+
+    @property
+    def cop_std(self) -> np.ndarray | None:
+        """(T, 2, 3) standard deviation of the COP's floor-plane coordinates (x, z; 0 for the
+        height, which is the floor's), m (None: no bands)."""
+        if self.chi_std is None:
+            return None
+        c = np.asarray(self.chi_std)
+        return np.stack([c[..., 3], np.zeros_like(c[..., 3]), c[..., 4]], axis=-1)
+
+    @property
+    def free_moment_std(self) -> np.ndarray | None:
+        """(T, 2) standard deviation of the free moment, N m (None: no bands)."""
+        return None if self.chi_std is None else np.asarray(self.chi_std)[..., 5]
+
+    @property
+    def torque_std(self) -> np.ndarray | None:
+        """(T, na) standard deviation of each joint torque, columns :attr:`coordinate_names`
+        (None: no bands)."""
+        return None if self.tau_std is None else np.asarray(self.tau_std)
 
     @property
     def n_frames(self) -> int:
@@ -222,10 +256,17 @@ class Estimate:
         Keys: ``method``, ``feet``, ``coordinate_names``, ``force`` (T x 2 x 3), ``cop``
         (T x 2 x 3), ``free_moment`` (T x 2), ``torques`` (T x na), ``root_residual`` (T x nr),
         ``failed_frames`` (T), ``status`` (T), ``timings``, ``stats``, and ``arrays`` (the
-        method-specific outputs).
+        method-specific outputs); with bands also ``force_std``, ``cop_std``,
+        ``free_moment_std`` and ``torque_std``, shaped as the values.
         """
         w = self.wrench()
+        bands = {} if self.chi_std is None else {
+            "force_std": self.force_std.tolist(), "cop_std": self.cop_std.tolist(),
+            "free_moment_std": self.free_moment_std.tolist(),
+            "torque_std": None if self.tau_std is None else self.torque_std.tolist(),
+        }
         return _json_safe({
+            **bands,
             "method": self.method,
             "feet": list(FEET),
             "coordinate_names": list(self.coordinate_names),
@@ -268,7 +309,10 @@ def _solve_clip_method(name: str, config=None) -> Callable[[SolveInput], Estimat
             root_residual=np.asarray(res.root_residual),
             stage1_failed=np.asarray(res.stage1_failed, bool),
             status=_solve_clip_status(res),
+            chi_std=res.chi_std,
+            tau_std=res.tau_std,
             stats={
+                "band_calibration": res.band_calibration,
                 "stage1_failed_frames": int(np.sum(res.stage1_failed)),
                 "stage1_steps_mean": float(np.mean(res.stage1_steps)),
                 "stage2_result": res.stage2_result,
@@ -800,6 +844,13 @@ class Evaluation:
                                     model, est.root_residual, solve_s)
                 scores.update({f"{k}_all_frames": every[k] for k in ALL_FRAMES_KEYS})
                 scores["excluded_frames"] = truth.exclusions
+                if est.chi_std is not None:
+                    bw = body_weight(subject.mass_kg, model.gravity)
+                    cover = dict(tau_est=est.tau, tau_std=est.tau_std, tau_gt=truth.tau)
+                    for key, z in COVERAGE_LEVELS.items():
+                        scores[key] = band_coverage(est.chi, est.chi_std, truth.chi, truth.mask, labels, bw, z, **cover)
+                    scores["coverage_values"] = band_coverage(est.chi, est.chi_std, truth.chi, truth.mask, labels, bw, 1.0,
+                                                              counts=True, **cover)
         except InputError as exc:
             record.update({k: None for k in METRIC_KEYS})
             record["error"] = str(exc)
@@ -815,6 +866,8 @@ class Evaluation:
             wall_s=wall,
             labels=self.labels if truth is not None else "kinematic",
             label_agreement=None if truth is None else label_agreement(labels, truth.contact, truth.mask),
+            # the contact state the estimate ended with (the labels it was given, for every method so far)
+            contact_agreement=None if truth is None else label_agreement(labels, truth.contact, truth.mask),
             tau_ground_truth=None if truth is None else truth.tau_source,
             prior_rows=None if prior is None else int(prior.n_rows),
             failed_frames=int(np.sum(est.failed_frames)),
@@ -848,6 +901,21 @@ def _means(records: list[dict]) -> dict[str, Any]:
               + ("root_residual_support_pct_bw", "compile_s", "solve_s")):
         vals = [r[k] for r in ok if _finite(r.get(k))]
         out[k] = float(np.mean(vals)) if vals else None
+    for k in ("label_agreement", "contact_agreement"):
+        vals = [r[k] for r in ok if _finite(r.get(k))]
+        if vals:
+            out[k] = float(np.mean(vals))
+    for key in COVERAGE_LEVELS:
+        # pooled over the trials' values (the fraction of all scored foot-frames), not a mean of fractions
+        pooled = {}
+        for kind in COVERAGE_KINDS:
+            got = [(r[key][kind], r["coverage_values"][kind]) for r in ok
+                   if isinstance(r.get(key), dict) and _finite(r[key].get(kind)) and r.get("coverage_values", {}).get(kind)]
+            n = sum(c for _, c in got)
+            if n:
+                pooled[kind] = float(sum(f * c for f, c in got) / n)
+        if pooled:
+            out[key] = pooled
     out["trials"] = len(ok)
     out["failed"] = sum("error" in r for r in records)
     out["not_scored"] = sum("error" not in r and not r.get("scored", True) for r in records)

@@ -2,7 +2,7 @@
 
 Per trial (:func:`trial_figure`): right and left knee torque, vertical force and the two floor
 coordinates of the centre of pressure over time, the measured ground truth (black) against every
-method; grey bands mark the foot-frames that are not scored (off the plates, unmeasured
+method, with a shaded 95 % interval for a method with posterior bands (``ddid``); grey bands mark the foot-frames that are not scored (off the plates, unmeasured
 support). The COP is drawn only where the foot carries more than 5 % of body weight (the
 ``cop_err_cm`` rule; an unloaded foot has no COP). ``report.md`` (:func:`write_markdown`) holds
 the tables: methods x metrics overall, per category group, per category, and per trial.
@@ -16,7 +16,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ddid_jax.evaluation.metrics import COP_MIN_LOAD_BW, MEDIAN_KEYS, METRIC_KEYS
+from ddid_jax.evaluation.metrics import COP_MIN_LOAD_BW, COVERAGE_LEVELS, MEDIAN_KEYS, METRIC_KEYS
 from ddid_jax.constants import STANDARD_GRAVITY
 from ddid_jax.kinematics import true_runs
 
@@ -101,6 +101,10 @@ def trial_figure(outcomes: Sequence[Any], path: str | Path) -> Path | None:
                 ][r]
                 if est is not None:
                     ax.plot(t, est, color=colors[i % len(colors)], lw=1.3, label=o.method)
+                    sd = _band_std(e, r, k, knees[k], mass)
+                    if sd is not None:  # the posterior's 95 % interval (ddid_jax.solver.uncertainty)
+                        z = COVERAGE_LEVELS["coverage_95"]
+                        ax.fill_between(t, est - z * sd, est + z * sd, color=colors[i % len(colors)], alpha=0.2, lw=0)
             ax.grid(alpha=0.3)
             if k == 0:
                 ax.set_ylabel(rows[r])
@@ -120,6 +124,16 @@ def trial_figure(outcomes: Sequence[Any], path: str | Path) -> Path | None:
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
+
+
+def _band_std(e: Any, row: int, foot: int, knee: int | None, mass: float) -> np.ndarray | None:
+    """The standard deviation of figure row ``row`` of an estimate with bands, in the row's units
+    (None without bands)."""
+    if e.chi_std is None:
+        return None
+    if row == 0:
+        return None if knee is None or e.tau_std is None else np.asarray(e.tau_std)[:, knee] / mass
+    return np.asarray(e.chi_std)[:, foot, (1, 3, 4)[row - 1]] / (mass if row == 1 else 1.0)
 
 
 # ------------------------------------------------------------------------------------------------

@@ -21,7 +21,8 @@ its torques belong to without the database or the input files:
 ================  =============================================================================
 
 plus the contact ``chi`` (T, 2, 6), ``tau`` on ``actuated_names`` and ``root_residual``, which
-every version has. :func:`write_body` writes the ``body/`` group; :func:`read_result` returns
+every version has, and, from a data-driven ``ddid solve``, the posterior standard deviations
+``chi_std`` (T, 2, 6) and ``tau_std`` (T, na) (:mod:`ddid_jax.solver.uncertainty`). :func:`write_body` writes the ``body/`` group; :func:`read_result` returns
 a :class:`StoredResult`; :func:`export_opensim` writes the five OpenSim files of
 :func:`ddid_jax.io.opensim_export.write_opensim` from a result file.
 """
@@ -171,6 +172,8 @@ def read_result(path: str | Path) -> StoredResult:
         tau = _dataset(f, "tau", p, (n, len(names)))
         root = _dataset(f, "root_residual", p, (n, len(model.root_index)))
         cop_height = _dataset(f, "cop_height", p, (2,))
+        chi_std = _dataset(f, "chi_std", p, (n, 2, 6)) if "chi_std" in f else None
+        tau_std = _dataset(f, "tau_std", p, (n, len(names))) if "tau_std" in f else None
         attrs = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in f.attrs.items()}
         input_q = input_est = None
         if "input_q" in f and "input_chi" in f:
@@ -179,7 +182,7 @@ def read_result(path: str | Path) -> StoredResult:
                                  root_residual=np.zeros_like(root), method="input", coordinate_names=names,
                                  cop_height=cop_height)
     est = Estimate(chi=chi, tau=tau, root_residual=root, method=str(attrs.get("method", RESULT_FORMATS[kind])),
-                   coordinate_names=names, cop_height=cop_height)
+                   coordinate_names=names, cop_height=cop_height, chi_std=chi_std, tau_std=tau_std)
     return StoredResult(path=p, kind=kind, model=model, time=time, q=q, qdd=qdd, estimate=est, attrs=attrs,
                         input_q=input_q, input_estimate=input_est)
 

@@ -156,19 +156,21 @@ def normal_blocks(
     return blocks, rhs
 
 
-def banded_cholesky_solve(
-    blocks: Float[Array, "T b1 n n"], rhs: Float[Array, "T n"]
-) -> Float[Array, "T n"]:
-    """Solve ``N x = rhs`` for a symmetric positive-definite block-banded ``N``.
+def banded_cholesky_factor(
+    blocks: Float[Array, "T b1 n n"], rhs: Float[Array, "T n"] | None = None
+) -> tuple[Float[Array, "T n n"], Float[Array, "T b n n"], Float[Array, "T n"]]:
+    """Block Cholesky ``N = L L^T`` of a symmetric positive-definite block-banded ``N``.
 
     ``blocks[t, d] = N[t, t + d]`` (upper band, ``d = 0..b``; entries past the end are ignored).
-    Block Cholesky ``N = L L^T`` in one forward ``lax.scan`` (with the forward substitution),
-    then one backward scan.
+    One forward ``lax.scan``, which also runs the forward substitution ``L y = rhs`` (zeros when
+    ``rhs`` is None). Returns ``(inv_diag, rows, y)``: ``inv_diag[t] = L[t, t]^-1``,
+    ``rows[t, j - 1] = L[t, t - j]`` (zero before the first frame) and ``y``.
     """
     n_frames, period, n, _ = blocks.shape
     b = period - 1
     dtype = blocks.dtype
     zeros_blk = jnp.zeros((n, n), dtype)
+    rhs = jnp.zeros((n_frames, n), dtype) if rhs is None else rhs
 
     eye = jnp.eye(n, dtype=dtype)
 
@@ -217,6 +219,29 @@ def banded_cholesky_solve(
         jnp.zeros((b, n), dtype),
     )
     _, (inv_diag, rows, y) = jax.lax.scan(forward, init, (jnp.arange(n_frames), n_cols, rhs))
+    return inv_diag, rows, y
+
+
+def _below(rows: Float[Array, "T b n n"]) -> Float[Array, "T b n n"]:
+    """``below[t, j - 1] = L[t + j, t]`` (j = 1..b) from ``rows[t, j - 1] = L[t, t - j]``;
+    blocks past the last frame are garbage, masked by the callers."""
+    n_frames, b = rows.shape[:2]
+    idx_b = jnp.arange(n_frames)[:, None] + jnp.arange(1, b + 1)[None, :]
+    return rows[jnp.clip(idx_b, 0, n_frames - 1), jnp.arange(b)[None, :]]
+
+
+def banded_cholesky_solve(
+    blocks: Float[Array, "T b1 n n"], rhs: Float[Array, "T n"]
+) -> Float[Array, "T n"]:
+    """Solve ``N x = rhs`` for a symmetric positive-definite block-banded ``N``.
+
+    ``blocks[t, d] = N[t, t + d]`` (upper band, ``d = 0..b``; entries past the end are ignored).
+    Block Cholesky ``N = L L^T`` in one forward ``lax.scan`` (with the forward substitution,
+    :func:`banded_cholesky_factor`), then one backward scan.
+    """
+    n_frames, period, n, _ = blocks.shape
+    b = period - 1
+    inv_diag, rows, y = banded_cholesky_factor(blocks, rhs)
 
     def backward(carry, inputs):
         next_x = carry  # x[t+1 .. t+b], (b, n)
@@ -227,13 +252,61 @@ def banded_cholesky_solve(
         x = inv.T @ acc  # L[t, t]^-T acc
         return jnp.concatenate([x[None], next_x[:-1]], axis=0), x
 
-    # below[t, j-1] = L[t+j, t] = rows[t+j, j-1]
-    idx_b = jnp.arange(n_frames)[:, None] + jnp.arange(1, b + 1)[None, :]
-    below = rows[jnp.clip(idx_b, 0, n_frames - 1), jnp.arange(b)[None, :]]
     _, x = jax.lax.scan(
-        backward, jnp.zeros((b, n), dtype), (jnp.arange(n_frames), inv_diag, below, y), reverse=True
+        backward, jnp.zeros((b, n), blocks.dtype), (jnp.arange(n_frames), inv_diag, _below(rows), y), reverse=True
     )
     return x
+
+
+def banded_inverse_blocks(blocks: Float[Array, "T b1 n n"]) -> Float[Array, "T n n"]:
+    """The diagonal blocks ``S[t, t]`` of ``S = N^-1`` for a symmetric positive-definite
+    block-banded ``N`` (``blocks`` as in :func:`banded_cholesky_solve`), never forming ``S``.
+
+    Selected inversion (Takahashi, Fagan & Chen 1973): with ``N = L L^T`` (band ``b``), ``S L =
+    L^-T`` gives, for ``i >= t``,
+
+        S[i, t] = (delta_it L[t, t]^-T - sum_{k = t+1}^{t+b} S[i, k] L[k, t]) L[t, t]^-1,
+
+    which needs only ``S`` inside the band of the frames after ``t``. One backward scan carries
+    those ``b x b`` blocks: ``O(T b^2 n^3)``, like the factorisation itself.
+    """
+    n_frames, period, n, _ = blocks.shape
+    b = period - 1
+    dtype = blocks.dtype
+    inv_diag, rows, _ = banded_cholesky_factor(blocks)
+    zeros_blk = jnp.zeros((n, n), dtype)
+
+    def backward(carry, inputs):
+        # carry[i, k] = S[t + 1 + i, t + 1 + k] (i, k = 0..b-1), zero past the last frame
+        t, inv, below = inputs  # inv = L[t, t]^-1, below[j - 1] = L[t + j, t]
+        lk = [jnp.where(t + j < n_frames, below[j - 1], zeros_blk) for j in range(1, b + 1)]
+        # S[t + i, t] for i = 1..b: -sum_k S[t + i, t + k] L[t + k, t] L[t, t]^-1
+        col = []
+        for i in range(1, b + 1):
+            acc = zeros_blk
+            for k in range(1, b + 1):
+                acc = acc + carry[i - 1, k - 1] @ lk[k - 1]
+            col.append(-acc @ inv)
+        # S[t, t] = (L[t, t]^-T - sum_k S[t, t + k] L[t + k, t]) L[t, t]^-1, S[t, t + k] = S[t + k, t]^T
+        acc = inv.T
+        for k in range(1, b + 1):
+            acc = acc - col[k - 1].T @ lk[k - 1]
+        stt = acc @ inv
+        stt = 0.5 * (stt + stt.T)
+        # the new window: frames t .. t + b - 1
+        new = [[None] * b for _ in range(b)]
+        new[0][0] = stt
+        for i in range(1, b):
+            new[i][0] = col[i - 1]
+            new[0][i] = col[i - 1].T
+            for k in range(1, b):
+                new[i][k] = carry[i - 1, k - 1]
+        carry = jnp.stack([jnp.stack(r) for r in new])
+        return carry, stt
+
+    init = jnp.zeros((b, b, n, n), dtype)
+    _, diag = jax.lax.scan(backward, init, (jnp.arange(n_frames), inv_diag, _below(rows)), reverse=True)
+    return diag
 
 
 def schur_banded_solve(
@@ -263,6 +336,33 @@ def schur_banded_solve(
     x_a = banded_cholesky_solve(reduced, rhs[:, :nb] - jnp.einsum("tij,tj->ti", b, dinv_g))
     x_b = dinv_g - jnp.einsum("tij,tj->ti", dinv_bt, x_a)
     return jnp.concatenate([x_a, x_b], axis=1)
+
+
+def schur_inverse_blocks(blocks: Float[Array, "T b1 n n"], banded_columns: int) -> Float[Array, "T n n"]:
+    """The diagonal blocks of ``N^-1`` (:func:`banded_inverse_blocks`) with the frame-local
+    columns past ``banded_columns`` eliminated first, as in :func:`schur_banded_solve`.
+
+    With each frame's block ``[[A, B], [B^T, D]]`` and ``S_a`` the diagonal block of the reduced
+    (Schur complement) system's inverse: ``S_ab = -S_a B D^-1`` and ``S_bb = D^-1 + D^-1 B^T S_a
+    B D^-1`` (the local columns couple nothing but their own frame).
+    """
+    n = blocks.shape[-1]
+    nb = int(banded_columns)
+    if nb >= n:
+        return banded_inverse_blocks(blocks)
+    diag = blocks[:, 0]
+    a, b, dd = diag[:, :nb, :nb], diag[:, :nb, nb:], diag[:, nb:, nb:]
+    chol = jnp.linalg.cholesky(0.5 * (dd + jnp.swapaxes(dd, 1, 2)))
+    linv = jax.scipy.linalg.solve_triangular(chol, jnp.broadcast_to(jnp.eye(n - nb, dtype=dd.dtype), dd.shape), lower=True)
+    dinv = jnp.einsum("tki,tkj->tij", linv, linv)
+    dinv_bt = jnp.einsum("tij,tkj->tik", dinv, b)  # D^-1 B^T, (T, n - nb, nb)
+    reduced = blocks[:, :, :nb, :nb].at[:, 0].set(a - b @ dinv_bt)
+    s_a = banded_inverse_blocks(reduced)
+    s_ab = -jnp.einsum("tij,tkj->tik", s_a, dinv_bt)  # S_a (D^-1 B^T)^T
+    s_bb = dinv + jnp.einsum("tij,tjk,tkl->til", dinv_bt, s_a, jnp.swapaxes(dinv_bt, 1, 2))
+    top = jnp.concatenate([s_a, s_ab], axis=2)
+    bottom = jnp.concatenate([jnp.swapaxes(s_ab, 1, 2), s_bb], axis=2)
+    return jnp.concatenate([top, bottom], axis=1)
 
 
 class BandedLeastSquares(lx.AbstractLinearSolver):
@@ -387,4 +487,5 @@ class BandedHessian(lx.AbstractLinearSolver):
         return True
 
 
-__all__ = ["BandedHessian", "BandedLeastSquares", "banded_cholesky_solve", "hessian_blocks", "normal_blocks", "schur_banded_solve"]
+__all__ = ["BandedHessian", "BandedLeastSquares", "banded_cholesky_factor", "banded_cholesky_solve", "banded_inverse_blocks",
+           "schur_inverse_blocks", "hessian_blocks", "normal_blocks", "schur_banded_solve"]

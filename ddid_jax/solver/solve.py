@@ -53,7 +53,7 @@ from ddid_jax.prior import features as ft
 from ddid_jax.prior import pca as pca_mod
 from ddid_jax.prior.database import PriorData
 from ddid_jax.prior.local import PriorConfig, PriorModels, check_primitives, global_models, local_models, varying_columns
-from ddid_jax.solver import terms
+from ddid_jax.solver import terms, uncertainty
 from ddid_jax.solver.banded import BandedLeastSquares
 from ddid_jax.solver.terms import Clip, Frame, FrameUnknowns, SolverConfig
 
@@ -114,6 +114,10 @@ class SolveResult:
     clip_prior_weight: np.ndarray | None = None  # (T,) the window's weight from its median distance (CLIP_REACH)
     unknowns_v: np.ndarray | None = None  # (T, 2, M, 4) the solution's FrameUnknowns.v (pyramid weights, softplus^-1)
     unknowns_u: np.ndarray | None = None  # (T, d) the solution's FrameUnknowns.u (local subspace coefficients)
+    chi_std: np.ndarray | None = None  # (T, 2, 6) posterior standard deviations of chi (uncertainty.clip_bands; 0 on unloaded feet)
+    tau_std: np.ndarray | None = None  # (T, na) posterior standard deviations of tau (uncertainty.clip_bands)
+    band_calibration: dict | None = None  # the factors chi_std and tau_std were multiplied by (uncertainty.BAND_KINDS)
+    frame_energy: np.ndarray | None = None  # (T,) the MAP objective's energy per frame at the solution (with bands)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -269,6 +273,31 @@ def stage_two(frames: Frame, clip: Clip, y1: FrameUnknowns, valid: Array, cfg: S
     return y2, chi, gen, result_code(sol2.result), sol2.stats["num_steps"], ~finite2
 
 
+@cached_jit
+def stage_two_bands(frames: Frame, clip: Clip, y2: FrameUnknowns, valid: Array, cfg: SolverConfig):
+    """Posterior standard deviations at stage 2's solution (:mod:`ddid_jax.solver.uncertainty`):
+    the Laplace covariance of the window's objective (its banded Gauss-Newton matrix, the weak
+    anchor included, LM's damping not), its diagonal blocks by selected inversion, pushed through
+    each frame's contact ``chi`` and joint torques. Returns ``(chi_std (T, 2, 6), tau_std (T, na))``,
+    uncalibrated; a foot the labels leave unloaded has 0."""
+    _, unravel = ravel_pytree(jax.tree_util.tree_map(lambda x: x[0], y2))
+    flat2 = jax.vmap(lambda y: ravel_pytree(y)[0])(y2)
+    args = _StageTwoArgs(frames=frames, clip=clip, cfg=cfg, valid=valid.astype(flat2.dtype), anchor=flat2, unravel=unravel)
+    n_banded = int(np.prod(y2.v.shape[1:]))
+    cov = uncertainty.laplace_blocks(_stage2_fn, flat2, args, bandwidth=2, banded_columns=n_banded, diagonal_leaves=(-1,))
+
+    def out(yf, frame):
+        y = unravel(yf)
+        return jnp.concatenate([terms.chi_of(y, frame, clip).ravel(), terms.joint_torques(y, frame, clip)])
+
+    std = uncertainty.output_std(out, flat2, frames, cov)
+    chi_std = std[:, :12].reshape(-1, 2, 6) * (frames.contact > 0)[:, :, None]
+    per, smooth, _ = _stage2_fn(flat2, args)
+    energy = sum(jnp.sum(r.reshape(r.shape[0], -1) ** 2, axis=1) for r in jax.tree_util.tree_leaves(per))
+    energy = energy + jnp.pad(jnp.sum(smooth ** 2, axis=1), (1, 1))
+    return chi_std, std[:, 12:], 0.5 * energy
+
+
 def check_kinematics(model: BodyModel, q, qd, qdd, contact) -> None:
     """Raises an :class:`InputError` unless ``q``, ``qd``, ``qdd`` are finite ``(T, nc)`` arrays of
     ``model`` and ``contact`` is ``(T, 2)``: one sentence naming the array and the frames, before
@@ -350,6 +379,8 @@ def _stitch(parts: list[SolveResult], starts: list[int], n: int) -> SolveResult:
         query_distance=pick("query_distance"), out_of_reach=pick("out_of_reach"),
         left_out_features=parts[0].left_out_features, clip_prior_weight=pick("clip_prior_weight"),
         unknowns_v=pick("unknowns_v"), unknowns_u=pick("unknowns_u"),
+        chi_std=pick("chi_std"), tau_std=pick("tau_std"), band_calibration=parts[0].band_calibration,
+        frame_energy=pick("frame_energy"),
     )
 
 
@@ -451,6 +482,7 @@ def solve_clip(
     config: SolverConfig = SolverConfig(),
     prior_config: PriorConfig = PriorConfig(),
     priors: ClipPriors | None = None,
+    bands: bool = True,
 ) -> SolveResult:
     """Contact and joint torques of one clip from its kinematics (the paper's Section 5).
 
@@ -464,7 +496,9 @@ def solve_clip(
     per window (:data:`WINDOW_FRAMES`). A frame's prior weight in stage 1 is that of the window
     it is taken from (:func:`window_owners`); in stage 2 each window weights its own frames.
     ``priors``: the clip's :func:`clip_priors` when the caller has them already (computed here
-    otherwise).
+    otherwise). ``bands``: also the posterior standard deviations of the contact and torques
+    (``chi_std``, ``tau_std``: :func:`stage_two_bands`, scaled and calibrated by
+    :func:`ddid_jax.solver.uncertainty.clip_bands`; their time is ``seconds["bands_s"]``).
     """
     require_x64("solve_clip")
     release_compiled()  # a long batch of clips must not run into the kernel's memory-map limit
@@ -474,7 +508,7 @@ def solve_clip(
     missing = [n for n in prior.layout.joints if n not in model.coordinate_names]
     if missing:
         raise InputError(f"model {model.name!r} lacks the prior's coordinates {missing}")
-    timings = {"prior_s": 0.0, "setup_s": 0.0, "solve_s": 0.0}
+    timings = {"prior_s": 0.0, "setup_s": 0.0, "solve_s": 0.0, "bands_s": 0.0}
     q, qd, qdd = (np.asarray(x, float) for x in (q, qd, qdd))
     contact = np.asarray(contact, bool)
     n = q.shape[0]
@@ -484,7 +518,7 @@ def solve_clip(
         t0 = time.perf_counter()
         cp = priors if priors is not None else clip_priors(model, q, qd, qdd, fps, contact, prior, **kw)
         timings["prior_s"] += time.perf_counter() - t0
-        parts = _solve_windows(model, q, qd, qdd, contact, cop_height, prior, cp, starts, method, config, timings)
+        parts = _solve_windows(model, q, qd, qdd, contact, cop_height, prior, cp, starts, method, config, timings, bands)
     else:
         parts = []
         for a, b, seg in segments(starts, n):
@@ -494,8 +528,12 @@ def solve_clip(
                              slice(a - lo, b - lo))
             timings["prior_s"] += time.perf_counter() - t0
             parts += _solve_windows(model, q[a:b], qd[a:b], qdd[a:b], contact[a:b], cop_height, prior, cp,
-                                    [s_ - a for s_ in seg], method, config, timings)
+                                    [s_ - a for s_ in seg], method, config, timings, bands)
     res = _stitch(parts, starts, n)
+    if res.chi_std is not None:
+        factors = uncertainty.band_calibration()
+        chi_std, tau_std = uncertainty.clip_bands(res.chi_std, res.tau_std, res.frame_energy, fps, factors)
+        res = dataclasses.replace(res, chi_std=chi_std, tau_std=tau_std, band_calibration=factors)
     return dataclasses.replace(res, seconds=timings)
 
 
@@ -537,7 +575,7 @@ def crop_priors(cp: ClipPriors, sl: slice) -> ClipPriors:
 
 
 def _solve_windows(model, q, qd, qdd, contact, cop_height, prior, cp: ClipPriors, starts: list[int], method, config,
-                   timings: dict) -> list[SolveResult]:
+                   timings: dict, bands: bool = True) -> list[SolveResult]:
     """Stage 1 of every frame and stage 2 of every window of a clip (or a segment of one) whose
     priors are ``cp``; the windows' results, to be stitched (:func:`_stitch`). Adds its times
     to ``timings``."""
@@ -599,6 +637,7 @@ def _solve_windows(model, q, qd, qdd, contact, cop_height, prior, cp: ClipPriors
 
     # -- stage 1, once per frame
     t2 = time.perf_counter()
+    bands_before = timings["bands_s"]
     s1 = []
     for a in range(0, n, block):
         sl = slice(a, min(n, a + block))
@@ -616,6 +655,11 @@ def _solve_windows(model, q, qd, qdd, contact, cop_height, prior, cp: ClipPriors
         y2, chi, gen, res2, steps2, nonfinite = stage_two(frames, clip, y1w, valid, cfg)
         m = lengths[k]
         gen = np.asarray(gen)[:m]
+        chi_std = tau_std = energy = None
+        if bands:  # uncalibrated here; solve_clip scales the stitched clip's (uncertainty.clip_bands)
+            t3 = time.perf_counter()
+            chi_std, tau_std, energy = (np.asarray(x)[:m] for x in stage_two_bands(frames, clip, y2, valid, cfg))
+            timings["bands_s"] += time.perf_counter() - t3
         parts.append(SolveResult(
             chi=np.asarray(chi)[:m],
             tau=gen[:, list(model.actuated_index)],
@@ -637,8 +681,9 @@ def _solve_windows(model, q, qd, qdd, contact, cop_height, prior, cp: ClipPriors
             clip_prior_weight=np.full(m, clip_weights[k]),
             unknowns_v=np.asarray(y2.v)[:m],
             unknowns_u=np.asarray(y2.u)[:m],
+            chi_std=chi_std, tau_std=tau_std, frame_energy=energy,
         ))
-    timings["solve_s"] += time.perf_counter() - t2
+    timings["solve_s"] += time.perf_counter() - t2 - timings["bands_s"] + bands_before
     return parts
 
 
@@ -688,6 +733,6 @@ def result_name(result) -> str:
 
 __all__ = [
     "ClipPriors", "FRAME_BUCKET", "METHODS", "block_frames", "clip_priors", "in_blocks", "RESULT_NAMES", "pad_frames", "result_code", "SolveResult", "check_kinematics", "clip_dynamics", "result_name",
-    "solve_clip", "stage_one", "stage_two", "window_owners", "window_starts", "reach_weights", "CLIP_REACH", "CLIP_POWER", "CLIP_WEIGHT_MIN",
+    "solve_clip", "stage_one", "stage_two", "stage_two_bands", "window_owners", "window_starts", "reach_weights", "CLIP_REACH", "CLIP_POWER", "CLIP_WEIGHT_MIN",
     "OUT_OF_REACH", "REACH_POWER",
 ]

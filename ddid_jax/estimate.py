@@ -442,11 +442,12 @@ def estimate_figure(result: EstimateResult, path: PathLike) -> Path | None:
     """The figure of :func:`write_report`: per foot (columns right, left) the vertical and the
     horizontal force (N/kg), the COP path on the foot's outline (the convex hull of its contact
     points, heel and toe tip, in the foot's frame), and the hip, knee and ankle flexion torques
-    (N m/kg); contact states from the kinematics shaded, the plates in black when scored."""
+    (N m/kg); contact states from the kinematics shaded, the plates in black when scored; the
+    estimate's 95 % interval shaded in its colour when it has posterior bands."""
     from matplotlib.figure import Figure  # no pyplot: the caller's backend and figures stay as they are
 
     from ddid_jax.constants import STANDARD_GRAVITY
-    from ddid_jax.evaluation.metrics import COP_MIN_LOAD_BW
+    from ddid_jax.evaluation.metrics import COP_MIN_LOAD_BW, COVERAGE_LEVELS
     from ddid_jax.kinematics import true_runs
 
     trial, est = result.trial, result.estimate
@@ -454,6 +455,12 @@ def estimate_figure(result: EstimateResult, path: PathLike) -> Path | None:
     meas = result.measured
     names = list(est.coordinate_names)
     feet = _foot_frame_cop(result, COP_MIN_LOAD_BW * mass * STANDARD_GRAVITY)
+    z95 = COVERAGE_LEVELS["coverage_95"]
+
+    def band(ax, t, y, sd, color):
+        if sd is not None:
+            ax.fill_between(t, y - z95 * sd, y + z95 * sd, color=color, alpha=0.2, lw=0)
+
     fig = Figure(figsize=(12, 12))
     axes = fig.subplots(4, 2, squeeze=False)
     for k, (side, s) in enumerate((("right", "r"), ("left", "l"))):
@@ -463,6 +470,7 @@ def estimate_figure(result: EstimateResult, path: PathLike) -> Path | None:
         if meas is not None:
             ax.plot(t, meas.chi[:, k, 1] / mass, "k", lw=2, label="plates (scored only)")
         ax.plot(t, est.force[:, k, 1] / mass, "C0", lw=1.4, label=f"{est.method}")
+        band(ax, t, est.force[:, k, 1] / mass, None if est.force_std is None else est.force_std[:, k, 1] / mass, "C0")
         ax.set_title(f"{side} foot: vertical force (N/kg)")
         ax = axes[1, k]
         shade(ax)
@@ -470,6 +478,7 @@ def estimate_figure(result: EstimateResult, path: PathLike) -> Path | None:
             if meas is not None:
                 ax.plot(t, meas.chi[:, k, c] / mass, "k", lw=1.6, ls="-" if j == 0 else "--")
             ax.plot(t, est.force[:, k, c] / mass, f"C{j + 1}", lw=1.3, label=lab)
+            band(ax, t, est.force[:, k, c] / mass, None if est.force_std is None else est.force_std[:, k, c] / mass, f"C{j + 1}")
         ax.set_title("horizontal force (N/kg)")
         ax.legend(fontsize=8)
         ax = axes[2, k]
@@ -493,6 +502,7 @@ def estimate_figure(result: EstimateResult, path: PathLike) -> Path | None:
             col = next((i for i, n in enumerate(names) if n.startswith(joint) and n.endswith(f"_{s}")), None)
             if col is not None:
                 ax.plot(t, est.tau[:, col] / mass, f"C{j}", lw=1.3, label=names[col])
+                band(ax, t, est.tau[:, col] / mass, None if est.tau_std is None else est.tau_std[:, col] / mass, f"C{j}")
         ax.set_title("joint torques (N m/kg)")
         ax.set_xlabel("time (s)")
         ax.legend(fontsize=8)

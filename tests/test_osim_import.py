@@ -249,3 +249,31 @@ def test_tiny_model_imports(tmp_path):
     with pytest.raises(ModelError) as err:  # it has no feet, which a body model needs
         load_osim(path)
     assert "foot" in str(err.value)
+
+
+def test_sole_outline_has_the_anthropometric_breadths():
+    """ddid_jax.model.feet: the importer's four foot points, and the outline built from them (heel
+    and ball breadths 0.26 and 0.39 of foot length, the same toe tip); other feet are kept."""
+    from ddid_jax.model import feet as F
+
+    model = load_case(MODELS[0].values[0])
+    spec = model.spec
+    out = F.with_sole_outline(spec)
+    for before, after in zip(spec.feet, out.feet):
+        pts = {n: np.asarray(p) for n, _, p in before.contact_points}
+        assert tuple(pts) == F.POINT_NAMES
+        new = {n: np.asarray(p) for n, _, p in after.contact_points}
+        assert tuple(new) == F.OUTLINE_NAMES
+        length = np.linalg.norm((pts["toe"] - pts["heel"])[[0, 2]])
+        np.testing.assert_allclose(new["toe"], pts["toe"])
+        np.testing.assert_allclose(abs(new["mtp_lateral"][2] - new["mtp_medial"][2]), F.BALL_BREADTH * length, rtol=1e-12)
+        np.testing.assert_allclose(abs(new["heel_lateral"][2] - new["heel_medial"][2]), F.HEEL_BREADTH * length, rtol=1e-12)
+        lateral = 1.0 if before.side == "r" else -1.0
+        assert lateral * (new["mtp_lateral"][2] - new["mtp_medial"][2]) > 0  # lateral stays lateral
+        assert (new["heel_medial"][0] - pts["heel"][0]) == pytest.approx(F.HEEL_FORWARD * length, rel=1e-2)
+    assert F.with_sole_outline(out) == out  # an outline is left as it is
+    back = F.osim_contact_points(spec.feet[0].body, (0.0, 0.0, 0.0), tuple(0.5 * (
+        np.asarray(spec.feet[0].contact_points[1][2]) + np.asarray(spec.feet[0].contact_points[2][2]))), spec.feet[0].side)
+    # the importer's own points, from the same pieces
+    assert [n for n, _, _ in back[1]] == [n for n, _, _ in spec.feet[0].contact_points]
+    np.testing.assert_allclose([p for _, _, p in back[1]], [p for _, _, p in spec.feet[0].contact_points], atol=1e-15)

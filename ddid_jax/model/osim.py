@@ -34,6 +34,7 @@ import numpy as np
 from ddid_jax.constants import STANDARD_GRAVITY
 from ddid_jax.errors import ModelError
 from ddid_jax.model.build import BodyModel, build_model, mat_to_quat
+from ddid_jax.model.feet import TOE_EXTENSION, osim_contact_points  # noqa: F401  (TOE_EXTENSION: re-exported)
 from ddid_jax.model.spec import (
     AxisSpec,
     BodySpec,
@@ -53,9 +54,6 @@ _FUNCTION_TAGS = (
     "PiecewiseLinearFunction",
     "MultiplierFunction",
 )
-#: Toe tip beyond the MTP joint as a fraction of the heel-MTP distance (adult feet: toes are
-#: about a quarter to a third of the rear- and midfoot length).
-TOE_EXTENSION = 0.3
 _UNSUPPORTED_FUNCTIONS = ("GCVSpline", "PiecewiseConstantFunction", "StepFunction", "Sine", "MultivariatePolynomialFunction")
 _SIMPLE_JOINTS = {
     # joint type -> list of (kind, axis) elementary axes in coordinate order
@@ -407,8 +405,9 @@ def _osim_foot(side: str, bodies, order, by_child, path: str) -> FootSpec:
     """The foot of one side: wrench on ``calcn_<side>`` (or ``foot_<side>``), heel to toe-tip segment.
 
     OpenSim models carry no sole geometry that dynamics can use, so the foot is the calcaneus
-    origin (heel), the MTP joint centre and a toe tip ``TOE_EXTENSION`` of the heel-MTP length
-    beyond it.
+    origin (heel), the MTP joint centre at +-3 cm and a toe tip ``TOE_EXTENSION`` of the heel-MTP
+    length beyond it (:func:`ddid_jax.model.feet.osim_contact_points`; its anthropometric outline
+    is :func:`ddid_jax.model.feet.with_sole_outline`).
     """
     cands = [f"calcn_{side}", f"foot_{side}", f"calcaneus_{side}"]
     body = next((b for b in cands if b in bodies), None)
@@ -420,17 +419,9 @@ def _osim_foot(side: str, bodies, order, by_child, path: str) -> FootSpec:
         mtp = tuple(float(v) for v in jd["ppos"])  # MTP joint centre in the calcaneus frame
     else:
         mtp = (0.15, 0.0, 0.0)
-    lateral = 1.0 if side == "r" else -1.0
     heel = (0.0, 0.0, 0.0)
-    # toe tip: the toes reach about 30 % of the heel-MTP length beyond the MTP joint
-    tip = tuple(float(m + TOE_EXTENSION * (m - h)) for m, h in zip(mtp, heel))
-    contact = (
-        ("heel", body, heel),
-        ("mtp_medial", body, (mtp[0], mtp[1], mtp[2] - 0.03 * lateral)),
-        ("mtp_lateral", body, (mtp[0], mtp[1], mtp[2] + 0.03 * lateral)),
-        ("toe", body, tip),
-    )
-    return FootSpec(side=side, body=body, heel=(body, heel), toe=(body, tip), contact_points=contact)  # type: ignore[arg-type]
+    toe, contact = osim_contact_points(body, heel, mtp, side)
+    return FootSpec(side=side, body=body, heel=(body, heel), toe=toe, contact_points=contact)  # type: ignore[arg-type]
 
 
 def load_osim(path: str | Path) -> BodyModel:

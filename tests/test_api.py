@@ -170,6 +170,15 @@ def test_readme_example_runs(readme, capsys):
     assert scores["grf_err_n_per_kg"] < README_GRF_ERR_MAX_N_PER_KG, scores
     assert scores["cop_err_cm"] < README_COP_ERR_MAX_CM, scores
     assert scores["friction_violation_frac"] == 0.0
+    # the posterior bands: shaped as the values, positive on loaded feet, zero on unloaded ones
+    T = trial.n_frames
+    assert est.force_std.shape == (T, 2, 3) and est.cop_std.shape == (T, 2, 3) and est.free_moment_std.shape == (T, 2)
+    assert est.torque_std.shape == est.torques.shape and (est.torque_std >= 0).all()
+    loaded = est.force[..., 1] > 0
+    assert (est.force_std[..., 1][loaded] > 0).all() and (est.force_std[~loaded] == 0).all()
+    for key in ("coverage_68", "coverage_95"):
+        assert {"vertical_force", "horizontal_force", "cop"} <= set(scores[key]), scores.get(key)
+    assert scores["coverage_68"]["vertical_force"] <= scores["coverage_95"]["vertical_force"]
 
 
 @pytest.mark.slow

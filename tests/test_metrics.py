@@ -236,6 +236,10 @@ def test_band_coverage_counts_each_component_of_the_loaded_scored_feet():
     tau_sd = np.array([[1.0, 0.0]] * T)
     got = M.band_coverage(est, sd, gt, mask, loaded, 700.0, 1.96, tau_est=tau_est, tau_std=tau_sd, tau_gt=tau_gt)
     assert got["torque"] == pytest.approx(2 / 3)
+    nan_sd = sd.copy()
+    nan_sd[0] = np.nan  # frame 0 has no band: left out, not counted as a miss
+    got = M.band_coverage(est, nan_sd, gt, mask, loaded, 700.0, M.COVERAGE_LEVELS["coverage_95"])
+    assert got["vertical_force"] == pytest.approx(1 / 2)
     empty = M.band_coverage(est, sd, gt, np.zeros((T, 2), bool), loaded, 700.0, 1.0)
     assert all(math.isnan(v) for v in empty.values())
     with pytest.raises(InputError):

@@ -409,7 +409,7 @@ def band_coverage(
 
     Counted over the scored foot-frames (``mask``) that the estimate loads (``loaded``: its
     contact labels; an unloaded foot's zero force is a label, not an estimate with a spread;
-    None: the feet whose force bands are above 0),
+    None: the feet whose force bands are above 0; a foot-frame without a band, NaN, is left out),
     each component on its own: ``vertical_force`` fy; ``horizontal_force`` fx and fz;
     ``cop`` cop_x and cop_z where the plate also carries more than ``cop_min_load_bw`` BW (as
     :func:`cop_err_cm`); ``free_moment`` tau_y; and, given the torques and their bands,
@@ -417,13 +417,14 @@ def band_coverage(
     both feet are scored. NaN for a kind
     with nothing to count.
     """
-    e, g, sd = _chi(chi_est, "chi_est"), _chi(chi_gt, "chi_gt"), _chi(chi_std, "chi_std")
+    e, g = _chi(chi_est, "chi_est"), _chi(chi_gt, "chi_gt")
+    sd = np.asarray(chi_std, np.float64)  # NaN allowed: frames without a band
     if not (e.shape == g.shape == sd.shape):
         raise InputError(f"chi_est {e.shape}, chi_std {sd.shape} and chi_gt {g.shape} differ in shape")
     T = e.shape[0]
     if loaded is None:
         loaded = (sd[..., FORCE] > 0).any(axis=-1)
-    m = _mask(mask, T) & _mask(loaded, T, "loaded")
+    m = _mask(mask, T) & _mask(loaded, T, "loaded") & np.isfinite(sd).all(axis=-1)  # NaN: no band there
     inside = np.abs(e - g) <= z * sd  # (T, 2, 6)
     cop_m = m & (g[..., UP] > cop_min_load_bw * _positive(body_weight_n, "body_weight_n"))
 

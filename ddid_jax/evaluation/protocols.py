@@ -313,6 +313,8 @@ def _solve_clip_method(name: str, config=None) -> Callable[[SolveInput], Estimat
             tau_std=res.tau_std,
             stats={
                 "band_calibration": res.band_calibration,
+                "bands_nonfinite_frames": (None if res.chi_std is None
+                                           else int(np.sum(~np.isfinite(res.chi_std).all(axis=(1, 2))))),
                 "stage1_failed_frames": int(np.sum(res.stage1_failed)),
                 "stage1_steps_mean": float(np.mean(res.stage1_steps)),
                 "stage2_result": res.stage2_result,

@@ -111,14 +111,18 @@ class StoredResult:
     input_estimate: Any = None
 
 
-def _dataset(f: h5py.File, name: str, path: Path, shape: tuple[int | None, ...]) -> np.ndarray:
+def _dataset(f: h5py.File, name: str, path: Path, shape: tuple[int | None, ...], nan_ok: bool = False) -> np.ndarray:
+    """A dataset of the given shape (None: any length), finite (``nan_ok``: NaN allowed, for the
+    bands of frames whose posterior could not be computed; never +-inf)."""
     if name not in f:
         raise InputError(f"the result file has no {name!r}: it is damaged, or not a complete result", path)
     a = np.asarray(f[name])
     if a.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, a.shape)):
         raise InputError(f"the result's {name!r} has shape {a.shape}, expected {shape}", path)
-    if a.dtype.kind == "f" and not np.isfinite(a).all():
+    if a.dtype.kind == "f" and not (np.isfinite(a) | (nan_ok & np.isnan(a))).all():
         raise InputError(f"the result's {name!r} is not finite everywhere", path)
+    if a.dtype.kind == "f" and nan_ok and (a[np.isfinite(a)] < 0).any():
+        raise InputError(f"the result's {name!r} has negative standard deviations", path)
     return a
 
 
@@ -172,8 +176,8 @@ def read_result(path: str | Path) -> StoredResult:
         tau = _dataset(f, "tau", p, (n, len(names)))
         root = _dataset(f, "root_residual", p, (n, len(model.root_index)))
         cop_height = _dataset(f, "cop_height", p, (2,))
-        chi_std = _dataset(f, "chi_std", p, (n, 2, 6)) if "chi_std" in f else None
-        tau_std = _dataset(f, "tau_std", p, (n, len(names))) if "tau_std" in f else None
+        chi_std = _dataset(f, "chi_std", p, (n, 2, 6), nan_ok=True) if "chi_std" in f else None
+        tau_std = _dataset(f, "tau_std", p, (n, len(names)), nan_ok=True) if "tau_std" in f else None
         attrs = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in f.attrs.items()}
         input_q = input_est = None
         if "input_q" in f and "input_chi" in f:

@@ -533,6 +533,10 @@ def solve_clip(
     if res.chi_std is not None:
         factors = uncertainty.band_calibration()
         chi_std, tau_std = uncertainty.clip_bands(res.chi_std, res.tau_std, res.frame_energy, fps, factors)
+        # a frame whose posterior could not be computed (a singular normal matrix) has NaN bands,
+        # never a number that looks like one
+        bad = ~(np.isfinite(chi_std).all(axis=(1, 2)) & np.isfinite(tau_std).all(axis=1))
+        chi_std[bad], tau_std[bad] = np.nan, np.nan
         res = dataclasses.replace(res, chi_std=chi_std, tau_std=tau_std, band_calibration=factors)
     return dataclasses.replace(res, seconds=timings)
 

@@ -120,10 +120,8 @@ def test_banded_cholesky_equals_dense_solve(n_frames, n, bandwidth):
     np.testing.assert_allclose(x.ravel(), ref, rtol=0, atol=LINALG_TOL * max(1.0, np.abs(ref).max()))
 
 
-@pytest.mark.parametrize("n_frames,n,nb,bandwidth", [(7, 5, 2, 2), (6, 4, 1, 1), (5, 3, 3, 2)])
-def test_schur_banded_solve_equals_dense_solve(n_frames, n, nb, bandwidth):
-    """Frame-local columns (past nb) eliminated first: the same solution as the dense solve."""
-    rng = np.random.default_rng(n_frames + n + nb)
+def schur_blocks(n_frames: int, n: int, nb: int, bandwidth: int, rng) -> np.ndarray:
+    """A random SPD block-banded matrix whose columns past ``nb`` couple no frames."""
     blocks = np.zeros((n_frames, bandwidth + 1, n, n))
     for t in range(n_frames):
         for d in range(bandwidth + 1):
@@ -133,6 +131,14 @@ def test_schur_banded_solve_equals_dense_solve(n_frames, n, nb, bandwidth):
                     blocks[t, 0] = m @ m.T + n * np.eye(n)
                 else:
                     blocks[t, d, :nb, :nb] = 0.3 * m[:nb, :nb]  # local columns couple no frames
+    return blocks
+
+
+@pytest.mark.parametrize("n_frames,n,nb,bandwidth", [(7, 5, 2, 2), (6, 4, 1, 1), (5, 3, 3, 2)])
+def test_schur_banded_solve_equals_dense_solve(n_frames, n, nb, bandwidth):
+    """Frame-local columns (past nb) eliminated first: the same solution as the dense solve."""
+    rng = np.random.default_rng(n_frames + n + nb)
+    blocks = schur_blocks(n_frames, n, nb, bandwidth, rng)
     dense = banded_to_dense(blocks)
     rhs = rng.normal(size=(n_frames, n))
     x = np.asarray(jax.jit(schur_banded_solve, static_argnums=2)(jnp.asarray(blocks), jnp.asarray(rhs), nb))
@@ -729,16 +735,7 @@ def test_schur_inverse_blocks_equal_the_dense_inverse(n_frames, n, nb, bandwidth
     columns' rows and the coupling between the two included."""
     from ddid_jax.solver.banded import schur_inverse_blocks
 
-    rng = np.random.default_rng(10 + n_frames + n + nb)
-    blocks = np.zeros((n_frames, bandwidth + 1, n, n))
-    for t in range(n_frames):
-        for d in range(bandwidth + 1):
-            if t + d < n_frames:
-                m = rng.normal(size=(n, n))
-                if d == 0:
-                    blocks[t, 0] = m @ m.T + n * np.eye(n)
-                else:
-                    blocks[t, d, :nb, :nb] = 0.3 * m[:nb, :nb]
+    blocks = schur_blocks(n_frames, n, nb, bandwidth, np.random.default_rng(10 + n_frames + n + nb))
     inv = np.linalg.inv(banded_to_dense(blocks))
     got = np.asarray(jax.jit(schur_inverse_blocks, static_argnums=1)(jnp.asarray(blocks), nb))
     for t in range(n_frames):

@@ -1058,7 +1058,7 @@ def edit_motion(
     say("prior and start (data-driven solution of the input under the edit)")
     cp = clip_priors(edited, q, qd, qdd, fps, contact, prior, height_m=height_m, prior_config=prior_config)
     start = solve_clip(edited, q, qd, qdd, fps, contact, np.full(2, floor), prior, height_m=height_m,
-                       config=SolverConfig(mu=float(edit.mu)), prior_config=prior_config, priors=cp)
+                       config=SolverConfig(mu=float(edit.mu)), prior_config=prior_config, priors=cp, bands=False)
     timings["start_s"] = time_mod.perf_counter() - t0
 
     # -- per-frame constants

@@ -278,8 +278,10 @@ def stage_two_bands(frames: Frame, clip: Clip, y2: FrameUnknowns, valid: Array, 
     """Posterior standard deviations at stage 2's solution (:mod:`ddid_jax.solver.uncertainty`):
     the Laplace covariance of the window's objective (its banded Gauss-Newton matrix, the weak
     anchor included, LM's damping not), its diagonal blocks by selected inversion, pushed through
-    each frame's contact ``chi`` and joint torques. Returns ``(chi_std (T, 2, 6), tau_std (T, na))``,
-    uncalibrated; a foot the labels leave unloaded has 0."""
+    each frame's contact ``chi`` and joint torques. Returns ``(chi_std (T, 2, 6), tau_std (T, na),
+    energy (T,))``: the standard deviations uncalibrated (a foot the labels leave unloaded has 0)
+    and the objective's energy per frame at the solution (each smoothness row counted at its centre
+    frame), which :func:`ddid_jax.solver.uncertainty.clip_bands` scales them by."""
     _, unravel = ravel_pytree(jax.tree_util.tree_map(lambda x: x[0], y2))
     flat2 = jax.vmap(lambda y: ravel_pytree(y)[0])(y2)
     args = _StageTwoArgs(frames=frames, clip=clip, cfg=cfg, valid=valid.astype(flat2.dtype), anchor=flat2, unravel=unravel)

@@ -57,6 +57,11 @@ def _device():
     return jax.devices()[0]
 
 
+@functools.cache
+def _device_count() -> int:
+    return jax.device_count()
+
+
 class _Uncacheable(Exception):
     """A static value the key cannot describe by content."""
 
@@ -129,13 +134,32 @@ def _describe(x: Any, depth: int = 0) -> Any:
     return ("repr", type(x).__qualname__, text)
 
 
+_TREE_MEMO: dict = {}
+_TREE_MEMO_SIZE = 256
+
+
 def _describe_tree(treedef) -> Any:
-    """The input tree's structure, static node data included, by content."""
+    """The input tree's structure, static node data included, by content (memoised on the
+    treedef, which hashes and compares by its structure and static data: a notebook calling one
+    function on one model again pays for the description once)."""
+    try:
+        hit = _TREE_MEMO.get(treedef)
+    except TypeError:  # unhashable static data: describe it every time
+        return _describe_tree_uncached(treedef)
+    if hit is None:
+        hit = _describe_tree_uncached(treedef)
+        if len(_TREE_MEMO) >= _TREE_MEMO_SIZE:
+            _TREE_MEMO.pop(next(iter(_TREE_MEMO)))
+        _TREE_MEMO[treedef] = hit
+    return hit
+
+
+def _describe_tree_uncached(treedef) -> Any:
     if treedef.num_nodes == 1 and treedef.num_leaves == 1:
         return "*"
     data = treedef.node_data()
     node = None if data is None else (_describe(data[0]), _describe(data[1]))
-    return (node, tuple(_describe_tree(c) for c in treedef.children()))
+    return (node, tuple(_describe_tree_uncached(c) for c in treedef.children()))
 
 
 def _round_trips(treedef) -> bool:
@@ -153,6 +177,7 @@ class CachedFunction:
         self._jit = eqx.filter_jit(fn)
         self._name = name or f"{fn.__module__}.{fn.__qualname__}"
         self._calls: dict[str, tuple[Callable[..., Any], Any]] = {}
+        self._keys: dict = {}  # (treedef, static descriptions, array shapes, settings) -> key
         self._lock = threading.Lock()
         self._unexportable: set[str] = set()
         self.traced = 0  # programs this process traced (exported) itself
@@ -185,16 +210,39 @@ class CachedFunction:
         # argument is committed (an output of a computation) or not (a host array, jnp.asarray of
         # one), so a loop that feeds a result back in would otherwise compile the same program
         # twice (the editor's linearization: twice ~2 minutes cold).
-        flat = call(*jax.device_put([leaves[i] for i in dynamic], _device()))
+        dev = _device()
+        arrays = [leaves[i] for i in dynamic]
+        one_device = _device_count() == 1
+        move = [j for j, x in enumerate(arrays)
+                if not (isinstance(x, jax.Array) and x.committed and (one_device or x.sharding.device_set == {dev}))]
+        if move:
+            for j, x in zip(move, jax.device_put([arrays[j] for j in move], dev)):
+                arrays[j] = x
+        flat = call(*arrays)
         return jax.tree_util.tree_unflatten(out_tree, flat)
 
     # -- keys and files --------------------------------------------------------------------------
     def _key(self, treedef, leaves: list, dynamic: list[int]) -> str:
-        static = tuple(_describe(x) if i not in set(dynamic) else None for i, x in enumerate(leaves))
-        arrays = tuple((np.shape(leaves[i]), str(jax.numpy.result_type(leaves[i]))) for i in dynamic)
-        text = repr((self._name, _environment_digest(), bool(jax.config.jax_enable_x64), jax.default_backend(),
-                     _describe_tree(treedef), static, arrays))
-        return hashlib.sha256(text.encode()).hexdigest()[:32]
+        dyn = set(dynamic)
+        static = tuple(_describe(x) if i not in dyn else None for i, x in enumerate(leaves))
+        # a JAX or numpy array's own dtype (jnp.result_type is ~60 us a leaf), else its JAX type
+        arrays = tuple((np.shape(leaves[i]), leaves[i].dtype.str if isinstance(leaves[i], (jax.Array, np.ndarray))
+                        else str(jax.numpy.result_type(leaves[i]))) for i in dynamic)
+        settings = (bool(jax.config.jax_enable_x64), jax.default_backend())
+        try:  # the same call again (a notebook's loop): one dict lookup, not the repr and its hash
+            memo = (treedef, static, arrays, settings)
+            hit = self._keys.get(memo)
+        except TypeError:
+            memo, hit = None, None
+        if hit is not None:
+            return hit
+        text = repr((self._name, _environment_digest(), *settings, _describe_tree(treedef), static, arrays))
+        key = hashlib.sha256(text.encode()).hexdigest()[:32]
+        if memo is not None:
+            if len(self._keys) >= _TREE_MEMO_SIZE:
+                self._keys.pop(next(iter(self._keys)))
+            self._keys[memo] = key
+        return key
 
     def _path(self, folder: Path, key: str) -> Path:
         return folder / f"{self._name.rsplit('.', 1)[-1].strip('_')}-{key}.bin"

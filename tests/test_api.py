@@ -337,3 +337,22 @@ def test_database_and_prior_exclusions(tmp_path):
     kept = {r.name for r in prior.features.trials if prior.keeps(r)}
     assert kept == {n for n in names if not n.startswith(subjects[0] + "/")} - {other}
     assert len(kept) == len(names) - 3
+
+
+@pytest.mark.slow
+@pytest.mark.shared
+def test_quick_tour_runs_and_times_itself(capsys):
+    """The README's first quick-tour block, as written, from the project root (../shared/data)."""
+    _gait_files()
+    text = README.read_text()
+    start = text.index("## Quick tour")
+    code = text[text.index("```python", start) + len("```python"):]
+    code = code[: code.index("```")]
+    cwd = os.getcwd()
+    os.chdir(README.parent)
+    try:
+        exec(compile(code, str(README), "exec"), {})
+    finally:
+        os.chdir(cwd)
+    out = capsys.readouterr().out
+    assert "first call:" in out and "second call:" in out and "pelvis_tx" in out, out

@@ -1,7 +1,12 @@
 """Rigid-body dynamics of a :class:`~ddid_jax.model.build.BodyModel`: pure JAX, MJX underneath.
 
-Everything here is a plain function of one frame; ``jax.vmap`` it over frames and ``jax.jit``
-at the outermost call (see :func:`inverse_dynamics_sequence`). Two levels are exposed:
+Everything here is a function of one frame; ``jax.vmap`` it over frames. The model-level
+functions (:func:`inverse_dynamics`, :func:`mass_matrix`, :func:`bias_force`, ...) are
+``equinox.filter_jit``-ed (:func:`inverse_dynamics` by :func:`ddid_jax.aot.cached_jit`, whose
+traced program a new process loads from disk), so a notebook call on arrays runs one compiled
+program (the model's topology is its static part: every subject of one base model shares it),
+not op by op; inside a caller's own ``jit`` or ``vmap`` they inline. The MuJoCo-level functions are plain (jit at the outermost
+call, as :func:`inverse_dynamics_sequence` does). Two levels are exposed:
 
 * the **MuJoCo level** (``qpos``, ``qvel``, ``qacc``, ``qfrc_*``) — what MJX computes, tested
   against MuJoCo's C functions (``mj_fullM``, ``qfrc_bias``, ``mj_jac``, ``mj_inverse``);
@@ -32,6 +37,7 @@ from jaxtyping import Array, Float
 from mujoco import mjx
 
 
+from ddid_jax.aot import cached_jit
 from ddid_jax.model.build import BodyModel
 
 
@@ -166,6 +172,7 @@ def contact_qfrc_mj(model: BodyModel, d: mjx.Data, wrench: FootWrench) -> Float[
 # ------------------------------------------------------------------------------------------------
 # Coordinate level
 # ------------------------------------------------------------------------------------------------
+@eqx.filter_jit
 def mass_matrix(model: BodyModel, q: Float[Array, " nc"]) -> Float[Array, "nc nc"]:
     """Inertia matrix on the model's coordinates, ``J^T M J``."""
     qpos = model.cmap.qpos(q)
@@ -173,6 +180,7 @@ def mass_matrix(model: BodyModel, q: Float[Array, " nc"]) -> Float[Array, "nc nc
     return jac.T @ mass_matrix_mj(model.mjx_model, qpos) @ jac
 
 
+@eqx.filter_jit
 def bias_force(
     model: BodyModel, q: Float[Array, " nc"], qd: Float[Array, " nc"]
 ) -> Float[Array, " nc"]:
@@ -180,6 +188,7 @@ def bias_force(
     return generalized_force(model, q, qd, jnp.zeros_like(q))
 
 
+@eqx.filter_jit
 def generalized_force(
     model: BodyModel,
     q: Float[Array, " nc"],
@@ -191,6 +200,7 @@ def generalized_force(
     return model.cmap.project(q, inverse_mj(model.mjx_model, qpos, qvel, qacc))
 
 
+@eqx.filter_jit
 def wrench_jacobian(
     model: BodyModel, q: Float[Array, " nc"], foot: int, cop: Float[Array, " 3"]
 ) -> Float[Array, "nc 4"]:
@@ -207,6 +217,7 @@ def wrench_jacobian(
     return jax.vmap(lambda c: model.cmap.project(q, c), in_axes=1, out_axes=1)(cols)
 
 
+@eqx.filter_jit
 def foot_jacobians(
     model: BodyModel, q: Float[Array, " nc"]
 ) -> tuple[Float[Array, "2 3"], Float[Array, "2 nc 6"]]:
@@ -251,6 +262,7 @@ class FrameDynamics(NamedTuple):
     xmat: Float[Array, "nbody 3 3"]
 
 
+@eqx.filter_jit
 def frame_dynamics(
     model: BodyModel, q: Float[Array, " nc"], qd: Float[Array, " nc"], qdd: Float[Array, " nc"]
 ) -> FrameDynamics:
@@ -265,6 +277,7 @@ def frame_dynamics(
     return FrameDynamics(generalized=gen, origin=origin, jac=jac, points=jnp.stack(points), xpos=d.xpos, xmat=d.xmat)
 
 
+@eqx.filter_jit
 def contact_generalized_force(
     model: BodyModel, q: Float[Array, " nc"], wrench: FootWrench
 ) -> Float[Array, " nc"]:
@@ -274,6 +287,7 @@ def contact_generalized_force(
     return model.cmap.project(q, contact_qfrc_mj(model, d, wrench))
 
 
+@cached_jit
 def inverse_dynamics(
     model: BodyModel,
     q: Float[Array, " nc"],
@@ -314,6 +328,7 @@ def inverse_dynamics_sequence(
     return jax.vmap(lambda a, b, c, w: inverse_dynamics(model, a, b, c, w))(q, qd, qdd, wrench)
 
 
+@eqx.filter_jit
 def body_points(
     model: BodyModel, q: Float[Array, " nc"], points: tuple[tuple[int, tuple[float, float, float]], ...]
 ) -> Float[Array, "n 3"]:
@@ -325,6 +340,7 @@ def body_points(
     return jnp.stack(out)
 
 
+@eqx.filter_jit
 def foot_segments(model: BodyModel, q: Float[Array, " nc"]) -> Float[Array, "2 2 3"]:
     """Heel and toe points of each foot in the world frame: [foot (r, l), (heel, toe), xyz]."""
     pts = []
@@ -333,6 +349,7 @@ def foot_segments(model: BodyModel, q: Float[Array, " nc"]) -> Float[Array, "2 2
     return body_points(model, q, tuple(pts)).reshape(2, 2, 3)
 
 
+@eqx.filter_jit
 def center_of_mass(model: BodyModel, q: Float[Array, " nc"]) -> Float[Array, " 3"]:
     """Whole-body centre of mass in the world frame."""
     d = position_stage(model.mjx_model, model.cmap.qpos(q))

@@ -1,5 +1,6 @@
 # make demo : set up .venv (if needed) and run the end-to-end demo on data the project makes itself
 # make test : set up .venv (if needed) and run the test suite
+# make docs : set up .venv (if needed) and build the documentation site into site/
 # Both install the exact versions of constraints.txt (the lock file the suite passes with).
 PY ?= python3
 VENV ?= .venv
@@ -7,7 +8,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 OUT ?= demo_output
 
-.PHONY: demo test venv clean
+.PHONY: demo test docs venv clean
 
 venv: $(STAMP)
 
@@ -26,5 +27,10 @@ demo: $(STAMP)
 test: $(STAMP)
 	MPLBACKEND=Agg $(BIN)/python -m pytest -n 2 --dist loadgroup -q tests
 
+# the API reference and the notebooks as a static site in site/ (mkdocs + mkdocstrings, strict:
+# a broken reference or docstring fails the build)
+docs: $(STAMP)
+	$(BIN)/mkdocs build --strict
+
 clean:
-	rm -rf $(VENV) $(OUT) .pytest_cache
+	rm -rf $(VENV) $(OUT) .pytest_cache site .cache

@@ -212,8 +212,9 @@ def estimate_kinematics(
         external_loads: the OpenSim ExternalLoads ``.xml`` that goes with ``grf``.
         floor_height_m: the floor's height (ground-frame y), m, when known; default estimated
             from the feet.
-        name, category: the trial's name (default the motion file's stem) and motion category
-            (walk, run, jump, ...; default guessed from the name; it picks the low-pass cutoff).
+        name: the trial's name (default the motion file's stem).
+        category: its motion category (walk, run, jump, ...; default guessed from the name; it
+            picks the low-pass cutoff).
         cutoff_hz: low-pass cutoff of the coordinates, Hz: ``"auto"`` the category's (6 Hz
             walking, 10 Hz running and jumps, 12 Hz sprint), None none (noise-free motion, e.g.
             synthetic or already filtered).

@@ -127,7 +127,8 @@ class Renderer:
 
     Args:
         model: the body (its host MuJoCo model is drawn; contact and constraints stay off).
-        width, height: pixels (even numbers suit video encoders).
+        width: pixels (even numbers suit video encoders).
+        height: pixels (even numbers suit video encoders).
         force_scale: arrow length per newton, m/N (default one body weight per metre).
         distance: the camera's distance from the pelvis, m.
     """
@@ -432,7 +433,10 @@ def render_result(
         compare: another result of the same clip (e.g. the input's solve beside an edit).
         compare_input: an edit's or filter's own input motion (with its data-driven contact
             under the edited physics) beside the result (instead of ``compare``).
-        gif, still, width, height: the output's kind and size.
+        gif: write a GIF instead of an mp4.
+        still: write one still PNG at this time (seconds from the first frame) instead.
+        width: pixels.
+        height: pixels.
         fps: the clip's frame rate (default the result's, a GIF's at most :data:`GIF_MAX_FPS`;
             lower skips frames, never resamples).
         on_frame: called with ``(done, total)`` after each frame (progress).

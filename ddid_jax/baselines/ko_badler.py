@@ -230,7 +230,9 @@ def solve_ko_badler(
 
     Args:
         model: the body model (Y up, two feet, 6 root coordinates).
-        q, qd, qdd: (T, nc) coordinates and their rates.
+        q: (T, nc) coordinates.
+        qd: (T, nc) their first time derivatives.
+        qdd: (T, nc) their second time derivatives.
         contact: (T, 2) contact labels per foot (r, l), e.g. from
             :func:`ddid_jax.contact.labels_from_kinematics`.
         cop_height: (2,) floor height under each foot (``TrialRecord.cop_height``), m.

@@ -234,49 +234,51 @@ def motion_validity(
             editor's own (``EditResult.velocity``) for an edit.
 
     Returns:
-        A dict with :data:`VALIDITY_KEYS` (floats unless said; NaN where undefined):
-
-        * ``peak_friction_ratio``: ``[right, left]``, max over loaded frames of
-          ``|F_horizontal| / F_vertical`` of the foot's net force (NaN for a foot never loaded).
-        * ``root_residual_force_pct_bw_mean`` / ``_max``: per frame ``||r_F||`` of the
-          translational root rows of ``host.generalized_forces`` (M qdd + C + G - J^T contact), in
-          % of BW, mean / max over frames 1..T-2. The first and last frame have no central
-          difference (the paper's differences copy their neighbours' there), so the residual of
-          those two frames measures the differentiation, not the motion.
-        * ``root_residual_moment_pct_bw_h_mean`` / ``_max``: the rotational root rows, in % of
-          BW x height (``ddid_jax.synth.body.model_height``), same frames.
-        * ``cone_violation_frac``: with ``point_forces``, the fraction of loaded points (points
-          of loaded feet carrying more than :data:`POINT_LOAD_N`) outside the pyramid of
-          :func:`ddid_jax.contact.friction_basis` (``mu``); else the fraction of loaded
-          foot-frames whose net force is outside the Coulomb cone ``|F_h| <= mu F_v``.
-          ``cone_check`` (str) says which: ``"point_pyramid"`` or ``"foot_cone"``.
-        * ``cop_outside_frac``: fraction of loaded foot-frames whose COP, projected on the floor,
-          lies more than :data:`COP_TOLERANCE_MM` outside the convex hull of that foot's contact
-          points projected on the floor.
-        * ``slip_mm_per_frame`` / ``_max``: mean / max horizontal displacement (mm) between
-          consecutive frames, both planted, of the foot's standing points (those within
-          :data:`PLANTED_POINT_BAND_MM` of the foot's lowest point in both frames), relative to
-          the support surface (``surface_velocity``).
-        * ``penetration_mm``: max depth below the floor of any contact point of a planted foot
-          (0 when none is below).
-        * ``float_mm``: max over planted foot-frames of the height above the floor of the foot's
-          LOWEST contact point (a planted foot rests on its lowest point; 0 when it touches or
-          penetrates).
-        * ``joint_change_deg_rms``: RMS over frames and the rotational coordinates outside the
-          root of ``q - input_q``, degrees.
-        * ``root_change_cm_rms``: RMS over frames of the displacement norm of the root's
-          translational coordinates, ``q - input_q``, cm.
-        * ``mean_vertical_grf_n``: mean over all frames of both feet's vertical force, N.
-        * ``step_length_m``: mean over consecutive touch-downs of opposite feet (touch-down = the
-          first frame of a contact run that does not start the clip) of the distance between the
-          two heel points (``model.feet[k].heel``) on the floor, projected on the root's
-          horizontal travel between the two events (the plain horizontal distance when the root
-          travels less than 1 cm); NaN without such a pair.
-        * ``cadence_steps_per_min``: touch-downs of either foot per minute, ``60 (n - 1) /
-          (t_last - t_first)`` over the ``n`` touch-downs (NaN with fewer than 2).
+        A dict with :data:`VALIDITY_KEYS` (floats unless said; NaN where undefined), each below.
 
     Raises:
         InputError: wrong shapes, non-finite numbers, ``mu <= 0``, non-uniform time.
+
+    The keys:
+
+    * ``peak_friction_ratio``: ``[right, left]``, max over loaded frames of
+      ``|F_horizontal| / F_vertical`` of the foot's net force (NaN for a foot never loaded).
+    * ``root_residual_force_pct_bw_mean`` / ``_max``: per frame ``||r_F||`` of the
+      translational root rows of ``host.generalized_forces`` (M qdd + C + G - J^T contact), in
+      % of BW, mean / max over frames 1..T-2. The first and last frame have no central
+      difference (the paper's differences copy their neighbours' there), so the residual of
+      those two frames measures the differentiation, not the motion.
+    * ``root_residual_moment_pct_bw_h_mean`` / ``_max``: the rotational root rows, in % of
+      BW x height (``ddid_jax.synth.body.model_height``), same frames.
+    * ``cone_violation_frac``: with ``point_forces``, the fraction of loaded points (points
+      of loaded feet carrying more than :data:`POINT_LOAD_N`) outside the pyramid of
+      :func:`ddid_jax.contact.friction_basis` (``mu``); else the fraction of loaded
+      foot-frames whose net force is outside the Coulomb cone ``|F_h| <= mu F_v``.
+      ``cone_check`` (str) says which: ``"point_pyramid"`` or ``"foot_cone"``.
+    * ``cop_outside_frac``: fraction of loaded foot-frames whose COP, projected on the floor,
+      lies more than :data:`COP_TOLERANCE_MM` outside the convex hull of that foot's contact
+      points projected on the floor.
+    * ``slip_mm_per_frame`` / ``_max``: mean / max horizontal displacement (mm) between
+      consecutive frames, both planted, of the foot's standing points (those within
+      :data:`PLANTED_POINT_BAND_MM` of the foot's lowest point in both frames), relative to
+      the support surface (``surface_velocity``).
+    * ``penetration_mm``: max depth below the floor of any contact point of a planted foot
+      (0 when none is below).
+    * ``float_mm``: max over planted foot-frames of the height above the floor of the foot's
+      LOWEST contact point (a planted foot rests on its lowest point; 0 when it touches or
+      penetrates).
+    * ``joint_change_deg_rms``: RMS over frames and the rotational coordinates outside the
+      root of ``q - input_q``, degrees.
+    * ``root_change_cm_rms``: RMS over frames of the displacement norm of the root's
+      translational coordinates, ``q - input_q``, cm.
+    * ``mean_vertical_grf_n``: mean over all frames of both feet's vertical force, N.
+    * ``step_length_m``: mean over consecutive touch-downs of opposite feet (touch-down = the
+      first frame of a contact run that does not start the clip) of the distance between the
+      two heel points (``model.feet[k].heel``) on the floor, projected on the root's
+      horizontal travel between the two events (the plain horizontal distance when the root
+      travels less than 1 cm); NaN without such a pair.
+    * ``cadence_steps_per_min``: touch-downs of either foot per minute, ``60 (n - 1) /
+      (t_last - t_first)`` over the ``n`` touch-downs (NaN with fewer than 2).
     """
     q = _array(q, "q", (None, model.nc))
     T = q.shape[0]

@@ -453,7 +453,8 @@ def wrench_to_cop(
     unloaded: force 0, COP ``(0, h, 0)``, free moment 0.
 
     Args:
-        force, moment: (..., 3).
+        force: (..., 3).
+        moment: (..., 3).
         height: plane height, scalar or broadcastable to ``force[..., 0]``.
         threshold: vertical-force threshold, N.
 

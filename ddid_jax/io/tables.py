@@ -280,7 +280,9 @@ def write_table(
     Args:
         path: output file (``.sto`` or ``.mot``).
         table: a table to write; its ``in_degrees`` is used unless ``in_degrees`` is given.
-        time, columns, data: the arrays, when no table is given.
+        time: the time column, when no table is given.
+        columns: the column names, when no table is given.
+        data: the data, when no table is given.
         in_degrees: the ``inDegrees`` flag to write.
         name: the first header line (default: the file stem).
 

@@ -181,8 +181,8 @@ def segment_cycles(
 
     Args:
         contact: (T,) bool, the foot loaded.
-        min_on, min_off: an onset counts when at least ``min_off`` unloaded frames precede it and
-            at least ``min_on`` loaded frames follow it.
+        min_on: an onset counts when at least this many loaded frames follow it ...
+        min_off: ... and at least this many unloaded frames precede it.
         duration_tol: cycles whose length differs from the median by more than this fraction
             are dropped (a missed or spurious heel strike).
     """

@@ -597,6 +597,13 @@ def ground_truth(trial: Trial) -> Estimate:
     the root rows of Eq. 3 with the measured contact. ``status`` is ``"not measured"`` on the
     frames that scores leave out (a foot off the plates, outside the GRF recording).
 
+    Args:
+        trial: a trial with force plates (:func:`load_trial` with ``grf``, or a database trial).
+
+    Returns:
+        The :class:`Estimate` of the plates: force (T, 2, 3) N, COP (T, 2, 3) m, free moment
+        (T, 2) N m, torques (T, na) N m.
+
     Raises:
         InputError: the trial has no measured contact.
     """
@@ -622,6 +629,10 @@ def ground_truth(trial: Trial) -> Estimate:
 
 def score(estimate: Estimate, trial: Trial) -> dict[str, Any]:
     """The DESIGN.md metrics of ``estimate`` against the trial's measured plates.
+
+    Args:
+        estimate: the :class:`Estimate` of ``trial`` (from :func:`solve`).
+        trial: the trial it estimates, with force plates.
 
     Returns:
         ``{metric: float}`` with ``grf_err_n_per_kg``, ``vgrf_rmse_pct_bw``, ``cop_err_cm``,

@@ -48,7 +48,11 @@ def x64_default() -> None:
 
 
 def require_x64(what: str = "this solver") -> None:
-    """Raise a clear :class:`InputError` when float64 is off (the solvers need it)."""
+    """Raise a clear :class:`InputError` when float64 is off (the solvers need it).
+
+    Args:
+        what: the name of the caller, for the message.
+    """
     if not jax.config.jax_enable_x64:
         raise InputError(
             f"{what} needs float64: jax_enable_x64 is off (DDID_JAX_X64=0 or a later "
@@ -112,8 +116,12 @@ def configure(
     """Apply the package's process settings (see the module docstring); returns what was set.
 
     Call it once, before the first JAX computation (later calls are harmless; XLA flags set after
-    the backend exists have no effect, and a warning says so). ``pin`` overrides
-    ``DDID_JAX_PIN``; ``cache_dir`` overrides ``DDID_JAX_CACHE`` (``"off"`` disables the cache).
+    the backend exists have no effect, and a warning says so).
+
+    Args:
+        xla_flags: set the package's XLA CPU flags (each only if ``XLA_FLAGS`` does not name it).
+        pin: overrides ``DDID_JAX_PIN`` (``"on"``, ``"off"`` or a core number).
+        cache_dir: overrides ``DDID_JAX_CACHE`` (a folder; ``"off"`` disables the cache).
     """
     done: dict[str, object] = {}
     if xla_flags:

@@ -215,3 +215,29 @@ def test_console_script_passes_exit_codes_and_flushes(tmp_path):
     lines = [line for line in bad.stderr.splitlines() if line.startswith("ddid: error:")]
     assert len(lines) == 1 and "--height" in lines[0] and "Traceback" not in bad.stderr, bad.stderr
     assert not (tmp_path / "r.h5").exists()
+
+
+def test_every_top_level_name_is_documented_with_its_arguments():
+    """Issue 19: each public name of ``ddid_jax`` has a docstring, and each public function's
+    docstring names every one of its parameters (with its shape and unit, by the convention of
+    the package's docstrings)."""
+    import inspect
+
+    import ddid_jax
+
+    problems = []
+    for name in ddid_jax.__all__:
+        obj = getattr(ddid_jax, name)
+        doc = inspect.getdoc(obj) or ""
+        if len(doc) < 40:
+            problems.append(f"{name}: docstring of {len(doc)} characters")
+            continue
+        if callable(obj) and not inspect.isclass(obj):
+            try:
+                params = list(inspect.signature(obj).parameters)
+            except (TypeError, ValueError):
+                params = []
+            missing = [p for p in params if p not in ("self", "args", "kwargs") and f"{p}:" not in doc and f"``{p}``" not in doc]
+            if missing:
+                problems.append(f"{name}: docstring does not name {missing}")
+    assert not problems, "\n".join(problems)

@@ -174,7 +174,15 @@ def contact_qfrc_mj(model: BodyModel, d: mjx.Data, wrench: FootWrench) -> Float[
 # ------------------------------------------------------------------------------------------------
 @eqx.filter_jit
 def mass_matrix(model: BodyModel, q: Float[Array, " nc"]) -> Float[Array, "nc nc"]:
-    """Inertia matrix on the model's coordinates, ``J^T M J``."""
+    """Inertia matrix on the model's coordinates, ``J^T M J`` (the ``M`` of Eq. 3).
+
+    Args:
+        model: the body (its runtime masses, inertias and gravity).
+        q: (nc,) coordinates in ``model.coordinate_names`` order, rad or m.
+
+    Returns:
+        (nc, nc) kg m^2 / kg m / kg, by the coordinates' kinds.
+    """
     qpos = model.cmap.qpos(q)
     jac = model.cmap.jacobian(q)
     return jac.T @ mass_matrix_mj(model.mjx_model, qpos) @ jac
@@ -184,7 +192,16 @@ def mass_matrix(model: BodyModel, q: Float[Array, " nc"]) -> Float[Array, "nc nc
 def bias_force(
     model: BodyModel, q: Float[Array, " nc"], qd: Float[Array, " nc"]
 ) -> Float[Array, " nc"]:
-    """``C(q, qd) + G(q)`` on the model's coordinates (includes the ``M Jdot qd`` term)."""
+    """``C(q, qd) + G(q)`` on the model's coordinates (includes the ``M Jdot qd`` term), Eq. 3.
+
+    Args:
+        model: the body (its runtime masses, inertias and gravity).
+        q: (nc,) coordinates in ``model.coordinate_names`` order, rad or m.
+        qd: (nc,) their rates, rad/s or m/s.
+
+    Returns:
+        (nc,) N m (rotational coordinates) or N (translational ones).
+    """
     return generalized_force(model, q, qd, jnp.zeros_like(q))
 
 
@@ -207,7 +224,17 @@ def wrench_jacobian(
     """Generalized-force Jacobian of one foot's wrench, columns (F_x, F_y, F_z, tau_vertical).
 
     ``tau_q = wrench_jacobian(...) @ [F, tau_z]`` for a force applied at the world point ``cop``
-    on the foot body plus a free moment about the vertical axis.
+    on the foot body plus a free moment about the vertical axis (the ``J_F^T``, ``J_tz^T`` of
+    Eq. 3).
+
+    Args:
+        model: the body (its runtime masses, inertias and gravity).
+        q: (nc,) coordinates in ``model.coordinate_names`` order, rad or m.
+        foot: 0 (right) or 1 (left), the index into ``model.feet``.
+        cop: (3,) the world point the force acts at (the centre of pressure), m.
+
+    Returns:
+        (nc, 4): generalized force per N of force (m or 1) and per N m of free moment (1 or 0).
     """
     qpos = model.cmap.qpos(q)
     d = position_stage(model.mjx_model, qpos)
@@ -281,7 +308,17 @@ def frame_dynamics(
 def contact_generalized_force(
     model: BodyModel, q: Float[Array, " nc"], wrench: FootWrench
 ) -> Float[Array, " nc"]:
-    """``J_F^T F + J_tz^T tau_z`` of both feet on the model's coordinates."""
+    """``J_F^T F + J_tz^T tau_z`` of both feet on the model's coordinates (Eq. 3's contact term).
+
+    Args:
+        model: the body (its runtime masses, inertias and gravity).
+        q: (nc,) coordinates in ``model.coordinate_names`` order, rad or m.
+        wrench: both feet's force (2, 3) N, centre of pressure (2, 3) m and free moment (2,)
+            N m, world frame (:class:`FootWrench`).
+
+    Returns:
+        (nc,) N m or N.
+    """
     qpos = model.cmap.qpos(q)
     d = position_stage(model.mjx_model, qpos)
     return model.cmap.project(q, contact_qfrc_mj(model, d, wrench))
@@ -297,9 +334,25 @@ def inverse_dynamics(
 ) -> InverseDynamicsResult:
     """Inverse dynamics of one frame (Eq. 3 solved for the generalized forces).
 
-    Returns ``M qdd + C + G - J_F^T F - J_tz^T tau_z`` on every coordinate: the actuated rows
-    are the joint torques ``tau``, the root rows the residual forces/moments that a consistent
-    motion would make zero.
+    ``M qdd + C + G - J_F^T F - J_tz^T tau_z`` on every coordinate: the actuated rows are the
+    joint torques ``tau``, the root rows the residual forces/moments that a consistent motion
+    would make zero.
+
+    Args:
+        model: the body (its runtime masses, inertias and gravity).
+        q: (nc,) coordinates in ``model.coordinate_names`` order, rad or m.
+        qd: (nc,) their rates, rad/s or m/s.
+        qdd: (nc,) their accelerations, rad/s^2 or m/s^2.
+        wrench: both feet's contact (:class:`FootWrench`: force (2, 3) N, centre of pressure
+            (2, 3) m, free moment (2,) N m, world frame), or None (no contact).
+
+    Returns:
+        :class:`InverseDynamicsResult`: ``generalized`` (nc,), ``root_residual`` (6,) and
+        ``joint_torques`` (na,), N m (rotational coordinates) or N (translational ones).
+
+    Example:
+        ``dynamics.inverse_dynamics(model, q, jnp.zeros_like(q), jnp.zeros_like(q))`` gives the
+        wrench that holds the body still in pose ``q`` at its root rows.
     """
     qpos, qvel, qacc = model.cmap.lift(q, qd, qdd)
     d = inverse_stage(model.mjx_model, qpos, qvel, qacc)
@@ -322,7 +375,19 @@ def inverse_dynamics_sequence(
     qdd: Float[Array, "T nc"],
     wrench: FootWrench | None = None,
 ) -> InverseDynamicsResult:
-    """:func:`inverse_dynamics` vmapped over frames and jitted (the entry point for a clip)."""
+    """:func:`inverse_dynamics` vmapped over frames and jitted (the entry point for a clip).
+
+    Args:
+        model: the body (its runtime masses, inertias and gravity).
+        q: (T, nc) coordinates per frame, rad or m.
+        qd: (T, nc) their rates, rad/s or m/s.
+        qdd: (T, nc) their accelerations, rad/s^2 or m/s^2.
+        wrench: the contact per frame (a :class:`FootWrench` with a leading T axis: force
+            (T, 2, 3) N, COP (T, 2, 3) m, free moment (T, 2) N m), or None (no contact).
+
+    Returns:
+        :class:`InverseDynamicsResult` with a leading T axis.
+    """
     if wrench is None:
         return jax.vmap(lambda a, b, c: inverse_dynamics(model, a, b, c))(q, qd, qdd)
     return jax.vmap(lambda a, b, c, w: inverse_dynamics(model, a, b, c, w))(q, qd, qdd, wrench)
@@ -342,7 +407,15 @@ def body_points(
 
 @eqx.filter_jit
 def foot_segments(model: BodyModel, q: Float[Array, " nc"]) -> Float[Array, "2 2 3"]:
-    """Heel and toe points of each foot in the world frame: [foot (r, l), (heel, toe), xyz]."""
+    """Heel and toe points of each foot in the world frame: [foot (r, l), (heel, toe), xyz].
+
+    Args:
+        model: the body (its runtime masses, inertias and gravity).
+        q: (nc,) coordinates in ``model.coordinate_names`` order, rad or m.
+
+    Returns:
+        (2, 2, 3) m.
+    """
     pts = []
     for f in model.feet:
         pts.extend([f.heel, f.toe])

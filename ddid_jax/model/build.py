@@ -734,7 +734,19 @@ def _check_inertia(name: str, mass: float, inertia: np.ndarray, source: str) -> 
 
 
 def build_model(spec: ModelSpec) -> BodyModel:
-    """Compile ``spec`` to MuJoCo and MJX and build its coordinate map."""
+    """Compile ``spec`` to MuJoCo and MJX and build its coordinate map.
+
+    Args:
+        spec: the body (:class:`~ddid_jax.model.spec.ModelSpec`: bodies with masses in kg,
+            positions in m, inertias in kg m^2; coordinates; feet).
+
+    Returns:
+        The :class:`BodyModel`.
+
+    Raises:
+        ModelError: MuJoCo cannot compile the model, or a coupled coordinate names no
+            independent one.
+    """
     xml, joints, notes = model_to_mjcf(spec)
     try:
         mj = mujoco.MjModel.from_xml_string(xml)

@@ -425,7 +425,19 @@ def _osim_foot(side: str, bodies, order, by_child, path: str) -> FootSpec:
 
 
 def load_osim(path: str | Path) -> BodyModel:
-    """Import an OpenSim model as a :class:`BodyModel` (MJCF, MuJoCo and MJX)."""
+    """Import an OpenSim model as a :class:`BodyModel` (MJCF, MuJoCo and MJX).
+
+    Args:
+        path: an OpenSim 4 ``.osim`` file (bodies in kg, m, kg m^2; coordinates in rad or m).
+
+    Returns:
+        The model: ``coordinate_names`` OpenSim's independent coordinates, ``feet`` the right and
+        left calcaneus with their contact points (:mod:`ddid_jax.model.feet`).
+
+    Raises:
+        ModelError: a missing or malformed file, an unsupported joint or function (one sentence
+            naming the file and the element).
+    """
     return build_model(load_osim_spec(path))
 
 

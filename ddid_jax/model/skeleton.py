@@ -554,7 +554,15 @@ def _check(spec: ModelSpec) -> None:
 
 
 def skeleton44(height_m: float = 1.75, mass_kg: float = 70.0) -> BodyModel:
-    """:func:`skeleton44_spec` built to MJCF/MuJoCo/MJX (:func:`~ddid_jax.model.build.build_model`)."""
+    """:func:`skeleton44_spec` built to MJCF/MuJoCo/MJX (:func:`~ddid_jax.model.build.build_model`).
+
+    Args:
+        height_m: the subject's stature, m (0.5-2.5).
+        mass_kg: the subject's mass, kg (5-300).
+
+    Returns:
+        The paper's 44-DOF, 17-joint body (de Leva segment proportions, uniform-density cuboids).
+    """
     return build_model(skeleton44_spec(height_m, mass_kg))
 
 

@@ -34,11 +34,14 @@ def test_docs_build_strict(tmp_path):
 def test_docs_build_fails_on_a_broken_reference(tmp_path):
     """The strict build is not a formality: a page naming an object that does not exist fails it."""
     pytest.importorskip("mkdocs", reason="the docs extra is not installed (pip install -e '.[docs]')")
+    # the site's own configuration, cut to one good page and one page naming a missing module
+    # (griffe then loads only what the broken page names: a cheap build)
     docs = tmp_path / "docs"
-    shutil.copytree(ROOT / "docs", docs, symlinks=False, ignore=shutil.ignore_patterns("notebooks"))
+    docs.mkdir()
+    shutil.copy(ROOT / "docs" / "index.md", docs / "index.md")
     (docs / "broken.md").write_text("# Broken\n\n::: ddid_jax.solver.no_such_module\n")
     config = (ROOT / "mkdocs.yml").read_text().replace('paths: ["."]', f'paths: ["{ROOT}"]')
-    config = "\n".join(line for line in config.splitlines() if "notebooks/" not in line and "Notebooks:" not in line)
-    (tmp_path / "mkdocs.yml").write_text(config + "\n")
+    config = config[: config.index("\nnav:")] + "\nnav:\n  - Home: index.md\n  - Broken: broken.md\n"
+    (tmp_path / "mkdocs.yml").write_text(config)
     out = _build(tmp_path / "mkdocs.yml", tmp_path / "site", tmp_path)
     assert out.returncode != 0 and "no_such_module" in (out.stdout + out.stderr), (out.stdout + out.stderr)[-3000:]

@@ -134,32 +134,13 @@ def _describe(x: Any, depth: int = 0) -> Any:
     return ("repr", type(x).__qualname__, text)
 
 
-_TREE_MEMO: dict = {}
-_TREE_MEMO_SIZE = 256
-
-
 def _describe_tree(treedef) -> Any:
-    """The input tree's structure, static node data included, by content (memoised on the
-    treedef, which hashes and compares by its structure and static data: a notebook calling one
-    function on one model again pays for the description once)."""
-    try:
-        hit = _TREE_MEMO.get(treedef)
-    except TypeError:  # unhashable static data: describe it every time
-        return _describe_tree_uncached(treedef)
-    if hit is None:
-        hit = _describe_tree_uncached(treedef)
-        if len(_TREE_MEMO) >= _TREE_MEMO_SIZE:
-            _TREE_MEMO.pop(next(iter(_TREE_MEMO)))
-        _TREE_MEMO[treedef] = hit
-    return hit
-
-
-def _describe_tree_uncached(treedef) -> Any:
+    """The input tree's structure, static node data included, by content."""
     if treedef.num_nodes == 1 and treedef.num_leaves == 1:
         return "*"
     data = treedef.node_data()
     node = None if data is None else (_describe(data[0]), _describe(data[1]))
-    return (node, tuple(_describe_tree_uncached(c) for c in treedef.children()))
+    return (node, tuple(_describe_tree(c) for c in treedef.children()))
 
 
 def _round_trips(treedef) -> bool:
@@ -167,6 +148,10 @@ def _round_trips(treedef) -> bool:
         return pickle.loads(pickle.dumps(treedef)) == treedef
     except Exception:  # noqa: BLE001 - any failure means: do not store it
         return False
+
+
+_KEY_MEMO_SIZE = 256
+"""Signatures whose key each :class:`CachedFunction` keeps (the oldest is dropped first)."""
 
 
 class CachedFunction:
@@ -239,7 +224,7 @@ class CachedFunction:
         text = repr((self._name, _environment_digest(), *settings, _describe_tree(treedef), static, arrays))
         key = hashlib.sha256(text.encode()).hexdigest()[:32]
         if memo is not None:
-            if len(self._keys) >= _TREE_MEMO_SIZE:
+            if len(self._keys) >= _KEY_MEMO_SIZE:
                 self._keys.pop(next(iter(self._keys)))
             self._keys[memo] = key
         return key

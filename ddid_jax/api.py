@@ -50,7 +50,7 @@ from jaxtyping import Bool, Float
 
 from ddid_jax.contact import FloorEstimate
 from ddid_jax.errors import InputError
-from ddid_jax.evaluation.metrics import COVERAGE_LEVELS, band_coverage, body_weight, score_trial
+from ddid_jax.evaluation.metrics import COVERAGE_LEVELS, body_weight, coverage_scores, score_trial
 from ddid_jax.evaluation.protocols import (
     METHODS,
     STATUS_OK,
@@ -665,8 +665,8 @@ def score(estimate: Estimate, trial: Trial) -> dict[str, Any]:
         compile_seconds=estimate.timings.get("compile_s"),
     )
     if estimate.chi_std is not None:
-        bw = body_weight(trial.mass_kg, trial.model.gravity)
-        for key, z in COVERAGE_LEVELS.items():
-            out[key] = band_coverage(estimate.chi, estimate.chi_std, truth.chi, truth.mask, None, bw, z,
-                                     tau_est=estimate.tau, tau_std=estimate.tau_std, tau_gt=truth.tau)
+        scores = coverage_scores(estimate.chi, estimate.chi_std, truth.chi, truth.mask, None,
+                                 body_weight(trial.mass_kg, trial.model.gravity),
+                                 tau_est=estimate.tau, tau_std=estimate.tau_std, tau_gt=truth.tau)
+        out.update({k: scores[k] for k in COVERAGE_LEVELS})
     return out

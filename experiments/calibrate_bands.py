@@ -32,9 +32,9 @@ import ddid_jax
 
 ddid_jax.configure()
 
-from ddid_jax.evaluation.metrics import COP_MIN_LOAD_BW, COVERAGE_LEVELS, body_weight  # noqa: E402
+from ddid_jax.evaluation.metrics import COVERAGE_LEVELS, band_errors, body_weight  # noqa: E402
 from ddid_jax.evaluation.protocols import Evaluation, write_json_atomic, write_text_atomic  # noqa: E402
-from ddid_jax.solver.uncertainty import BAND_KINDS, CALIBRATION_FILE  # noqa: E402
+from ddid_jax.solver.uncertainty import BAND_KINDS, CALIBRATION_FILE, CHI_KINDS  # noqa: E402
 
 FIT_CATEGORIES = ("walk", "run")
 """The categories the factors are fitted on (the issue's calibration bar)."""
@@ -44,26 +44,15 @@ FACTORS = np.geomspace(0.1, 1000.0, 2001)
 
 
 def normalised_errors(out, factors: dict[str, float]) -> dict[str, np.ndarray]:
-    """``(estimate - truth) / uncalibrated std`` of one solved trial, per kind, over the values
-    that :func:`band_coverage` counts."""
+    """``|estimate - truth| / uncalibrated std`` of one solved trial, per kind, over the values
+    that :func:`band_coverage` counts (:func:`band_errors`, the one definition)."""
     est, truth = out.estimate, out.truth
-    chi_raw = est.chi_std / np.asarray([factors[k] for k in ("horizontal_force", "vertical_force", "horizontal_force",
-                                                            "cop", "cop", "free_moment")])
+    chi_raw = est.chi_std / np.asarray([factors[k] for k in CHI_KINDS])
     tau_raw = est.tau_std / factors["torque"]
-    m = truth.mask & np.asarray(out.contact, bool)
-    bw = body_weight(out.record["mass_kg"], 9.80665)
-    cop_m = m & (truth.chi[..., 1] > COP_MIN_LOAD_BW * bw)
+    errs = band_errors(est.chi, chi_raw, truth.chi, truth.mask, np.asarray(out.contact, bool),
+                       body_weight(out.record["mass_kg"], 9.80665), tau_est=est.tau, tau_std=tau_raw, tau_gt=truth.tau)
     with np.errstate(divide="ignore", invalid="ignore"):
-        r = (est.chi - truth.chi) / chi_raw
-        rt = (est.tau - truth.tau) / tau_raw
-    reached = tau_raw > 0
-    return {
-        "vertical_force": r[..., 1][m],
-        "horizontal_force": r[..., [0, 2]][m].ravel(),
-        "cop": r[..., 3:5][cop_m].ravel(),
-        "free_moment": r[..., 5][m],
-        "torque": rt[truth.mask.all(axis=1)[:, None] & reached],
-    }
+        return {kind: err / sd for kind, (err, sd) in errs.items()}
 
 
 def coverage(r: np.ndarray, c: float) -> dict[str, float]:

@@ -754,7 +754,9 @@ def test_laplace_bands_equal_the_dense_laplace_approximation():
     def out(yt, w):
         return jnp.stack([jnp.sin(yt).sum(), (yt ** 2) @ w, yt[0] * yt[1]])
 
-    cov = jax.jit(lambda y: laplace_blocks(res, y, None, bandwidth=bandwidth))(y0)
+    cov, r = jax.jit(lambda y: laplace_blocks(res, y, None, bandwidth=bandwidth))(y0)
+    for got, ref in zip(r, res(y0, None)):  # the residual at y comes back with the blocks
+        np.testing.assert_allclose(np.asarray(got), np.asarray(ref), rtol=1e-12)
     std = np.asarray(output_std(out, y0, weights, cov))
     jac, _ = dense_normal(res, y0)
     full = np.linalg.inv(np.asarray(jac))

@@ -57,6 +57,8 @@ __all__ = [
     "COVERAGE_KINDS",
     "COVERAGE_LEVELS",
     "band_coverage",
+    "band_errors",
+    "coverage_scores",
     "external_coronal_moment",
     "COP_MIN_LOAD_BW",
     "FRICTION_MU",
@@ -389,33 +391,29 @@ COVERAGE_KINDS: tuple[str, ...] = ("vertical_force", "horizontal_force", "cop", 
 """The kinds :func:`band_coverage` scores (``torque`` only with the torques' bands)."""
 
 
-def band_coverage(
+def band_errors(
     chi_est: Float[np.ndarray, "T 2 6"],
     chi_std: Float[np.ndarray, "T 2 6"],
     chi_gt: Float[np.ndarray, "T 2 6"],
     mask: Bool[np.ndarray, "T 2"],
     loaded: Bool[np.ndarray, "T 2"] | None,
     body_weight_n: float,
-    z: float,
     *,
     tau_est: Float[np.ndarray, "T na"] | None = None,
     tau_std: Float[np.ndarray, "T na"] | None = None,
     tau_gt: Float[np.ndarray, "T na"] | None = None,
     cop_min_load_bw: float = COP_MIN_LOAD_BW,
-    counts: bool = False,
-) -> dict[str, float] | dict[str, int]:
-    """Fraction of measured values inside the estimate's interval ``est +- z std``, per kind
-    (with ``counts``: how many values each fraction is over, for pooling over trials).
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """``{kind: (|estimate - measured|, std)}`` over the values the band scores count (the one
+    definition of which values those are, for :func:`band_coverage` and the bands' calibration).
 
-    Counted over the scored foot-frames (``mask``) that the estimate loads (``loaded``: its
-    contact labels; an unloaded foot's zero force is a label, not an estimate with a spread;
-    None: the feet whose force bands are above 0; a foot-frame without a band, NaN, is left out),
-    each component on its own: ``vertical_force`` fy; ``horizontal_force`` fx and fz;
-    ``cop`` cop_x and cop_z where the plate also carries more than ``cop_min_load_bw`` BW (as
-    :func:`cop_err_cm`); ``free_moment`` tau_y; and, given the torques and their bands,
-    ``torque`` every joint torque the contact reaches (its band above 0) on the frames where
-    both feet are scored. NaN for a kind
-    with nothing to count.
+    The scored foot-frames (``mask``) that the estimate loads (``loaded``: its contact labels; an
+    unloaded foot's zero force is a label, not an estimate with a spread; None: the feet whose
+    force bands are above 0; a foot-frame without a band, NaN, is left out), each component on
+    its own: ``vertical_force`` fy; ``horizontal_force`` fx and fz; ``cop`` cop_x and cop_z where
+    the plate also carries more than ``cop_min_load_bw`` BW (as :func:`cop_err_cm`);
+    ``free_moment`` tau_y; and, given the torques and their bands, ``torque`` every joint torque
+    the contact reaches (its band above 0) on the frames where both feet are scored.
     """
     e, g = _chi(chi_est, "chi_est"), _chi(chi_gt, "chi_gt")
     sd = np.asarray(chi_std, np.float64)  # NaN allowed: frames without a band
@@ -425,27 +423,59 @@ def band_coverage(
     if loaded is None:
         loaded = (sd[..., FORCE] > 0).any(axis=-1)
     m = _mask(mask, T) & _mask(loaded, T, "loaded") & np.isfinite(sd).all(axis=-1)  # NaN: no band there
-    inside = np.abs(e - g) <= z * sd  # (T, 2, 6)
     cop_m = m & (g[..., UP] > cop_min_load_bw * _positive(body_weight_n, "body_weight_n"))
-
-    def frac(x: np.ndarray) -> float:
-        if counts:
-            return int(x.size)
-        return float(np.mean(x)) if x.size else _NAN
-
+    err = np.abs(e - g)
+    pick = lambda cols, where: (err[..., cols][where].ravel(), sd[..., cols][where].ravel())  # noqa: E731
     out = {
-        "vertical_force": frac(inside[..., UP][m]),
-        "horizontal_force": frac(inside[..., [0, 2]][m]),
-        "cop": frac(inside[..., 3:5][cop_m]),
-        "free_moment": frac(inside[..., FREE_MOMENT][m]),
+        "vertical_force": pick(UP, m),
+        "horizontal_force": pick([0, 2], m),
+        "cop": pick([3, 4], cop_m),
+        "free_moment": pick(FREE_MOMENT, m),
     }
     if tau_est is not None and tau_std is not None and tau_gt is not None:
         te, tg = _pair(tau_est, tau_gt, ("tau_est", "tau_gt"))
         ts = np.asarray(tau_std, np.float64)
-        fm = _mask(mask, T).all(axis=1)
         # torques the contact reaches (a band above 0; the others follow from the kinematics alone)
-        reached = ts > 0
-        out["torque"] = frac((np.abs(te - tg) <= z * ts)[fm & reached.any(axis=1)][reached[fm & reached.any(axis=1)]])
+        where = _mask(mask, T).all(axis=1)[:, None] & (ts > 0)
+        out["torque"] = (np.abs(te - tg)[where], ts[where])
+    return out
+
+
+def band_coverage(
+    chi_est: Float[np.ndarray, "T 2 6"],
+    chi_std: Float[np.ndarray, "T 2 6"],
+    chi_gt: Float[np.ndarray, "T 2 6"],
+    mask: Bool[np.ndarray, "T 2"],
+    loaded: Bool[np.ndarray, "T 2"] | None,
+    body_weight_n: float,
+    z: float,
+    *,
+    counts: bool = False,
+    **kw,
+) -> dict[str, float] | dict[str, int]:
+    """Fraction of measured values inside the estimate's interval ``est +- z std``, per kind,
+    over the values of :func:`band_errors` (its arguments; with ``counts``: how many values each
+    fraction is over, for pooling over trials). NaN for a kind with nothing to count."""
+    out = {}
+    for kind, (err, sd) in band_errors(chi_est, chi_std, chi_gt, mask, loaded, body_weight_n, **kw).items():
+        out[kind] = int(err.size) if counts else (float(np.mean(err <= z * sd)) if err.size else _NAN)
+    return out
+
+
+def coverage_scores(
+    chi_est: Float[np.ndarray, "T 2 6"],
+    chi_std: Float[np.ndarray, "T 2 6"],
+    chi_gt: Float[np.ndarray, "T 2 6"],
+    mask: Bool[np.ndarray, "T 2"],
+    loaded: Bool[np.ndarray, "T 2"] | None,
+    body_weight_n: float,
+    **kw,
+) -> dict[str, dict]:
+    """The band scores of one estimate: ``coverage_68`` and ``coverage_95`` (:func:`band_coverage`
+    at :data:`COVERAGE_LEVELS`) and ``coverage_values`` (how many values each is over)."""
+    args = (chi_est, chi_std, chi_gt, mask, loaded, body_weight_n)
+    out = {key: band_coverage(*args, z, **kw) for key, z in COVERAGE_LEVELS.items()}
+    out["coverage_values"] = band_coverage(*args, 1.0, counts=True, **kw)
     return out
 
 

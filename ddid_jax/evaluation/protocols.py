@@ -65,7 +65,7 @@ from ddid_jax.dynamics.mjx_engine import FootWrench
 from ddid_jax.dynamics.wrench import chi_to_wrench
 from ddid_jax.errors import InputError
 from ddid_jax.evaluation.metrics import (
-    COVERAGE_KINDS, COVERAGE_LEVELS, MEDIAN_KEYS, METRIC_KEYS, band_coverage, body_weight, root_force_rows, score_trial,
+    COVERAGE_KINDS, COVERAGE_LEVELS, MEDIAN_KEYS, METRIC_KEYS, body_weight, coverage_scores, root_force_rows, score_trial,
 )
 from ddid_jax.evaluation.plausibility import check_estimate
 from ddid_jax.io.database import MotionDatabase
@@ -847,12 +847,9 @@ class Evaluation:
                 scores.update({f"{k}_all_frames": every[k] for k in ALL_FRAMES_KEYS})
                 scores["excluded_frames"] = truth.exclusions
                 if est.chi_std is not None:
-                    bw = body_weight(subject.mass_kg, model.gravity)
-                    cover = dict(tau_est=est.tau, tau_std=est.tau_std, tau_gt=truth.tau)
-                    for key, z in COVERAGE_LEVELS.items():
-                        scores[key] = band_coverage(est.chi, est.chi_std, truth.chi, truth.mask, labels, bw, z, **cover)
-                    scores["coverage_values"] = band_coverage(est.chi, est.chi_std, truth.chi, truth.mask, labels, bw, 1.0,
-                                                              counts=True, **cover)
+                    scores.update(coverage_scores(est.chi, est.chi_std, truth.chi, truth.mask, labels,
+                                                  body_weight(subject.mass_kg, model.gravity),
+                                                  tau_est=est.tau, tau_std=est.tau_std, tau_gt=truth.tau))
         except InputError as exc:
             record.update({k: None for k in METRIC_KEYS})
             record["error"] = str(exc)
@@ -860,6 +857,7 @@ class Evaluation:
         from ddid_jax.contact import label_agreement
 
         record.update(scores)
+        agreement = None if truth is None else label_agreement(labels, truth.contact, truth.mask)
         record["scored"] = truth is not None
         if truth is None:
             record["not_scored_reason"] = unscored
@@ -867,9 +865,8 @@ class Evaluation:
             solve_s=solve_s,
             wall_s=wall,
             labels=self.labels if truth is not None else "kinematic",
-            label_agreement=None if truth is None else label_agreement(labels, truth.contact, truth.mask),
-            # the contact state the estimate ended with (the labels it was given, for every method so far)
-            contact_agreement=None if truth is None else label_agreement(labels, truth.contact, truth.mask),
+            label_agreement=agreement,
+            contact_agreement=agreement,  # of the contact the estimate ended with: its labels, for every method so far
             tau_ground_truth=None if truth is None else truth.tau_source,
             prior_rows=None if prior is None else int(prior.n_rows),
             failed_frames=int(np.sum(est.failed_frames)),

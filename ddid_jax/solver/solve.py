@@ -286,7 +286,8 @@ def stage_two_bands(frames: Frame, clip: Clip, y2: FrameUnknowns, valid: Array, 
     flat2 = jax.vmap(lambda y: ravel_pytree(y)[0])(y2)
     args = _StageTwoArgs(frames=frames, clip=clip, cfg=cfg, valid=valid.astype(flat2.dtype), anchor=flat2, unravel=unravel)
     n_banded = int(np.prod(y2.v.shape[1:]))
-    cov = uncertainty.laplace_blocks(_stage2_fn, flat2, args, bandwidth=2, banded_columns=n_banded, diagonal_leaves=(-1,))
+    cov, (per, smooth, _) = uncertainty.laplace_blocks(_stage2_fn, flat2, args, bandwidth=2, banded_columns=n_banded,
+                                                       diagonal_leaves=(-1,))
 
     def out(yf, frame):
         y = unravel(yf)
@@ -294,7 +295,6 @@ def stage_two_bands(frames: Frame, clip: Clip, y2: FrameUnknowns, valid: Array, 
 
     std = uncertainty.output_std(out, flat2, frames, cov)
     chi_std = std[:, :12].reshape(-1, 2, 6) * (frames.contact > 0)[:, :, None]
-    per, smooth, _ = _stage2_fn(flat2, args)
     energy = sum(jnp.sum(r.reshape(r.shape[0], -1) ** 2, axis=1) for r in jax.tree_util.tree_leaves(per))
     energy = energy + jnp.pad(jnp.sum(smooth ** 2, axis=1), (1, 1))
     return chi_std, std[:, 12:], 0.5 * energy

@@ -66,17 +66,18 @@ def laplace_blocks(
     bandwidth: int,
     banded_columns: int | None = None,
     diagonal_leaves: tuple[int, ...] = (),
-) -> Float[Array, "T n n"]:
+) -> tuple[Float[Array, "T n n"], object]:
     """The diagonal blocks of the Laplace covariance ``(J^T J)^-1`` of the residual ``fn(y, args)``
     at ``y`` (frames first, as :func:`ddid_jax.solver.banded.normal_blocks` needs it: every leaf
     of the residual has the frame axis first, ``bandwidth``, ``banded_columns`` and
     ``diagonal_leaves`` as there). One linearisation, the banded normal matrix by coloured
-    products, its selected inverse: no dense Jacobian, no dense inverse."""
+    products, its selected inverse: no dense Jacobian, no dense inverse. Returns the blocks and
+    the residual at ``y`` (the linearisation's primal, so a caller needs no second evaluation)."""
     r, lin = jax.linearize(lambda x: fn(x, args), y)
     op = lx.FunctionLinearOperator(lin, jax.ShapeDtypeStruct(y.shape, y.dtype))
     blocks, _ = normal_blocks(op, r, y.shape[0], bandwidth, banded_columns, diagonal_leaves)
     nb = y.shape[1] if banded_columns is None else int(banded_columns)
-    return schur_inverse_blocks(blocks, nb)
+    return schur_inverse_blocks(blocks, nb), r
 
 
 def output_std(

@@ -8,6 +8,9 @@
     prior = ddid_jax.build_prior(ddid_jax.synthetic_database("walks.h5", ["walk"]))
     estimate = ddid_jax.solve(trial, prior, method="ddid")   # or "ko-badler" (no prior), ...
     print(ddid_jax.score(estimate, trial))
+    ddid_jax.plot_forces(estimate, trial, "forces.png")
+    icy = ddid_jax.edit_motion(trial, prior, friction=0.2)
+    ddid_jax.render_clip(icy.estimate, icy.trial, "icy.mp4")
 
 Every function here is a thin layer over the machinery the command line uses, so that a trial
 loaded here and one imported by ``ddid import`` are the same numbers, and a solve here and one of
@@ -31,6 +34,11 @@ loaded here and one imported by ``ddid import`` are the same numbers, and a solv
 * :func:`score` and :func:`ground_truth` use the protocols' one definition of the ground truth
   (:func:`ddid_jax.evaluation.protocols.ground_truth`) and the DESIGN.md metrics
   (:func:`ddid_jax.evaluation.metrics.score_trial`).
+* :func:`plot_forces` draws an estimate with ``ddid estimate``'s figure
+  (:func:`ddid_jax.estimate.forces_figure`); :func:`edit_motion` is ``ddid edit``'s editor
+  (:func:`ddid_jax.edit.editor.edit_motion`) on a :class:`Trial`, its :class:`Edited` motion a
+  :class:`Trial` and an :class:`Estimate` again; :func:`render_clip` is ``ddid render``'s
+  renderer (:func:`ddid_jax.render.render_motion`) on a trial and its estimate.
 
 Conventions: the ground frame is OpenSim's (+Y up); feet are ordered ``("r", "l")``; forces in
 N, positions in m, moments and torques in N m, rotational coordinates in rad.
@@ -39,6 +47,7 @@ N, positions in m, moments and torques in N m, rotational coordinates in rad.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import os
 from collections.abc import Sequence
@@ -65,17 +74,24 @@ from ddid_jax.io.records import TrialRecord
 from ddid_jax.model.build import BodyModel
 
 if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+    from ddid_jax.edit.editor import AddedMass, EditConfig, EditResult
     from ddid_jax.prior.database import PriorData, PriorDatabase, TrialRows
 
 __all__ = [
     "Database",
+    "Edited",
     "Estimate",
     "Prior",
     "Trial",
     "build_prior",
     "default_prior",
+    "edit_motion",
     "ground_truth",
     "load_trial",
+    "plot_forces",
+    "render_clip",
     "score",
     "solve",
     "synthetic_database",
@@ -245,6 +261,8 @@ def load_trial(
 ) -> Trial:
     """A trial from files, processed exactly as ``ddid import`` processes it.
 
+    Host code (file reading, filtering and splines in NumPy / SciPy).
+
     Args:
         model: an OpenSim ``.osim`` file, or a built :class:`~ddid_jax.model.build.BodyModel`
             (e.g. ``ddid_jax.skeleton44(height_m=1.75, mass_kg=70.0)``).
@@ -400,6 +418,9 @@ def build_prior(
 ) -> Prior:
     """The prior data for :func:`solve`, from a preprocessed motion database.
 
+    Host code (NumPy, HDF5): the feature rows are computed once; the prior's local PCA / GMM of
+    each frame is computed on device inside :func:`solve`.
+
     Args:
         db: a :class:`Database` or the path of one, preprocessed (``ddid preprocess``; the
             database :func:`synthetic_database` writes is).
@@ -438,6 +459,8 @@ def synthetic_database(
     """Writes the package's embedded library of physically valid synthetic motions as a
     preprocessed motion database (4 subjects of the 44-DOF body; walks at two speeds, turns,
     runs, jumps, hops), ready for :func:`build_prior` and :class:`Database`.
+
+    Host code (HDF5).
 
     Args:
         path: the ``.h5`` file to write (replaced atomically when it exists); default a new
@@ -493,6 +516,8 @@ def default_prior() -> Prior:
     (median standardised distances 5-9 on the development walks), and the solver weights the
     prior down accordingly (:func:`ddid_jax.solver.solve.reach_weights`); a database of
     measured motion like the user's (:func:`build_prior`) is the more accurate prior.
+
+    Host code (HDF5 and NumPy).
     """
     import hashlib
 
@@ -521,6 +546,10 @@ def solve(
     contact: Bool[np.ndarray, "T 2"] | None = None,
 ) -> Estimate:
     """Contact per foot and joint torques of ``trial`` from its kinematics.
+
+    Host code that runs the jitted solvers: compiled once per model topology and clip length
+    (with :func:`ddid_jax.configure`'s cache, once per machine), then each solve runs compiled
+    programs.
 
     Args:
         trial: from :func:`load_trial` or :meth:`Database.load_trial`.
@@ -597,6 +626,8 @@ def ground_truth(trial: Trial) -> Estimate:
     the root rows of Eq. 3 with the measured contact. ``status`` is ``"not measured"`` on the
     frames that scores leave out (a foot off the plates, outside the GRF recording).
 
+    Host code (NumPy and MuJoCo's C inverse dynamics).
+
     Args:
         trial: a trial with force plates (:func:`load_trial` with ``grf``, or a database trial).
 
@@ -629,6 +660,8 @@ def ground_truth(trial: Trial) -> Estimate:
 
 def score(estimate: Estimate, trial: Trial) -> dict[str, Any]:
     """The DESIGN.md metrics of ``estimate`` against the trial's measured plates.
+
+    Host code (NumPy).
 
     Args:
         estimate: the :class:`Estimate` of ``trial`` (from :func:`solve`).
@@ -670,3 +703,215 @@ def score(estimate: Estimate, trial: Trial) -> dict[str, Any]:
                                  tau_est=estimate.tau, tau_std=estimate.tau_std, tau_gt=truth.tau)
         out.update({k: scores[k] for k in COVERAGE_LEVELS})
     return out
+
+
+# ------------------------------------------------------------------------------------------------
+# Plots, edits and clips
+# ------------------------------------------------------------------------------------------------
+def _require_estimate_of(estimate: Estimate, trial: Trial) -> None:
+    if not isinstance(trial, Trial):
+        raise InputError(f"trial must be a ddid_jax.Trial, got {type(trial).__name__}")
+    if not isinstance(estimate, Estimate):
+        raise InputError(f"estimate must be a ddid_jax.Estimate (from solve or edit_motion), got {type(estimate).__name__}")
+    if estimate.n_frames != trial.n_frames:
+        raise InputError(f"the estimate has {estimate.n_frames} frames, trial {trial.name!r} has {trial.n_frames}")
+
+
+def plot_forces(estimate: Estimate, trial: Trial, path: PathLike | None = None) -> Figure:
+    """A figure of an estimate: per foot the vertical and horizontal force (N/kg) with the
+    posterior's 95 % interval shaded, the COP path on the foot's outline, and the hip, knee and
+    ankle flexion torques (N m/kg); the force plates in black when the trial has them
+    (:func:`ddid_jax.estimate.forces_figure`; host code, matplotlib without pyplot).
+
+    Args:
+        estimate: from :func:`solve` (or :attr:`Edited.estimate`).
+        trial: the trial it estimates (or :attr:`Edited.trial`).
+        path: also write the figure there (``.png``, ``.pdf``, ``.svg``: matplotlib's formats).
+
+    Returns:
+        The matplotlib ``Figure`` (``fig.savefig(...)``; in a notebook, display ``fig``).
+
+    Raises:
+        InputError: an estimate of another clip.
+    """
+    from ddid_jax.estimate import forces_figure
+
+    _require_estimate_of(estimate, trial)
+    fig = forces_figure(trial, estimate, measured=trial if trial.has_measured_contact else None,
+                        title=f"{trial.name}: {estimate.method}" + ("; black: force plates" if trial.has_measured_contact else ""))
+    if path is not None:
+        fig.savefig(Path(path), dpi=90)
+    return fig
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Edited:
+    """An edited motion (:func:`edit_motion`).
+
+    Attributes:
+        trial: the edited motion as a :class:`Trial` of the edited body (gravity and added
+            masses in ``trial.model``; no force plates): ``q`` (T, C) the edited coordinates,
+            ``qd``, ``qdd`` their central differences, the time base of the input.
+        estimate: its contact per foot and joint torques under the edited physics, the package's
+            :class:`Estimate` (``force``, ``cop``, ``free_moment``, ``torques``, ``root_residual``).
+        input_estimate: the input motion's data-driven solution under the edited physics (the
+            editor's start: what the unchanged motion would need).
+        result: the editor's own :class:`~ddid_jax.edit.editor.EditResult` (point forces,
+            contact schedule, planted feet, per-window stats, timings).
+    """
+
+    trial: Trial
+    estimate: Estimate
+    input_estimate: Estimate
+    result: EditResult = dataclasses.field(repr=False)
+
+    def validity(self) -> dict[str, Any]:
+        """The validity numbers of the input and the output, measured outside the editor by
+        the host MuJoCo inverse dynamics under the edited physics (``ddid edit --json``:
+        :func:`ddid_jax.edit.run.edit_summary`): ``{"input": {...}, "output": {...}, ...}`` with
+        ``root_residual_force_pct_bw_max``, ``peak_friction_ratio`` (per foot), ``joint_change_deg_rms``
+        (deg), ``slip_mm_per_frame``, ``mean_vertical_grf_n``, ... (:func:`ddid_jax.edit.validity.motion_validity`).
+        """
+        from ddid_jax.edit.run import edit_summary
+
+        return edit_summary(self.result, self.trial.name)
+
+
+def edit_motion(
+    trial: Trial,
+    prior: Prior,
+    *,
+    friction: float | None = None,
+    gravity: Sequence[float] | None = None,
+    added_mass: dict[str, float] | Sequence[AddedMass] | None = None,
+    config: EditConfig | None = None,
+    on_stage: Any = None,
+) -> Edited:
+    """The motion closest to ``trial``'s that is physically valid under changed friction,
+    gravity or body mass (the paper's Section 6.1, Eq. 23; :func:`ddid_jax.edit.editor.edit_motion`,
+    the solver of ``ddid edit``), by gradients through the JAX dynamics.
+
+    The contact schedule is kept: the plates' labels where they measured a foot, the
+    kinematics' elsewhere (:func:`ddid_jax.edit.run.edit_contact`); the planted feet stay where
+    the input rests them (:func:`ddid_jax.edit.run.resting_floor`); a treadmill's belt velocity
+    is estimated from the kinematics.
+
+    Host code that drives the jitted editor: each outer iteration runs compiled JAX (compiled
+    once per model and clip length; with :func:`ddid_jax.configure`'s cache, once per machine).
+
+    Args:
+        trial: the motion to edit (:func:`load_trial`, :meth:`Database.load_trial`).
+        prior: the prior the edit's start and its joint term learn from (:func:`build_prior`).
+        friction: the friction coefficient of the edited floor (default the acquisition's,
+            :data:`ddid_jax.contact.DEFAULT_MU`).
+        gravity: (3,) the edited gravity vector, m/s^2, ground frame (+Y up), e.g.
+            ``(0, -1.62, 0)`` for the Moon (default the model's).
+        added_mass: rigid loads, ``{body: kg}`` (point masses at each body's origin) or
+            :class:`~ddid_jax.edit.editor.AddedMass` entries (offset, inertia).
+        config: the editor's weights and iterations (:class:`~ddid_jax.edit.editor.EditConfig`).
+        on_stage: called with a short text as each step starts (progress).
+
+    Returns:
+        The :class:`Edited` motion: ``.trial``, ``.estimate`` (both accepted by
+        :func:`plot_forces` and :func:`render_clip`), ``.validity()``.
+
+    Raises:
+        InputError: a malformed edit (non-positive friction, zero gravity, an unknown body, a
+            negative mass), no prior, or a contact schedule without support where the motion is
+            not ballistic.
+
+    Example::
+
+        icy = ddid_jax.edit_motion(trial, prior, friction=0.2)
+        print(icy.validity()["output"]["joint_change_deg_rms"])
+    """
+    from ddid_jax.contact import DEFAULT_MU, support_surface_velocity
+    from ddid_jax.edit import editor as ed
+    from ddid_jax.edit.run import edit_accelerations, edit_contact, edit_estimate, resting_floor
+    from ddid_jax.kinematics import finite_differences
+
+    if not isinstance(trial, Trial):
+        raise InputError(f"trial must be a ddid_jax.Trial (from load_trial or Database.load_trial), got {type(trial).__name__}")
+    if not isinstance(prior, Prior):
+        raise InputError(f"prior must be a ddid_jax.Prior (from build_prior): the edit's start and joint term learn from it, "
+                         f"got {type(prior).__name__}")
+    if added_mass is None:
+        loads: tuple = ()
+    elif isinstance(added_mass, dict):
+        loads = tuple(ed.AddedMass(str(body), kg) for body, kg in added_mass.items())
+    elif isinstance(added_mass, (list, tuple)):
+        loads = tuple(added_mass)
+    else:
+        raise InputError(f"added_mass must be {{body: kg}} or a sequence of AddedMass, got {type(added_mass).__name__}")
+    change = ed.Edit(mu=DEFAULT_MU if friction is None else friction,
+                     gravity=None if gravity is None else tuple(gravity) if isinstance(gravity, (list, tuple, np.ndarray)) else gravity,
+                     added_mass=loads)
+    change.check(trial.model)
+    if config is not None and not isinstance(config, ed.EditConfig):
+        raise InputError(f"config must be a ddid_jax.edit.editor.EditConfig, got {type(config).__name__}")
+    contact = edit_contact(trial)
+    res = ed.edit_motion(
+        trial.model, trial.time, trial.q, contact, prior.data(trial.model), change,
+        config=ed.EditConfig() if config is None else config, floor_height=resting_floor(trial, contact),
+        surface_velocity=support_surface_velocity(trial.model, trial.q, trial.qd, trial.fps),
+        height_m=trial.height_m, on_stage=on_stage,
+    )
+    q = np.asarray(res.q, float)
+    dt = float(np.mean(np.diff(res.time)))
+    qd = finite_differences(q, dt)[0]
+    qdd = edit_accelerations(res)
+    T = q.shape[0]
+    rec = trial.record
+    record = TrialRecord(
+        name=rec.name, subject=rec.subject, category=rec.category, time=np.asarray(res.time, float), fps=rec.fps,
+        coordinate_names=tuple(rec.coordinate_names), q=q, qd=qd, qdd=qdd, chi=np.zeros((T, 2, 6)),
+        cop_height=res.cop_height(), contact=np.asarray(res.contact, bool), measured=np.zeros((T, 2), bool),
+        sources=dict(rec.sources), attrs={"edit": json.dumps(change.as_dict(trial.model))},
+    )
+    mass = float(trial.mass_kg) + sum(float(a.kg) for a in loads)
+    edited = Trial(model=res.model, record=record, mass_kg=mass, height_m=trial.height_m, floor=None)
+    inp = Estimate(chi=np.asarray(res.input_chi), tau=np.asarray(res.input_tau), root_residual=np.full_like(np.asarray(res.root_residual), np.nan),
+                   method="edit input", coordinate_names=edit_estimate(res).coordinate_names, cop_height=res.cop_height())
+    return Edited(trial=edited, estimate=edit_estimate(res), input_estimate=inp, result=res)
+
+
+def render_clip(
+    estimate: Estimate,
+    trial: Trial,
+    out: PathLike,
+    *,
+    gif: bool = False,
+    still: float | None = None,
+    width: int = 640,
+    height: int = 480,
+    fps: float | None = None,
+) -> Path:
+    """Render a clip of the trial's motion with the estimate's force on each foot drawn as an
+    arrow at its centre of pressure (``ddid render``'s renderer,
+    :func:`ddid_jax.render.render_motion`; host code: MuJoCo's OpenGL, headless through EGL or
+    OSMesa where there is no display).
+
+    Args:
+        estimate: from :func:`solve` (or :attr:`Edited.estimate`).
+        trial: the trial it estimates (or :attr:`Edited.trial`).
+        out: an ``.mp4`` (default), a ``.gif`` (``gif=True``) or, with ``still`` (seconds from
+            the first frame), one ``.png``; written atomically.
+        gif: write a GIF.
+        still: write one still image at this time instead.
+        width: pixels.
+        height: pixels.
+        fps: the clip's frame rate (default the trial's; lower skips frames).
+
+    Returns:
+        The path written.
+
+    Raises:
+        InputError: an estimate of another clip, an output that cannot be written, a ``still``
+            time outside the clip, no OpenGL backend on the machine.
+    """
+    from ddid_jax.render import render_motion
+
+    _require_estimate_of(estimate, trial)
+    return render_motion(trial.model, trial.time, trial.q, out, force=estimate.force, cop=estimate.cop,
+                         floor_height=float(np.mean(np.asarray(estimate.cop_height, float))), gif=gif, still=still,
+                         width=width, height=height, fps=fps)

@@ -50,6 +50,8 @@ def x64_default() -> None:
 def require_x64(what: str = "this solver") -> None:
     """Raise a clear :class:`InputError` when float64 is off (the solvers need it).
 
+    Host code: a check of JAX's configuration.
+
     Args:
         what: the name of the caller, for the message.
     """
@@ -117,6 +119,8 @@ def configure(
 
     Call it once, before the first JAX computation (later calls are harmless; XLA flags set after
     the backend exists have no effect, and a warning says so).
+
+    Host code: process settings, no computation.
 
     Args:
         xla_flags: set the package's XLA CPU flags (each only if ``XLA_FLAGS`` does not name it).

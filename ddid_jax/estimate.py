@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from jaxtyping import Bool
 
 from ddid_jax.api import Prior, Trial, build_prior, default_prior, load_trial, score, solve
 from ddid_jax.contact import FloorEstimate, label_agreement, labels_from_kinematics
@@ -47,7 +48,7 @@ from ddid_jax.errors import InputError
 from ddid_jax.evaluation.protocols import Estimate, check_methods
 from ddid_jax.io.records import CHI_FIELDS, FEET
 
-__all__ = ["EstimateResult", "check_output_path", "estimate_figure", "estimate_kinematics", "write_report", "write_result"]
+__all__ = ["EstimateResult", "check_output_path", "estimate_figure", "estimate_kinematics", "forces_figure", "write_report", "write_result"]
 
 PathLike = str | os.PathLike
 
@@ -195,6 +196,8 @@ def estimate_kinematics(
     on_stage: Callable[[str], None] | None = None,
 ) -> EstimateResult:
     """Contact forces per foot and joint torques of a recording from its kinematics alone.
+
+    Host code that runs the jitted solvers (as :func:`ddid_jax.solve`).
 
     Args:
         model: an OpenSim ``.osim`` model, or a built :class:`~ddid_jax.model.build.BodyModel`
@@ -411,13 +414,12 @@ def write_report(folder: PathLike, result: EstimateResult) -> Path:
     return out / "report.md"
 
 
-def _foot_frame_cop(result: EstimateResult, load_n: float):
+def _foot_frame_cop(trial: Trial, est: Estimate, load_n: float):
     """Per foot: the COP path and the foot's contact points in the foot's own floor frame
     (origin the heel, x along heel -> toe, z to the foot's left, m); COP where loaded only."""
     from ddid_jax.contact import _point_kinematics_sequence
     from ddid_jax.io.importer import foot_segments_sequence
 
-    trial, est = result.trial, result.estimate
     seg = foot_segments_sequence(trial.model, trial.q)  # (T, 2, 2, 3): heel, toe
     pts, _ = _point_kinematics_sequence(trial.model, trial.q, trial.qd)  # (T, 2, M, 3)
     cop = est.cop
@@ -440,22 +442,53 @@ def _foot_frame_cop(result: EstimateResult, load_n: float):
 
 
 def estimate_figure(result: EstimateResult, path: PathLike) -> Path | None:
-    """The figure of :func:`write_report`: per foot (columns right, left) the vertical and the
+    """The figure of :func:`write_report` (:func:`forces_figure` of the result, its title the
+    prior and how the floor was found), written to ``path``."""
+    title = (f"{result.trial.name}: {result.estimate.method}, prior {result.prior or 'none'}; grey: contact from the "
+             f"kinematics\n{result.floor.describe()}")
+    fig = forces_figure(result.trial, result.estimate, contact=result.contact, measured=result.measured, title=title)
+    p = Path(path)
+    fig.savefig(p, dpi=90)
+    return p
+
+
+def forces_figure(
+    trial: Trial,
+    estimate: Estimate,
+    *,
+    contact: Bool[np.ndarray, "T 2"] | None = None,
+    measured: Trial | None = None,
+    title: str | None = None,
+):
+    """A matplotlib ``Figure`` of an estimate (host code; no pyplot, so the caller's backend
+    and open figures stay as they are): per foot (columns right, left) the vertical and the
     horizontal force (N/kg), the COP path on the foot's outline (the convex hull of its contact
     points, heel and toe tip, in the foot's frame), and the hip, knee and ankle flexion torques
-    (N m/kg); contact states from the kinematics shaded, the plates in black when scored; the
-    estimate's 95 % interval shaded in its colour when it has posterior bands."""
-    from matplotlib.figure import Figure  # no pyplot: the caller's backend and figures stay as they are
+    (N m/kg); contact states shaded, the plates in black when ``measured`` has them; the
+    estimate's 95 % interval shaded in its colour when it has posterior bands.
+
+    Args:
+        trial: the trial the estimate is of (its model, time base and kinematics).
+        estimate: the :class:`~ddid_jax.evaluation.protocols.Estimate` to draw.
+        contact: (T, 2) bool contact states to shade (default: the frames the estimate loads
+            each foot, vertical force > 0).
+        measured: a trial with force plates to draw in black (e.g. ``trial`` itself).
+        title: the figure's title (default the trial's name and the method).
+    """
+    from matplotlib.figure import Figure
 
     from ddid_jax.constants import STANDARD_GRAVITY
     from ddid_jax.evaluation.metrics import COP_MIN_LOAD_BW, COVERAGE_LEVELS
     from ddid_jax.kinematics import true_runs
 
-    trial, est = result.trial, result.estimate
+    est = estimate
     t, mass = trial.time, float(trial.mass_kg)
-    meas = result.measured
+    if est.n_frames != trial.n_frames:
+        raise InputError(f"the estimate has {est.n_frames} frames, trial {trial.name!r} has {trial.n_frames}")
+    meas = measured if measured is not None and measured.has_measured_contact else None
+    labels = np.asarray(est.force[..., 1] > 0) if contact is None else np.asarray(contact, bool)
     names = list(est.coordinate_names)
-    feet = _foot_frame_cop(result, COP_MIN_LOAD_BW * mass * STANDARD_GRAVITY)
+    feet = _foot_frame_cop(trial, est, COP_MIN_LOAD_BW * mass * STANDARD_GRAVITY)
     z95 = COVERAGE_LEVELS["coverage_95"]
 
     def band(ax, t, y, sd, color):
@@ -465,7 +498,7 @@ def estimate_figure(result: EstimateResult, path: PathLike) -> Path | None:
     fig = Figure(figsize=(12, 12))
     axes = fig.subplots(4, 2, squeeze=False)
     for k, (side, s) in enumerate((("right", "r"), ("left", "l"))):
-        shade = lambda ax: [ax.axvspan(t[a], t[min(b, len(t) - 1)], color="0.92", lw=0) for a, b in true_runs(result.contact[:, k])]  # noqa: E731
+        shade = lambda ax: [ax.axvspan(t[a], t[min(b, len(t) - 1)], color="0.92", lw=0) for a, b in true_runs(labels[:, k])]  # noqa: E731
         ax = axes[0, k]
         shade(ax)
         if meas is not None:
@@ -510,11 +543,6 @@ def estimate_figure(result: EstimateResult, path: PathLike) -> Path | None:
         for r in (0, 1, 3):
             axes[r, k].grid(alpha=0.3)
     axes[0, 0].legend(fontsize=8)
-    fig.suptitle(
-        f"{trial.name}: {est.method}, prior {result.prior or 'none'}; grey: contact from the kinematics\n"
-        f"{result.floor.describe()}", fontsize=9,
-    )
+    fig.suptitle(title if title is not None else f"{trial.name}: {est.method}; grey: contact", fontsize=9)
     fig.tight_layout(rect=(0, 0, 1, 0.97))
-    p = Path(path)
-    fig.savefig(p, dpi=90)
-    return p
+    return fig

@@ -41,7 +41,7 @@ from jaxtyping import Float
 from ddid_jax.errors import InputError
 from ddid_jax.model.build import BodyModel
 
-__all__ = ["LOADED_N", "Renderer", "gl_backend", "render_frames", "render_result", "write_video"]
+__all__ = ["LOADED_N", "Renderer", "gl_backend", "render_frames", "render_motion", "render_result", "write_video"]
 
 LOADED_N = 20.0
 """A foot's force arrow is drawn while its vertical force exceeds this, N."""
@@ -445,8 +445,80 @@ def render_result(
         InputError: an unreadable result, an output that cannot be written, a ``still`` time
             outside the clip, no OpenGL backend.
     """
-    from ddid_jax.estimate import check_output_path
     from ddid_jax.io.results import read_result
+
+    path, kind = _checked_output(out, gif, still, width, height)
+    if compare is not None and compare_input:
+        raise InputError("give compare or compare_input, not both")
+    stored = read_result(result)
+    a = _clip(stored)
+    b = _clip(stored, of_input=True) if compare_input else (None if compare is None else _clip(read_result(compare)))
+    return _render(a, b, path, kind, gif=gif, still=still, width=width, height=height, fps=fps, on_frame=on_frame)
+
+
+def render_motion(
+    model: BodyModel,
+    time: Float[np.ndarray, " T"],
+    q: Float[np.ndarray, "T nc"],
+    out: str | Path,
+    *,
+    force: Float[np.ndarray, "T 2 3"] | None = None,
+    cop: Float[np.ndarray, "T 2 3"] | None = None,
+    floor_height: float = 0.0,
+    gif: bool = False,
+    still: float | None = None,
+    width: int = 640,
+    height: int = 480,
+    fps: float | None = None,
+    on_frame: Callable[[int, int], None] | None = None,
+) -> Path:
+    """Render a motion, with each foot's force drawn as an arrow at its centre of pressure, as
+    :func:`render_result` renders a result file (host code: MuJoCo's OpenGL renderer).
+
+    Args:
+        model: the body whose coordinates ``q`` are.
+        time: (T,) s, uniform.
+        q: (T, nc) coordinates on ``model.coordinate_names``.
+        out: the ``.mp4`` (default), ``.gif`` (``gif``) or ``.png`` (``still``) to write.
+        force: (T, 2, 3) N per foot (right, left), ground frame; None draws no arrows.
+        cop: (T, 2, 3) m, where each force acts (needed with ``force``).
+        floor_height: the floor's height (ground-frame y), m.
+        gif: write a GIF instead of an mp4.
+        still: write one still PNG at this time (seconds from the first frame) instead.
+        width: pixels.
+        height: pixels.
+        fps: the clip's frame rate (default the motion's, a GIF's at most :data:`GIF_MAX_FPS`;
+            lower skips frames, never resamples).
+        on_frame: called with ``(done, total)`` after each frame (progress).
+
+    Raises:
+        InputError: arrays of the wrong shape, an output that cannot be written, a ``still``
+            time outside the clip, no OpenGL backend.
+    """
+    path, kind = _checked_output(out, gif, still, width, height)
+    qs = np.asarray(q, float)
+    ts = np.asarray(time, float)
+    nc = len(model.coordinate_names)
+    if qs.ndim != 2 or qs.shape[1] != nc or qs.shape[0] < 2 or not np.isfinite(qs).all():
+        raise InputError(f"q must be (T, {nc}) finite coordinates of the model, T >= 2 frames, got {qs.shape}")
+    if ts.shape != (qs.shape[0],) or not np.isfinite(ts).all() or (qs.shape[0] > 1 and not (np.diff(ts) > 0).all()):
+        raise InputError(f"time must be ({qs.shape[0]},) increasing seconds, got {ts.shape}")
+    if (force is None) != (cop is None):
+        raise InputError("give force and cop together (the arrows are drawn at the centre of pressure)")
+    if force is None:
+        f = np.zeros((qs.shape[0], 2, 3))
+        c = np.zeros((qs.shape[0], 2, 3))
+    else:
+        f, c = np.asarray(force, float), np.asarray(cop, float)
+        for name, x in (("force", f), ("cop", c)):
+            if x.shape != (qs.shape[0], 2, 3):
+                raise InputError(f"{name} must be ({qs.shape[0]}, 2, 3), got {x.shape}")
+    clip = {"model": model, "q": qs, "force": f, "cop": c, "floor": float(floor_height), "time": ts}
+    return _render(clip, None, path, kind, gif=gif, still=still, width=width, height=height, fps=fps, on_frame=on_frame)
+
+
+def _checked_output(out, gif: bool, still, width, height) -> tuple[Path, str]:
+    from ddid_jax.estimate import check_output_path
 
     path = check_output_path(out, "render")
     kind = "png" if still is not None else ("gif" if gif else "mp4")
@@ -455,11 +527,12 @@ def render_result(
                          f".{kind}: name the output *.{kind}" + ("" if kind != "mp4" else " (or give --gif / --still)"), path)
     if not (isinstance(width, int) and isinstance(height, int) and 16 <= width <= 4096 and 16 <= height <= 4096):
         raise InputError(f"image size must be whole numbers of pixels in 16..4096, got {width} x {height}")
-    if compare is not None and compare_input:
-        raise InputError("give compare or compare_input, not both")
-    stored = read_result(result)
-    a = _clip(stored)
-    b = _clip(stored, of_input=True) if compare_input else (None if compare is None else _clip(read_result(compare)))
+    return path, kind
+
+
+def _render(a: dict[str, Any], b: dict[str, Any] | None, path: Path, kind: str, *, gif: bool, still, width: int,
+            height: int, fps, on_frame) -> Path:
+    """The images of clip ``a`` (and ``b`` beside it) written to ``path`` as ``kind``."""
     t = a["time"]
     rate = 1.0 / float(np.median(np.diff(t)))
     if fps is None:

@@ -151,8 +151,16 @@ def readme(tmp_path_factory):
     ns: dict = {}
     cwd = os.getcwd()
     os.chdir(project)
+    code = readme_example()
+    last = code.rstrip().splitlines()[-1]
+    assert last.startswith("ddid_jax.render_clip("), "README: the example's last line is the clip (a machine without OpenGL stops there)"
     try:
-        exec(compile(readme_example(), str(README), "exec"), ns)
+        exec(compile(code, str(README), "exec"), ns)
+        ns["no_gl"] = None
+    except ddid_jax.InputError as exc:  # the last line, on a machine without EGL or OSMesa
+        if "no headless OpenGL backend" not in str(exc):
+            raise
+        ns["no_gl"] = str(exc)
     finally:
         os.chdir(cwd)
     ns["project"] = project
@@ -179,6 +187,62 @@ def test_readme_example_runs(readme, capsys):
     for key in ("coverage_68", "coverage_95"):
         assert {"vertical_force", "horizontal_force", "cop"} <= set(scores[key]), scores.get(key)
     assert scores["coverage_68"]["vertical_force"] <= scores["coverage_95"]["vertical_force"]
+
+
+@pytest.mark.slow
+@pytest.mark.shared
+def test_readme_plot_edit_and_clip(readme):
+    """The tour's figure, its edit onto ice (valid under mu 0.2 by the host inverse dynamics) and
+    its clip."""
+    trial, icy, project = readme["trial"], readme["icy"], readme["project"]
+    from matplotlib.figure import Figure
+
+    assert isinstance(readme["fig"], Figure) and len(readme["fig"].axes) >= 8
+    assert (project / "forces.png").stat().st_size > 10_000 and (project / "icy_forces.png").stat().st_size > 10_000
+    assert isinstance(icy, ddid_jax.Edited) and icy.trial.n_frames == trial.n_frames
+    assert icy.trial.coordinate_names == trial.coordinate_names  # friction is the contact's: the same body
+    assert not icy.trial.has_measured_contact and icy.estimate.method == "edit"
+    inp, out = readme["v"]["input"], readme["v"]["output"]
+    # the input needs more friction than ice gives; the edit stays inside the cone and moves the joints
+    # on ice the input motion leaves force unexplained (measured 5.3 % BW at its worst frame);
+    # the edited motion is explained by forces inside the mu 0.2 pyramid (0.25 % BW)
+    assert inp["root_residual_force_pct_bw_max"] > 2.0 and out["root_residual_force_pct_bw_max"] < 1.0, (inp, out)
+    assert max(out["peak_friction_ratio"]) <= 0.2 + 1e-6 and out["cone_violation_frac"] == 0.0, out
+    assert 0.1 < out["joint_change_deg_rms"] < 10.0, out
+    np.testing.assert_allclose(icy.trial.q, icy.result.q)
+    # the edited trial solves like any other (its kinematics, the prior), and is not scored
+    with pytest.raises(ddid_jax.InputError, match="no measured contact"):
+        ddid_jax.score(icy.estimate, icy.trial)
+    if readme["no_gl"] is not None:
+        pytest.skip(readme["no_gl"])
+    clip = project / "icy.mp4"
+    assert clip.stat().st_size > 10_000
+    import imageio_ffmpeg
+
+    frames, secs = imageio_ffmpeg.count_frames_and_secs(str(clip))
+    assert frames == trial.n_frames and secs == pytest.approx(trial.n_frames / trial.fps, abs=0.05)
+
+
+@pytest.mark.slow
+@pytest.mark.shared
+def test_plot_edit_and_render_refuse_bad_input(readme, tmp_path):
+    trial, est, icy = readme["trial"], readme["estimate"], readme["icy"]
+    short = ddid_jax.load_trial(trial.model, GAIT / "subject01_walk1_ik.mot", mass_kg=72.6, fps=50.0)
+    _one_line_error(lambda: ddid_jax.plot_forces(est, short), "frames")
+    _one_line_error(lambda: ddid_jax.plot_forces(trial, est), "must be a ddid_jax")
+    _one_line_error(lambda: ddid_jax.render_clip(est, short, tmp_path / "x.mp4"), "frames")
+    _one_line_error(lambda: ddid_jax.render_clip(est, trial, tmp_path / "x.avi"), ".mp4")
+    _one_line_error(lambda: ddid_jax.render_clip(est, trial, tmp_path / "x.png", still=99.0), "outside the clip")
+    prior = readme["prior"]
+    _one_line_error(lambda: ddid_jax.edit_motion(trial, None, friction=0.2), "prior must be")
+    _one_line_error(lambda: ddid_jax.edit_motion(trial, prior, friction=-1.0), "must be positive")
+    _one_line_error(lambda: ddid_jax.edit_motion(trial, prior, friction="ice"), "friction")
+    _one_line_error(lambda: ddid_jax.edit_motion(trial, prior, gravity=(0, 0, 0)), "gravity must not be zero")
+    _one_line_error(lambda: ddid_jax.edit_motion(trial, prior, gravity=(0, -9.8)), "three finite numbers")
+    _one_line_error(lambda: ddid_jax.edit_motion(trial, prior, added_mass={"no_such_body": 10}), "unknown body")
+    _one_line_error(lambda: ddid_jax.edit_motion(trial, prior, added_mass={"calcn_r": -1}), "non-negative")
+    _one_line_error(lambda: ddid_jax.edit_motion(trial, prior, added_mass=10.0), "added_mass must be")
+    assert not list(tmp_path.iterdir())
 
 
 @pytest.mark.slow

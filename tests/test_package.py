@@ -241,3 +241,29 @@ def test_every_top_level_name_is_documented_with_its_arguments():
             if missing:
                 problems.append(f"{name}: docstring does not name {missing}")
     assert not problems, "\n".join(problems)
+
+
+def test_every_top_level_function_is_jitted_or_says_it_is_host_code():
+    """Issue 19: a notebook user can tell from the docs which functions run compiled. Every
+    public function of ``ddid_jax`` is a jitted wrapper (``jax.jit`` / ``eqx.filter_jit``, or the
+    package's :class:`~ddid_jax.aot.CachedFunction`) or its docstring says it is host code."""
+    import inspect
+
+    import ddid_jax
+    from ddid_jax.aot import CachedFunction
+
+    jitted, host, neither = [], [], []
+    for name in ddid_jax.__all__:
+        obj = getattr(ddid_jax, name)
+        if inspect.isclass(obj) or not callable(obj):
+            continue
+        if isinstance(obj, CachedFunction) or hasattr(obj, "lower"):
+            jitted.append(name)
+        elif "host code" in (inspect.getdoc(obj) or "").lower():
+            host.append(name)
+        else:
+            neither.append(name)
+    assert not neither, f"neither jitted nor documented as host code: {neither}"
+    # the array-level dynamics are the jitted ones
+    assert {"inverse_dynamics", "inverse_dynamics_sequence", "mass_matrix", "bias_force"} <= set(jitted), jitted
+    assert {"solve", "load_trial", "plot_forces", "render_clip", "edit_motion"} <= set(host), host

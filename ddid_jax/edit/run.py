@@ -28,7 +28,7 @@ from ddid_jax.kinematics import finite_differences
 from ddid_jax.edit.validity import motion_validity
 from ddid_jax.errors import InputError
 
-__all__ = ["com_sequence", "edit_estimate", "edit_summary", "edit_trial", "filter_trial", "gait_numbers", "momentum_balance",
+__all__ = ["com_sequence", "edit_contact", "edit_estimate", "edit_summary", "edit_trial", "filter_trial", "gait_numbers", "momentum_balance",
            "write_edit_opensim", "write_edit_result"]
 
 PathLike = str | os.PathLike
@@ -43,16 +43,21 @@ def _load(db: PathLike, trial: str, exclude: str):
         tr = d.load_trial(trial)
     key = tr.subject if exclude == "subject" else tr.name
     prior = build_prior(db, exclude=key)
+    return tr, prior, edit_contact(tr)
+
+
+def edit_contact(tr) -> np.ndarray:
+    """(T, 2) bool: the contact schedule an edit of trial ``tr`` keeps: the plates' labels where a
+    plate measured the foot, the kinematics' elsewhere (a long walk leaves the plates: its other
+    steps would otherwise look like frames without support); the kinematics' alone without plates."""
     from ddid_jax.contact import labels_from_kinematics
 
     kinematic = np.asarray(labels_from_kinematics(tr.model, tr.q, tr.qd, tr.fps), bool)
     plates = tr.contact
     if plates is None:
-        return tr, prior, kinematic
-    # the plates' labels where a plate measured the foot, the kinematics' elsewhere (a long walk
-    # leaves the plates: its other steps would otherwise look like frames without support)
+        return kinematic
     measured = np.asarray(tr.record.measured, bool)
-    return tr, prior, np.where(measured, np.asarray(plates, bool), kinematic)
+    return np.where(measured, np.asarray(plates, bool), kinematic)
 
 
 def resting_floor(tr, contact: np.ndarray) -> float:

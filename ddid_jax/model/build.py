@@ -736,6 +736,9 @@ def _check_inertia(name: str, mass: float, inertia: np.ndarray, source: str) -> 
 def build_model(spec: ModelSpec) -> BodyModel:
     """Compile ``spec`` to MuJoCo and MJX and build its coordinate map.
 
+    Host code (MuJoCo's compiler); the model it returns is what the jitted dynamics take as an
+    argument.
+
     Args:
         spec: the body (:class:`~ddid_jax.model.spec.ModelSpec`: bodies with masses in kg,
             positions in m, inertias in kg m^2; coordinates; feet).

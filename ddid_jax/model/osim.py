@@ -427,6 +427,8 @@ def _osim_foot(side: str, bodies, order, by_child, path: str) -> FootSpec:
 def load_osim(path: str | Path) -> BodyModel:
     """Import an OpenSim model as a :class:`BodyModel` (MJCF, MuJoCo and MJX).
 
+    Host code (XML parsing and MuJoCo's compiler).
+
     Args:
         path: an OpenSim 4 ``.osim`` file (bodies in kg, m, kg m^2; coordinates in rad or m).
 

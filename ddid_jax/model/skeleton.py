@@ -556,6 +556,8 @@ def _check(spec: ModelSpec) -> None:
 def skeleton44(height_m: float = 1.75, mass_kg: float = 70.0) -> BodyModel:
     """:func:`skeleton44_spec` built to MJCF/MuJoCo/MJX (:func:`~ddid_jax.model.build.build_model`).
 
+    Host code (MuJoCo's compiler).
+
     Args:
         height_m: the subject's stature, m (0.5-2.5).
         mass_kg: the subject's mass, kg (5-300).

@@ -15,6 +15,8 @@ from pathlib import Path
 
 from ddid_jax.errors import DDIDError
 
+__all__ = ["build_parser", "main", "run"]
+
 
 def _console():
     from rich.console import Console
@@ -682,6 +684,7 @@ def _import_arguments(s: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``ddid`` argument parser: one subcommand per job (``ddid --help`` lists them)."""
     p = argparse.ArgumentParser(prog="ddid", description="Data-driven inverse dynamics for human motion.")
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -842,6 +845,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run ``ddid`` with ``argv`` (default ``sys.argv[1:]``); returns the exit status (0 ok, 2 a
+    clear error on one line, 130 interrupted)."""
     import ddid_jax
 
     ddid_jax.configure()  # XLA flags, worker pinning, compilation cache: before any computation

@@ -267,3 +267,30 @@ def test_every_top_level_function_is_jitted_or_says_it_is_host_code():
     # the array-level dynamics are the jitted ones
     assert {"inverse_dynamics", "inverse_dynamics_sequence", "mass_matrix", "bias_force"} <= set(jitted), jitted
     assert {"solve", "load_trial", "plot_forces", "render_clip", "edit_motion"} <= set(host), host
+
+
+def test_every_public_name_of_every_module_has_a_docstring():
+    """Issue 19: the API reference documents every public function and class of every module
+    (the names of its ``__all__``, else those it defines without a leading underscore)."""
+    import importlib
+    import inspect
+    import pkgutil
+
+    import ddid_jax
+
+    missing = []
+    for info in pkgutil.walk_packages(ddid_jax.__path__, "ddid_jax."):
+        mod = importlib.import_module(info.name)
+        names = getattr(mod, "__all__", None)
+        if names is None:
+            names = [n for n in vars(mod) if not n.startswith("_")]
+        for n in names:
+            obj = getattr(mod, n, None)
+            own = getattr(obj, "__module__", None) == mod.__name__ or (names is getattr(mod, "__all__", None))
+            if not (inspect.isfunction(obj) or inspect.isclass(obj) or hasattr(obj, "lower")) or not own:
+                continue
+            if getattr(obj, "__module__", "").split(".")[0] != "ddid_jax" and not hasattr(obj, "lower"):
+                continue
+            if len(inspect.getdoc(obj) or "") < 20:
+                missing.append(f"{info.name}.{n}")
+    assert not missing, f"public names without a docstring: {missing}"

@@ -556,6 +556,8 @@ class ResidualStats:
 
 
 def residual_stats(model: BodyModel, rows: np.ndarray) -> ResidualStats:
+    """RMS of the root rows ``rows`` (T, nr) of Eq. 3: force (N) and moment (N m) parts, the
+    force as % of body weight, and the number of frames."""
     kinds = [model.coordinate_kinds[i] for i in model.root_index]
     f = rows[:, [k == "translational" for k in kinds]]
     m = rows[:, [k == "rotational" for k in kinds]]

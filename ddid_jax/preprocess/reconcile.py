@@ -510,6 +510,13 @@ def leg_length(model: BodyModel) -> float:
 
 
 def make_weights(model: BodyModel, config: ReconcileConfig) -> Weights:
+    """The weights of the reconciliation objective (Eq. 5) for ``model``: in ``"normalized"``
+    units forces are scaled by body weight (N), moments by body weight x leg length (N m) and
+    lengths by leg length (m); in ``"si"`` units every scale is 1 (N, N m, m).
+
+    Raises:
+        InputError: a model whose root is not 3 rotations then 3 translations.
+    """
     g = float(np.linalg.norm(model.gravity))
     if config.units == "normalized":
         fs, ls = model.mass * g, leg_length(model)

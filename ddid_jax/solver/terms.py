@@ -94,6 +94,10 @@ class SolverConfig(eqx.Module):
 
 
 class FrameUnknowns(NamedTuple):
+    """The unknowns of one frame: ``v`` (2, M, 4), the inverse softplus of each contact point's
+    friction-pyramid weights over ``weight_scale`` (so every weight is positive: the force stays
+    in the pyramid by construction), and ``u`` (d,), the local subspace coefficients (Eq. 9)."""
+
     v: Float[Array, "2 M 4"]  # softplus^-1 of the friction-pyramid weights / weight_scale
     u: Float[Array, " d"]  # local subspace coefficients
 
@@ -147,7 +151,10 @@ def _prior_scale(frame: Frame):
 
 
 class Clip(NamedTuple):
-    """Per-clip constants."""
+    """Per-clip constants of the solve: row scales of Eq. 3's rows (N, N m), the actuated and root
+    (unactuated) coordinate indices, the torque-feature positions, the floor height under each
+    foot (m), the body scales of the features, the friction-pyramid basis, the standardisation of
+    the dynamic features and the scale of the pyramid weights (N)."""
 
     row_scale: Float[Array, " nc"]
     actuated: jax.Array  # (na,) int
@@ -162,6 +169,7 @@ class Clip(NamedTuple):
 
 
 def point_weights(y: FrameUnknowns, clip: Clip) -> Float[Array, "2 M 4"]:
+    """(2, M, 4) the non-negative friction-pyramid weights of each contact point, N."""
     return clip.weight_scale * jax.nn.softplus(y.v)
 
 
@@ -241,6 +249,8 @@ def generalized_residual(y: FrameUnknowns, frame: Frame, clip: Clip) -> Float[Ar
 
 
 def physical_residual(y, frame: Frame, clip: Clip, cfg: SolverConfig):
+    """The physics term of Eq. 10: the root rows of Eq. 3 (the generalized force no contact
+    explains, N and N m) over their row scales, weighted by ``sqrt(lambda_physical) / sigma``."""
     root = contact_generalized_force(y, frame, clip)[clip.unactuated]
     r = root / clip.row_scale[clip.unactuated]
     return jnp.sqrt(cfg.lambda_physical) / cfg.sigma_physics * r

@@ -67,18 +67,22 @@ def model_height(model: BodyModel) -> float:
 # Arguments of the generators
 # ------------------------------------------------------------------------------------------------
 def check_positive(fn: str, **values) -> None:
+    """Raise an :class:`InputError` naming ``fn`` unless each value is a positive finite number."""
     for k, v in values.items():
         if not (isinstance(v, (int, float, np.floating, np.integer)) and np.isfinite(v) and v > 0):
             raise InputError(f"{fn}: {k} must be a positive number, got {v!r}")
 
 
 def check_finite(fn: str, **values) -> None:
+    """Raise an :class:`InputError` naming ``fn`` unless each value is a finite number."""
     for k, v in values.items():
         if not (isinstance(v, (int, float, np.floating, np.integer)) and np.isfinite(v)):
             raise InputError(f"{fn}: {k} must be a finite number, got {v!r}")
 
 
 def frame_count(fn: str, duration_s: float, fps: float, min_s: float) -> int:
+    """Frames of a ``duration_s`` s clip at ``fps`` Hz (at least ``min_s`` s and 10 frames, else
+    an :class:`InputError` naming ``fn``)."""
     check_positive(fn, duration_s=duration_s, fps=fps)
     if duration_s < min_s:
         raise InputError(f"{fn}: duration_s = {duration_s} s is too short; need at least {min_s} s")

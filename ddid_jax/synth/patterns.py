@@ -195,6 +195,7 @@ def measure_patterns(db_path: str | Path, categories: tuple[str, ...] = ("walk",
 
 
 def patterns_to_json(patterns: Mapping[str, ContactPattern]) -> dict:
+    """The patterns as JSON-safe dicts (category -> the pattern's fields)."""
     return {k: dataclasses.asdict(v) for k, v in patterns.items()}
 
 

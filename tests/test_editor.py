@@ -42,7 +42,7 @@ def case():
     prior = ddid_jax.default_prior().data(model)
     edit = ed.Edit(added_mass=(ed.AddedMass("calcn_r", KG),))
     result = ed.edit_motion(model, mot.time, mot.q, mot.contact, prior, edit, height_m=1.75,
-                            config=ed.EditConfig(outer_steps=6))
+                            config=ed.EditConfig(outer_steps=8))
     return model, mot, prior, result
 
 
@@ -187,3 +187,19 @@ def test_edit_result_file_reads_back_the_edited_body(case, tmp_path):
     with pytest.raises(InputError, match=r"\.osim"):
         export_opensim(back, tmp_path / "osim")
     assert not (tmp_path / "osim").exists()
+
+
+def test_dead_zone_frees_small_deviations_and_keeps_the_excess():
+    """The planted-feet terms' tolerance (``EditConfig.floor_tolerance_m`` / ``slip_tolerance_m``):
+    zero tolerance is the plain residual; within the tolerance next to nothing is left; beyond it
+    the excess at full weight."""
+    e = jnp.linspace(-0.02, 0.02, 41)
+    np.testing.assert_array_equal(ed.dead_zone(e, 0.0), e)
+    tol = 0.003
+    r = np.asarray(ed.dead_zone(e, tol))
+    inside, far = np.abs(np.asarray(e)) <= tol / 3, np.abs(np.asarray(e)) >= 5 * tol
+    assert np.all(np.abs(r[inside]) <= 0.05 * tol)
+    np.testing.assert_allclose(r[far], np.asarray(e)[far] - tol * np.sign(np.asarray(e)[far]), atol=1e-4 * tol)
+    slope = np.asarray(jax.vmap(jax.grad(lambda x: ed.dead_zone(x, tol)))(e))
+    assert np.all(slope >= 0) and np.all(slope <= 1) and slope[far].min() > 0.99
+    assert np.isfinite(np.asarray(jax.grad(lambda x: ed.dead_zone(x, 0.0))(0.0)))

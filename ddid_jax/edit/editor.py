@@ -116,10 +116,12 @@ __all__ = [
     "Edit",
     "EditConfig",
     "EditResult",
+    "FILTER_TOLERANCES",
     "PLANTED_BAND_M",
     "Pin",
     "ROOT_PATH_MODES",
     "WindowProblem",
+    "dead_zone",
     "edit_motion",
     "edit_residuals",
     "planted_frames",
@@ -353,6 +355,18 @@ class EditConfig(eqx.Module):
     ones (``ddid edit`` on dev.h5, 2026-12-18). The paper's differences were made for the inverse
     dynamics of captured motion, whose samples other tools read as they are; an edit's motion is
     an output, and the central scheme is the one under which it is valid for them.
+
+    ``floor_tolerance_m``, ``slip_tolerance_m``: how far a standing point may sit from its
+    target height and slide per frame before the planted-feet terms cost anything (a smooth dead
+    zone, :func:`dead_zone`), and ``planted_band_m`` the input height below which a foot in
+    contact is planted (:func:`planted_frames`). The validity an edit is held to allows 5 mm from
+    the floor and 2 mm of slip per frame; captured motion has its feet a few millimetres off and
+    sliding by about half a millimetre per frame (the Gait2354 walk: 0.55 mm/frame mean), and
+    holding them exactly still and on the floor moved its joints by 2.54 deg RMS in an edit that
+    changes no physics (mu 0.8); with 3 mm, 1 mm/frame and the 8 mm band (the frames with a foot
+    8 to 15 mm up are the contact labels' lift-off and touch-down) 0.89 deg, on the Rajagopal
+    walk 2.33 -> 0.86 deg, with the feet within 3.1 mm of the floor. The foot-skate filter, held
+    to 2.5 mm and 0.5 mm/frame, uses :data:`FILTER_TOLERANCES`.
     """
 
     lambda_physical: float = 2.0
@@ -364,6 +378,9 @@ class EditConfig(eqx.Module):
     smooth_beta: float = 100.0
     smooth_scale: float = 0.01
     constraint_scale_m: float = 0.001
+    floor_tolerance_m: float = 0.003
+    slip_tolerance_m: float = 0.001
+    planted_band_m: float = 0.008
     root_scale_m: float = 0.01
     close_scale_rad: float = 0.1
     close_scale_m: float = 0.05
@@ -428,6 +445,7 @@ class EditData(eqx.Module):
     kin_mean: Array  # (3, nj)
     kin_std: Array  # (3, nj)
     kin_offset: Array  # (T, 3, nj) the input's own distance from its local subspace (kept: its style)
+    dyn_offset: Array  # (T, Dd) the start's own prior_dyn residual (kept: its style; :func:`solve_window`)
     root_body: int = eqx.field(static=True)
     hip_bodies: tuple[int, int] = eqx.field(static=True)
     n_points: int = eqx.field(static=True)
@@ -624,7 +642,7 @@ def edit_residuals(y: Float[Array, "T n"], data: EditData, lin: Linearization | 
     w_int = data.interior[:, None]
     physical = jax.vmap(lambda a, f: terms.physical_residual(a, f, clip, cfg))(yk, inner) * w_int
     # the GMM of u is the prior_gmm term below (every frame); here the subspace distance alone
-    prior_dyn = jax.vmap(lambda a, f: terms.prior_subspace_residual(a, f, clip, cfg))(yk, inner) * w_int
+    prior_dyn = (jax.vmap(lambda a, f: terms.prior_subspace_residual(a, f, clip, cfg))(yk, inner) - data.dyn_offset[1:-1]) * w_int
     prior_kin = joint_prior_residual(y, data)
     smooth_motion = change_smoothness_residual(y, data)
     # contact of every frame (smoothness) from the unknown motion's contact points
@@ -638,9 +656,9 @@ def edit_residuals(y: Float[Array, "T n"], data: EditData, lin: Linearization | 
     floor_axes = jnp.asarray([0, 2])
     both = data.standing[1:] * data.standing[:-1]  # (T-1, 2, M)
     step = pts[1:][..., floor_axes] - pts[:-1][..., floor_axes] - data.surface_step[floor_axes]
-    slip = step * both[..., None] / ecfg.constraint_scale_m
+    slip = dead_zone(step, ecfg.slip_tolerance_m) * both[..., None] / ecfg.constraint_scale_m
     height = pts[..., UP] - data.floor
-    on_floor = (height - data.target_height) * data.standing / ecfg.constraint_scale_m
+    on_floor = dead_zone(height - data.target_height, ecfg.floor_tolerance_m) * data.standing / ecfg.constraint_scale_m
     below = jnp.minimum(height, 0.0) * data.valid[:, None, None] / ecfg.constraint_scale_m
     root = (q[:, data.root_cols] - data.q_ref[:, data.root_cols]) * data.root_weight / ecfg.root_scale_m
     pins = (fd.pins - data.pin_target) * data.pin_weight[..., None] / ecfg.constraint_scale_m
@@ -659,6 +677,14 @@ def edit_residuals(y: Float[Array, "T n"], data: EditData, lin: Linearization | 
         "close": close,
         "smooth_motion": smooth_motion,
     }
+
+
+def dead_zone(e: Array, tol) -> Array:
+    """``e - tol tanh(e / tol)``: a smooth dead zone. Within ``tol`` of 0 it is about
+    ``e^3 / (3 tol^2)`` (next to free), beyond it ``e - tol sign(e)`` (the excess, at full
+    weight); ``tol = 0`` gives ``e``."""
+    t = jnp.maximum(tol, 1e-12)
+    return e - tol * jnp.tanh(e / t)
 
 
 def joint_prior_residual(y: Float[Array, "T n"], data: EditData) -> Float[Array, "T-2 r"]:
@@ -817,6 +843,7 @@ def solve_window(y0: np.ndarray, data: EditData, *, outer: int, prox_scale: np.n
     y = jnp.asarray(y0)
     fixed = fixed_blocks(y, data)
     lin = linearize_window(y, data)
+    data = eqx.tree_at(lambda d: d.dyn_offset, data, prior_dyn_offset(y, data, lin))
     e = {k: float(v) for k, v in _energies(y, data, lin).items()}
     start = dict(e)
     factor = 1.0
@@ -845,7 +872,24 @@ def solve_window(y0: np.ndarray, data: EditData, *, outer: int, prox_scale: np.n
     out = jax.tree_util.tree_map(np.asarray, window_outputs(y, data, lin))
     stats = {"result": result_name(int(code)), "steps": steps_total, "outer": log,
              "energy": {k: float(v) for k, v in out.energy.items()}, "energy_start": start}
-    return np.asarray(pinned_unknowns(y, data)), out, stats
+    return np.asarray(pinned_unknowns(y, data)), out, stats, data
+
+
+@cached_jit
+def prior_dyn_offset(y: Float[Array, "T n"], data: EditData, lin: Linearization) -> Float[Array, "T Dd"]:
+    """(T, Dd) the ``prior_dyn`` residual of the window's start ``y`` (``lin`` taken there: exact),
+    before any offset, at the interior frames (0 at the ends): :func:`solve_window` stores it as
+    ``EditData.dyn_offset``, so the term measures the change of the dynamic features' distance
+    from the local subspace, not the distance itself (as ``kin_offset`` does for the joints).
+
+    Why: the prior is learned from other subjects, and at the start (the input's own data-driven
+    solution) the distance is that subject's style, not something the edit should remove. Without
+    the offset, an edit that changes no physics (mu 0.8, the acquisition's) moved the Gait2354
+    walk's joints by 1.24 deg RMS even with no planted-feet constraints at all, pulling its
+    torques towards the other subjects' (``ddid edit`` on dev.h5)."""
+    zero = eqx.tree_at(lambda d: d.dyn_offset, data, jnp.zeros_like(data.dyn_offset))
+    r = edit_residuals(y, zero, lin)["prior_dyn"]
+    return jnp.pad(r, ((1, 1), (0, 0)))
 
 
 class WindowProblem(NamedTuple):
@@ -923,6 +967,14 @@ frames where its lowest contact point is within this height of the floor in the 
 contact labels of measured motion begin before touch-down and end after lift-off by a frame or
 two, and holding a foot that is still 2-3 cm up on the floor would bend the leg to put it
 there."""
+
+
+FILTER_TOLERANCES: dict[str, float] = {"floor_tolerance_m": 0.001, "slip_tolerance_m": 0.0,
+                                        "planted_band_m": PLANTED_BAND_M}
+"""The :class:`EditConfig` settings of the foot-skate filter (``ddid filter``,
+:func:`ddid_jax.edit.run.filter_trial`): the filter's job is the feet, held to 0.5 mm/frame of
+slip and 2.5 mm of float, so a planted foot gets no slip tolerance, 1 mm of floor tolerance and
+the wide band (a corrupted foot a centimetre up is still planted, and put back)."""
 
 
 def planted_frames(points: Float[np.ndarray, "T 2 M 3"], contact: Bool[np.ndarray, "T 2"], floor: float,
@@ -1019,7 +1071,7 @@ def edit_motion(
         config: weights and iterations.
         planted: (T, 2) feet whose standing points must not slide and rest on the floor
             (default :func:`planted_frames`: ``contact`` where the input's foot is within
-            :data:`PLANTED_BAND_M` of the floor).
+            ``config.planted_band_m`` of the floor).
         floor_height: the floor's height (m).
         surface_velocity: (3,) m/s of the support surface: a treadmill belt's
             (:func:`ddid_jax.contact.support_surface_velocity`), default 0 (overground). Planted
@@ -1071,7 +1123,7 @@ def edit_motion(
     kin_rows = np.stack([o * base + ft.N_ROOT + np.arange(nj) for o in range(3)])
     pts_in = host.foot_frames(edited, q, qd, qdd).points
     if planted is None:
-        planted = planted_frames(pts_in, contact, floor)
+        planted = planted_frames(pts_in, contact, floor, band_m=float(config.planted_band_m))
     standing, target_h = standing_points(pts_in, planted, floor)
     if not constraints.planted:
         standing = np.zeros_like(standing)
@@ -1136,6 +1188,7 @@ def edit_motion(
         # the input's own joint features (clip_priors standardised them) less their reconstruction
         kin_offset=cp.kin_std[:, kin_rows] - np.asarray(
             jax.vmap(pca_mod.reconstruct)(cp.priors.pca, jnp.asarray(start.unknowns_u)))[:, kin_rows],
+        dyn_offset=np.zeros((n, len(prior.mean) - n_kin)),
     )
     timings["setup_s"] = time_mod.perf_counter() - t1
 
@@ -1174,7 +1227,7 @@ def edit_motion(
             root_body=int(_root_body(edited)), hip_bodies=tuple(int(b) for b in _hip_bodies(edited)),
             n_points=int(m_pts), d=int(d), **padded,
         )
-        y_win, out, st = solve_window(pad_frames(y_cur[sl], block), data, outer=config.outer_steps,
+        y_win, out, st, data = solve_window(pad_frames(y_cur[sl], block), data, outer=config.outer_steps,
                                       prox_scale=prox_scale, say=lambda t: say(f"window {k + 1}/{len(starts)}: {t}"))
         if keep_problems:
             problems.append(WindowProblem(data=data, y=y_win, frames=np.arange(s0, s0 + m)))

@@ -102,7 +102,7 @@ def filter_trial(
     *,
     skate_seed: int | None = None,
     skate_options: dict[str, Any] | None = None,
-    config: EditConfig = EditConfig(),
+    config: EditConfig | None = None,
     constraints: Constraints | None = None,
     exclude: str = "subject",
     surface_velocity: Any = None,
@@ -115,9 +115,11 @@ def filter_trial(
     the trial corrupted by :func:`~ddid_jax.edit.foot_lock.add_foot_skate` (that seed; its other
     keyword arguments from ``skate_options``, e.g. ``{"pose_noise_deg": 0.0}``). Returns the
     result and the extras of the summary: the clean motion (when corrupted) and the foot-lock
-    baseline."""
+    baseline. ``config`` default: the editor's with :data:`~ddid_jax.edit.editor.FILTER_TOLERANCES`."""
+    from ddid_jax.edit.editor import FILTER_TOLERANCES
     from ddid_jax.edit.foot_lock import add_foot_skate, foot_lock
 
+    config = EditConfig(**FILTER_TOLERANCES) if config is None else config
     tr, prior, contact = _load(db, trial, exclude)
     clean = tr.q
     noisy = clean if skate_seed is None else add_foot_skate(

@@ -226,7 +226,7 @@ def test_readme_plot_edit_and_clip(readme):
 @pytest.mark.slow
 @pytest.mark.shared
 def test_plot_edit_and_render_refuse_bad_input(readme, tmp_path):
-    trial, est, icy = readme["trial"], readme["estimate"], readme["icy"]
+    trial, est = readme["trial"], readme["estimate"]
     short = ddid_jax.load_trial(trial.model, GAIT / "subject01_walk1_ik.mot", mass_kg=72.6, fps=50.0)
     _one_line_error(lambda: ddid_jax.plot_forces(est, short), "frames")
     _one_line_error(lambda: ddid_jax.plot_forces(trial, est), "must be a ddid_jax")

@@ -67,7 +67,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time as time_mod
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from typing import Any, Literal, NamedTuple
 
 import equinox as eqx
@@ -96,8 +96,6 @@ from ddid_jax.solver.banded import BandedLeastSquares, normal_blocks
 from ddid_jax.solver.solve import (
     FRAME_BUCKET,
     WINDOW_FRAMES,
-    WINDOW_OVERLAP,
-    ClipPriors,
     clip_priors,
     pad_frames,
     reach_weights,
@@ -367,6 +365,10 @@ class EditConfig(eqx.Module):
     8 to 15 mm up are the contact labels' lift-off and touch-down) 0.89 deg, on the Rajagopal
     walk 2.33 -> 0.86 deg, with the feet within 3.1 mm of the floor. The foot-skate filter, held
     to 2.5 mm and 0.5 mm/frame, uses :data:`FILTER_TOLERANCES`.
+
+    ``keep_style``: 1 measures the dynamic prior from the start's own distance to the local
+    subspace (:func:`prior_dyn_offset`: the edit keeps the input's style), 0 from the subspace
+    itself (the prior pulls the dynamics towards the database's: what a filter wants).
     """
 
     lambda_physical: float = 2.0
@@ -381,6 +383,7 @@ class EditConfig(eqx.Module):
     floor_tolerance_m: float = 0.003
     slip_tolerance_m: float = 0.001
     planted_band_m: float = 0.008
+    keep_style: float = 1.0
     root_scale_m: float = 0.01
     close_scale_rad: float = 0.1
     close_scale_m: float = 0.05
@@ -642,7 +645,8 @@ def edit_residuals(y: Float[Array, "T n"], data: EditData, lin: Linearization | 
     w_int = data.interior[:, None]
     physical = jax.vmap(lambda a, f: terms.physical_residual(a, f, clip, cfg))(yk, inner) * w_int
     # the GMM of u is the prior_gmm term below (every frame); here the subspace distance alone
-    prior_dyn = (jax.vmap(lambda a, f: terms.prior_subspace_residual(a, f, clip, cfg))(yk, inner) - data.dyn_offset[1:-1]) * w_int
+    prior_dyn = (jax.vmap(lambda a, f: terms.prior_subspace_residual(a, f, clip, cfg))(yk, inner)
+                 - ecfg.keep_style * data.dyn_offset[1:-1]) * w_int
     prior_kin = joint_prior_residual(y, data)
     smooth_motion = change_smoothness_residual(y, data)
     # contact of every frame (smoothness) from the unknown motion's contact points
@@ -969,12 +973,16 @@ two, and holding a foot that is still 2-3 cm up on the floor would bend the leg 
 there."""
 
 
-FILTER_TOLERANCES: dict[str, float] = {"floor_tolerance_m": 0.001, "slip_tolerance_m": 0.0,
-                                        "planted_band_m": PLANTED_BAND_M}
+FILTER_TOLERANCES: dict[str, float] = {"floor_tolerance_m": 0.0, "slip_tolerance_m": 0.0,
+                                        "planted_band_m": PLANTED_BAND_M, "keep_style": 0.0}
 """The :class:`EditConfig` settings of the foot-skate filter (``ddid filter``,
 :func:`ddid_jax.edit.run.filter_trial`): the filter's job is the feet, held to 0.5 mm/frame of
-slip and 2.5 mm of float, so a planted foot gets no slip tolerance, 1 mm of floor tolerance and
-the wide band (a corrupted foot a centimetre up is still planted, and put back)."""
+slip and 2.5 mm of float, so its planted feet get no tolerance, the wide band (a corrupted foot a
+centimetre up is still planted, and put back), and the prior's full pull (``keep_style`` 0: the
+noise is not a style to keep). Measured (``python experiments/filtering.py --db dev.h5``,
+2026-12-18): with the editor's tolerances and ``keep_style`` 1 the joint error to the clean motion
+fell (Gait2354 2.21 -> 1.58 deg, Rajagopal 3.40 -> 2.85, still above the noisy inputs' 1.17 and
+1.09) but Arnold walk3's worst root residual rose from 1.01 to 4.16 % BW, past the 3 % bar."""
 
 
 def planted_frames(points: Float[np.ndarray, "T 2 M 3"], contact: Bool[np.ndarray, "T 2"], floor: float,

@@ -755,7 +755,8 @@ class Edited:
         estimate: its contact per foot and joint torques under the edited physics, the package's
             :class:`Estimate` (``force``, ``cop``, ``free_moment``, ``torques``, ``root_residual``).
         input_estimate: the input motion's data-driven solution under the edited physics (the
-            editor's start: what the unchanged motion would need).
+            editor's start: what the unchanged motion would need; its ``root_residual`` is not
+            computed, NaN: ``validity()["input"]`` has the input's, from the host dynamics).
         result: the editor's own :class:`~ddid_jax.edit.editor.EditResult` (point forces,
             contact schedule, planted feet, per-window stats, timings).
     """

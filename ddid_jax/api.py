@@ -826,9 +826,9 @@ def edit_motion(
         icy = ddid_jax.edit_motion(trial, prior, friction=0.2)
         print(icy.validity()["output"]["joint_change_deg_rms"])
     """
-    from ddid_jax.contact import DEFAULT_MU, support_surface_velocity
+    from ddid_jax.contact import DEFAULT_MU
     from ddid_jax.edit import editor as ed
-    from ddid_jax.edit.run import edit_accelerations, edit_contact, edit_estimate, resting_floor
+    from ddid_jax.edit.run import edit_accelerations, edit_contact, edit_estimate, edit_loaded
     from ddid_jax.kinematics import finite_differences
 
     if not isinstance(trial, Trial):
@@ -850,13 +850,8 @@ def edit_motion(
     change.check(trial.model)
     if config is not None and not isinstance(config, ed.EditConfig):
         raise InputError(f"config must be a ddid_jax.edit.editor.EditConfig, got {type(config).__name__}")
-    contact = edit_contact(trial)
-    res = ed.edit_motion(
-        trial.model, trial.time, trial.q, contact, prior.data(trial.model), change,
-        config=ed.EditConfig() if config is None else config, floor_height=resting_floor(trial, contact),
-        surface_velocity=support_surface_velocity(trial.model, trial.q, trial.qd, trial.fps),
-        height_m=trial.height_m, on_stage=on_stage,
-    )
+    res = edit_loaded(trial, prior, change, edit_contact(trial), config=ed.EditConfig() if config is None else config,
+                      on_stage=on_stage)
     q = np.asarray(res.q, float)
     dt = float(np.mean(np.diff(res.time)))
     qd = finite_differences(q, dt)[0]

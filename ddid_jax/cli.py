@@ -529,12 +529,12 @@ def cmd_edit(args: argparse.Namespace) -> int:
 
 
 def cmd_filter(args: argparse.Namespace) -> int:
-    from ddid_jax.edit.editor import FILTER_TOLERANCES, EditConfig
+    from ddid_jax.edit.editor import FILTER_SETTINGS, EditConfig
     from ddid_jax.edit.run import edit_summary, filter_trial
 
     con = _console()
     _check_edit_outputs(args)
-    config = EditConfig(velocity=args.velocity, **FILTER_TOLERANCES)
+    config = EditConfig(velocity=args.velocity, **FILTER_SETTINGS)
     result, extras = _edit_progress(con, lambda say: filter_trial(args.db, args.trial, skate_seed=args.skate_noise,
                                                                   surface_velocity=args.surface_velocity, config=config,
                                                                   on_stage=say))

@@ -114,7 +114,7 @@ __all__ = [
     "Edit",
     "EditConfig",
     "EditResult",
-    "FILTER_TOLERANCES",
+    "FILTER_SETTINGS",
     "PLANTED_BAND_M",
     "Pin",
     "ROOT_PATH_MODES",
@@ -364,7 +364,7 @@ class EditConfig(eqx.Module):
     changes no physics (mu 0.8); with 3 mm, 1 mm/frame and the 8 mm band (the frames with a foot
     8 to 15 mm up are the contact labels' lift-off and touch-down) 0.89 deg, on the Rajagopal
     walk 2.33 -> 0.86 deg, with the feet within 3.1 mm of the floor. The foot-skate filter, held
-    to 2.5 mm and 0.5 mm/frame, uses :data:`FILTER_TOLERANCES`.
+    to 2.5 mm and 0.5 mm/frame, uses :data:`FILTER_SETTINGS`.
 
     ``keep_style``: 1 measures the dynamic prior from the start's own distance to the local
     subspace (:func:`prior_dyn_offset`: the edit keeps the input's style), 0 from the subspace
@@ -847,7 +847,8 @@ def solve_window(y0: np.ndarray, data: EditData, *, outer: int, prox_scale: np.n
     y = jnp.asarray(y0)
     fixed = fixed_blocks(y, data)
     lin = linearize_window(y, data)
-    data = eqx.tree_at(lambda d: d.dyn_offset, data, prior_dyn_offset(y, data, lin))
+    if float(data.ecfg.keep_style) != 0.0:  # the filter (keep_style 0) needs no offset
+        data = eqx.tree_at(lambda d: d.dyn_offset, data, prior_dyn_offset(y, data, lin))
     e = {k: float(v) for k, v in _energies(y, data, lin).items()}
     start = dict(e)
     factor = 1.0
@@ -973,7 +974,7 @@ two, and holding a foot that is still 2-3 cm up on the floor would bend the leg 
 there."""
 
 
-FILTER_TOLERANCES: dict[str, float] = {"floor_tolerance_m": 0.0, "slip_tolerance_m": 0.0,
+FILTER_SETTINGS: dict[str, float] = {"floor_tolerance_m": 0.0, "slip_tolerance_m": 0.0,
                                         "planted_band_m": PLANTED_BAND_M, "keep_style": 0.0}
 """The :class:`EditConfig` settings of the foot-skate filter (``ddid filter``,
 :func:`ddid_jax.edit.run.filter_trial`): the filter's job is the feet, held to 0.5 mm/frame of

@@ -28,7 +28,7 @@ from ddid_jax.kinematics import finite_differences
 from ddid_jax.edit.validity import motion_validity
 from ddid_jax.errors import InputError
 
-__all__ = ["com_sequence", "edit_contact", "edit_estimate", "edit_summary", "edit_trial", "filter_trial", "gait_numbers", "momentum_balance",
+__all__ = ["com_sequence", "edit_contact", "edit_estimate", "edit_loaded", "edit_summary", "edit_trial", "filter_trial", "gait_numbers", "momentum_balance",
            "write_edit_opensim", "write_edit_result"]
 
 PathLike = str | os.PathLike
@@ -88,6 +88,26 @@ def edit_trial(
     ``surface_velocity`` (3,) m/s: a treadmill belt's; None: estimated from the trial
     (:func:`ddid_jax.contact.support_surface_velocity`, 0 overground)."""
     tr, prior, contact = _load(db, trial, exclude)
+    return edit_loaded(tr, prior, edit, contact, constraints=constraints, config=config,
+                       surface_velocity=surface_velocity, on_stage=on_stage)
+
+
+def edit_loaded(
+    tr,
+    prior,
+    edit: Edit,
+    contact: np.ndarray,
+    *,
+    constraints: Constraints | None = None,
+    config: EditConfig = EditConfig(),
+    surface_velocity: Any = None,
+    on_stage: Callable[[str], None] | None = None,
+) -> EditResult:
+    """:func:`~ddid_jax.edit.editor.edit_motion` of a loaded :class:`~ddid_jax.api.Trial` ``tr``
+    with the :class:`~ddid_jax.api.Prior` ``prior`` and the contact schedule ``contact``
+    (:func:`edit_contact`): the floor where its planted feet rest (:func:`resting_floor`), the
+    belt's velocity estimated from the trial when ``surface_velocity`` is None. What
+    :func:`edit_trial` and :func:`ddid_jax.edit_motion` run."""
     if surface_velocity is None:
         surface_velocity = support_surface_velocity(tr.model, tr.q, tr.qd, tr.fps)
     return edit_motion(
@@ -115,11 +135,11 @@ def filter_trial(
     the trial corrupted by :func:`~ddid_jax.edit.foot_lock.add_foot_skate` (that seed; its other
     keyword arguments from ``skate_options``, e.g. ``{"pose_noise_deg": 0.0}``). Returns the
     result and the extras of the summary: the clean motion (when corrupted) and the foot-lock
-    baseline. ``config`` default: the editor's with :data:`~ddid_jax.edit.editor.FILTER_TOLERANCES`."""
-    from ddid_jax.edit.editor import FILTER_TOLERANCES
+    baseline. ``config`` default: the editor's with :data:`~ddid_jax.edit.editor.FILTER_SETTINGS`."""
+    from ddid_jax.edit.editor import FILTER_SETTINGS
     from ddid_jax.edit.foot_lock import add_foot_skate, foot_lock
 
-    config = EditConfig(**FILTER_TOLERANCES) if config is None else config
+    config = EditConfig(**FILTER_SETTINGS) if config is None else config
     tr, prior, contact = _load(db, trial, exclude)
     clean = tr.q
     noisy = clean if skate_seed is None else add_foot_skate(
